@@ -1,0 +1,6 @@
+//! Actors step environments with the newest policy and publish whole
+//! episodes; in test mode (the evaluator) they score deterministic episodes
+//! at every epoch and never store them.
+
+pub mod service;
+pub mod stepper;

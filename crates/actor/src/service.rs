@@ -1,0 +1,188 @@
+//! The actor and evaluator processes.
+
+use crate::stepper::{Finished, Stepper};
+use anyhow::Result;
+use learner::PolicyNet;
+use protocol::transport::{self, Delivery, Domain, SliceSubscriber};
+use protocol::{
+    Dims, POLICY_FINAL, PolicyHeader, RejectCounter, RunConfig, STATS_VALUES, Source, actor_stats as st,
+    eval_stats as ev,
+};
+use std::collections::VecDeque;
+use std::time::{Duration, Instant};
+
+/// The newest policy this process holds.
+struct Current {
+    net: PolicyNet,
+    version: Option<u64>,
+    env_steps: u64,
+    updates: u64,
+    final_: bool,
+}
+
+impl Current {
+    /// Takes the newest valid snapshot waiting on the subscriber, if any.
+    fn poll(&mut self, sub: &SliceSubscriber<PolicyHeader>, d: &Dims, run_id: u64, rejects: &mut RejectCounter) -> Result<bool> {
+        let mut changed = false;
+        while let Some(s) = sub.receive().map_err(|e| anyhow::anyhow!("policy receive: {e:?}"))? {
+            let h = *s.user_header();
+            if self.version.is_some_and(|v| h.version <= v) {
+                continue;
+            }
+            match protocol::validate_policy(&h, s.payload(), d, run_id, self.net.layout_hash(), self.net.n_weights()) {
+                Ok((norm, weights)) => {
+                    self.net.load(norm, weights);
+                    self.version = Some(h.version);
+                    self.env_steps = h.env_steps;
+                    self.updates = h.updates;
+                    self.final_ = h.flags & POLICY_FINAL != 0;
+                    changed = true;
+                }
+                Err(r) => rejects.record("policy snapshot", r),
+            }
+        }
+        Ok(changed)
+    }
+}
+
+fn setup(cfg: &RunConfig, name: &str) -> Result<(Domain, Dims, Current, SliceSubscriber<PolicyHeader>)> {
+    let (dims, spec) = learner::service::dims(cfg)?;
+    let n_actions = spec.discrete_actions.ok_or_else(|| anyhow::anyhow!("DQN actors need discrete actions"))?;
+    let net = PolicyNet::new(dims.obs, dims.goal, &cfg.learner.hidden, n_actions, cfg.learner.normalize, learner::service::device()?.without_autodiff());
+    let domain = Domain::join(&cfg.domain(), cfg.run.run_id, name)?;
+    let sub = domain.policy_subscriber()?;
+    Ok((domain, dims, Current { net, version: None, env_steps: 0, updates: 0, final_: false }, sub))
+}
+
+fn envs(cfg: &RunConfig, n: usize) -> Result<Vec<Box<dyn sim::GoalEnv>>> {
+    (0..n).map(|_| sim::make_env(&cfg.env.kind, cfg.env.bits)).collect()
+}
+
+/// A training actor: explores, publishes every episode, waits when replay is full.
+pub fn run_actor(cfg: &RunConfig, id: u32) -> Result<()> {
+    let (domain, dims, mut cur, policy_sub) = setup(cfg, &format!("actor-{id}"))?;
+    let publisher = domain.episode_publisher(cfg.replay.inbox_episodes, protocol::episode_len(&dims, dims.max_steps))?;
+    let stats = domain.stats_publisher()?;
+    let wake = domain.listener(transport::ACTOR_WAKE)?;
+    let wake_replay = domain.notifier(transport::REPLAY_WAKE)?;
+    // A restarted actor must not replay its predecessor's episodes: mix in the pid.
+    let seed = cfg.run.seed.wrapping_mul(1_000_003) ^ ((id as u64) << 32) ^ std::process::id() as u64;
+    let mut stepper = Stepper::new(envs(cfg, cfg.run.envs_per_actor)?, dims, cfg.run.run_id, id, seed, false);
+    let mut rejects = RejectCounter::default();
+    let mut pending: VecDeque<Finished> = VecDeque::new();
+    let mut finished = Vec::new();
+    let (mut episodes, mut successes, mut published) = (0u64, 0u64, 0u64);
+    let mut blocked = Duration::ZERO;
+    let mut last_stats = Instant::now();
+    let mut seq = 0u64;
+    let stats_every = Duration::from_millis(cfg.run.stats_interval_ms);
+    tracing::info!(id, envs = stepper.len(), "actor waiting for the first policy");
+
+    while domain.keep_running() {
+        cur.poll(&policy_sub, &dims, cfg.run.run_id, &mut rejects)?;
+        if cur.final_ {
+            tracing::info!(id, "final policy received; actor done");
+            break;
+        }
+        let Some(version) = cur.version else {
+            transport::wait_for(&wake, Duration::from_millis(100));
+            continue;
+        };
+
+        if let Some(ep) = pending.front() {
+            match transport::send_slice(&publisher, ep.header, &ep.payload)? {
+                Delivery::Delivered(_) => {
+                    pending.pop_front();
+                    published += 1;
+                    let _ = wake_replay.notify();
+                }
+                Delivery::Full | Delivery::NoReceiver => {
+                    // Backpressure: keep the episode and wait for replay to make room.
+                    let t = Instant::now();
+                    transport::wait_for(&wake, Duration::from_millis(50));
+                    blocked += t.elapsed();
+                }
+            }
+        } else {
+            stepper.step(&mut cur.net, version, cfg.actor.epsilon, &mut finished, true);
+            for f in finished.drain(..) {
+                episodes += 1;
+                successes += f.success as u64;
+                pending.push_back(f);
+            }
+        }
+
+        if last_stats.elapsed() >= stats_every {
+            last_stats = Instant::now();
+            let mut v = [0.0; STATS_VALUES];
+            v[st::ENV_STEPS] = stepper.env_steps as f64;
+            v[st::EPISODES] = episodes as f64;
+            v[st::SUCCESSES] = successes as f64;
+            v[st::POLICY_VERSION] = version as f64;
+            v[st::REJECTED] = rejects.total() as f64;
+            v[st::BLOCKED_S] = blocked.as_secs_f64();
+            v[st::PUBLISHED] = published as f64;
+            seq += 1;
+            let _ = transport::send_value(&stats, transport::stats_msg(cfg.run.run_id, Source::Actor, id, seq, v));
+        }
+    }
+    Ok(())
+}
+
+/// The evaluator: at every epoch boundary the policy crosses, plays
+/// `eval_episodes` deterministic episodes from fixed seeds and reports the
+/// share whose final step is a success. Exits after the final policy.
+pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
+    let (domain, dims, mut cur, policy_sub) = setup(cfg, "evaluator")?;
+    let stats = domain.stats_publisher()?;
+    let wake = domain.listener(transport::ACTOR_WAKE)?;
+    let mut stepper = Stepper::new(envs(cfg, 1)?, dims, cfg.run.run_id, u32::MAX, cfg.run.seed, true);
+    let mut rejects = RejectCounter::default();
+    let mut next_epoch = 1u64;
+    let mut seq = 0u64;
+    let mut done = Vec::new();
+    let mut episodes = 0u64;
+    while domain.keep_running() {
+        cur.poll(&policy_sub, &dims, cfg.run.run_id, &mut rejects)?;
+        let Some(version) = cur.version else {
+            transport::wait_for(&wake, Duration::from_millis(100));
+            continue;
+        };
+        let epoch = cur.env_steps / cfg.run.epoch_env_steps;
+        if epoch < next_epoch && !cur.final_ {
+            transport::wait_for(&wake, Duration::from_millis(100));
+            continue;
+        }
+        let mut wins = 0usize;
+        for i in 0..cfg.run.eval_episodes {
+            // The same test episodes at every epoch, none of them seen in training.
+            stepper.reset_all(&[(1u64 << 48) ^ (cfg.run.seed << 20) ^ i as u64]);
+            done.clear();
+            while done.is_empty() {
+                stepper.step(&mut cur.net, version, 0.0, &mut done, false);
+            }
+            wins += done[0].success as usize;
+            episodes += 1;
+        }
+        let rate = wins as f64 / cfg.run.eval_episodes as f64;
+        let mut v = [0.0; STATS_VALUES];
+        v[ev::EPOCH] = epoch as f64;
+        v[ev::ENV_STEPS] = cur.env_steps as f64;
+        v[ev::SUCCESS_RATE] = rate;
+        v[ev::POLICY_VERSION] = version as f64;
+        v[ev::EPISODES] = episodes as f64;
+        v[ev::FINAL] = cur.final_ as u8 as f64;
+        v[ev::REJECTED] = rejects.total() as f64;
+        v[ev::UPDATES] = cur.updates as f64;
+        seq += 1;
+        transport::send_value(&stats, transport::stats_msg(cfg.run.run_id, Source::Evaluator, 0, seq, v))?;
+        tracing::info!(epoch, env_steps = cur.env_steps, success = rate, "evaluated");
+        next_epoch = epoch + 1;
+        if cur.final_ {
+            // Let the launcher read the last report before this port goes.
+            domain.sleep(Duration::from_millis(300));
+            break;
+        }
+    }
+    Ok(())
+}

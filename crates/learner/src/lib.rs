@@ -1,0 +1,7 @@
+//! Networks, the DQN update, policy snapshots and the learner process.
+
+pub mod dqn;
+pub mod nets;
+pub mod service;
+
+pub use nets::{Mlp, PolicyNet};

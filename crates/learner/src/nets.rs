@@ -1,0 +1,205 @@
+//! The networks, their flat `[f32]` form (what snapshots carry), and input
+//! normalisation shared by learner, actors and evaluator.
+
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor, TensorData};
+
+/// Normalised inputs are clipped to this range.
+pub const NORM_CLIP: f32 = 5.0;
+
+/// A ReLU multilayer perceptron with a linear output layer.
+#[derive(Module, Debug)]
+pub struct Mlp {
+    layers: Vec<Linear>,
+}
+
+impl Mlp {
+    /// `sizes`: input, hidden..., output.
+    pub fn new(sizes: &[usize], device: &Device) -> Self {
+        let layers = sizes.windows(2).map(|w| LinearConfig::new(w[0], w[1]).init(device)).collect();
+        Mlp { layers }
+    }
+
+    pub fn forward(&self, mut x: Tensor<2>) -> Tensor<2> {
+        let last = self.layers.len() - 1;
+        for (i, l) in self.layers.iter().enumerate() {
+            x = l.forward(x);
+            if i != last {
+                x = relu(x);
+            }
+        }
+        x
+    }
+}
+
+/// Identifies a network's shape; snapshots carry it so that a receiver
+/// never loads weights into a network of another shape.
+pub fn layout_hash(kind: &str, sizes: &[usize]) -> u64 {
+    protocol::fnv1a(&format!("{kind}:{sizes:?}"))
+}
+
+/// Number of floats in the flat form of an MLP of these sizes.
+pub fn n_weights(sizes: &[usize]) -> usize {
+    sizes.windows(2).map(|w| w[0] * w[1] + w[1]).sum()
+}
+
+struct Collect<'a>(&'a mut Vec<f32>);
+
+impl ModuleVisitor for Collect<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let data = param.val().into_data();
+        self.0.extend_from_slice(data.as_slice::<f32>().expect("float parameters are f32"));
+    }
+}
+
+struct Load<'a> {
+    flat: &'a [f32],
+    at: usize,
+}
+
+impl ModuleMapper for Load<'_> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let flat = self.flat;
+        let at = &mut self.at;
+        param.map(|t| {
+            let shape = t.shape();
+            let n = shape.num_elements();
+            let data = TensorData::new(flat[*at..*at + n].to_vec(), shape);
+            *at += n;
+            let device = t.device();
+            let fresh = Tensor::<D>::from_data(data, &device);
+            if t.is_require_grad() { fresh.require_grad() } else { fresh }
+        })
+    }
+}
+
+/// Parameters in visit order (deterministic), as one flat vector.
+pub fn to_flat<M: Module>(m: &M, out: &mut Vec<f32>) {
+    out.clear();
+    m.visit(&mut Collect(out));
+}
+
+/// Replaces every parameter with the next floats of `flat`.
+pub fn from_flat<M: Module>(m: M, flat: &[f32]) -> M {
+    let mut l = Load { flat, at: 0 };
+    let m = m.map(&mut l);
+    assert_eq!(l.at, flat.len(), "flat weights do not fit the network");
+    m
+}
+
+/// Normalises one or more rows in place: `clip((x - mean) / std, ±5)`.
+pub fn normalize_rows(x: &mut [f32], mean: &[f32], std: &[f32]) {
+    let d = mean.len();
+    for row in x.chunks_mut(d) {
+        for i in 0..d {
+            row[i] = ((row[i] - mean[i]) / std[i]).clamp(-NORM_CLIP, NORM_CLIP);
+        }
+    }
+}
+
+/// What actors run: a Q network (DQN) on the inference device, with the
+/// normaliser statistics it was trained with.
+pub struct PolicyNet {
+    pub net: Mlp,
+    pub sizes: Vec<usize>,
+    pub obs_dim: usize,
+    pub goal_dim: usize,
+    /// `obs_mean | obs_std | goal_mean | goal_std`.
+    pub norm: Vec<f32>,
+    pub normalize: bool,
+    device: Device,
+    input: Vec<f32>,
+}
+
+impl PolicyNet {
+    pub fn new(obs_dim: usize, goal_dim: usize, hidden: &[usize], n_out: usize, normalize: bool, device: Device) -> Self {
+        let sizes = dqn_sizes(obs_dim, goal_dim, hidden, n_out);
+        let mut norm = vec![0.0; 2 * (obs_dim + goal_dim)];
+        norm[obs_dim..2 * obs_dim].fill(1.0);
+        norm[2 * obs_dim + goal_dim..].fill(1.0);
+        PolicyNet { net: Mlp::new(&sizes, &device), sizes, obs_dim, goal_dim, norm, normalize, device, input: Vec::new() }
+    }
+
+    pub fn layout_hash(&self) -> u64 {
+        layout_hash("dqn", &self.sizes)
+    }
+
+    pub fn n_weights(&self) -> usize {
+        n_weights(&self.sizes)
+    }
+
+    /// Loads a snapshot's normaliser statistics and weights.
+    pub fn load(&mut self, norm: &[f32], weights: &[f32]) {
+        self.norm.copy_from_slice(norm);
+        let net = std::mem::replace(&mut self.net, Mlp { layers: Vec::new() });
+        self.net = from_flat(net, weights);
+    }
+
+    /// Network outputs for `rows` (observation, goal) pairs.
+    pub fn forward(&mut self, obs: &[f32], goal: &[f32], rows: usize) -> Vec<f32> {
+        let (o, g) = (self.obs_dim, self.goal_dim);
+        self.input.clear();
+        for r in 0..rows {
+            self.input.extend_from_slice(&obs[r * o..(r + 1) * o]);
+            self.input.extend_from_slice(&goal[r * g..(r + 1) * g]);
+        }
+        if self.normalize {
+            let (om, rest) = self.norm.split_at(o);
+            let (os, rest) = rest.split_at(o);
+            let (gm, gs) = rest.split_at(g);
+            for row in self.input.chunks_mut(o + g) {
+                let (ro, rg) = row.split_at_mut(o);
+                normalize_rows(ro, om, os);
+                normalize_rows(rg, gm, gs);
+            }
+        }
+        let x = Tensor::<2>::from_data(TensorData::new(self.input.clone(), [rows, o + g]), &self.device);
+        self.net.forward(x).into_data().try_to_vec::<f32>().expect("f32 output")
+    }
+
+    /// Greedy action per row.
+    pub fn greedy(&mut self, obs: &[f32], goal: &[f32], rows: usize) -> Vec<usize> {
+        let q = self.forward(obs, goal, rows);
+        let n = *self.sizes.last().expect("sizes has an output");
+        q.chunks(n)
+            .map(|r| r.iter().enumerate().fold((0, f32::NEG_INFINITY), |b, (i, &v)| if v > b.1 { (i, v) } else { b }).0)
+            .collect()
+    }
+}
+
+/// Layer sizes of the DQN: (observation ‖ goal) → hidden… → one Q per action.
+pub fn dqn_sizes(obs_dim: usize, goal_dim: usize, hidden: &[usize], n_out: usize) -> Vec<usize> {
+    let mut s = vec![obs_dim + goal_dim];
+    s.extend_from_slice(hidden);
+    s.push(n_out);
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flat_round_trip_keeps_outputs() {
+        let dev = Device::flex();
+        let sizes = [4, 8, 3];
+        let a = Mlp::new(&sizes, &dev);
+        let mut flat = Vec::new();
+        to_flat(&a, &mut flat);
+        assert_eq!(flat.len(), n_weights(&sizes));
+        let b = from_flat(Mlp::new(&sizes, &dev), &flat);
+        let x = Tensor::<2>::from_data(TensorData::new(vec![0.1f32, -0.2, 0.3, 0.5], [1, 4]), &dev);
+        let ya = a.forward(x.clone()).into_data().try_to_vec::<f32>().unwrap();
+        let yb = b.forward(x).into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!(ya, yb);
+    }
+
+    #[test]
+    fn normalisation_clips() {
+        let mut x = [10.0, 1.0];
+        normalize_rows(&mut x, &[0.0, 1.0], &[1.0, 2.0]);
+        assert_eq!(x, [5.0, 0.0]);
+    }
+}

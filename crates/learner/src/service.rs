@@ -1,0 +1,212 @@
+//! The learner process: keeps batch requests in flight, trains on what the
+//! replay service sends, publishes policy snapshots, ends the run when the
+//! environment-step budget is spent.
+
+use crate::dqn::Dqn;
+use anyhow::{Result, bail};
+use burn::tensor::Device;
+use protocol::transport::{self, Domain, SlicePublisher};
+use protocol::{
+    BatchRequest, Dims, PROTOCOL_VERSION, POLICY_FINAL, PolicyHeader, RejectCounter, RunConfig, STATS_VALUES, Source,
+    learner_stats as ls,
+};
+use std::time::{Duration, Instant};
+
+/// The device a process computes on: flex by default, ndarray when asked
+/// for with `HINDSIGHT_BACKEND=ndarray` (and built with that feature).
+pub fn device() -> Result<Device> {
+    match std::env::var("HINDSIGHT_BACKEND").as_deref() {
+        Err(_) | Ok("flex") | Ok("") => Ok(Device::flex()),
+        Ok(other) => bail!("HINDSIGHT_BACKEND={other:?} is not available in this build (known: flex)"),
+    }
+}
+
+pub fn dims(cfg: &RunConfig) -> Result<(Dims, sim::EnvSpec)> {
+    let env = sim::make_env(&cfg.env.kind, cfg.env.bits)?;
+    let s = env.spec();
+    Ok((Dims { obs: s.obs_dim, goal: s.goal_dim, act: s.act_dim, max_steps: s.max_steps }, s))
+}
+
+/// Sends one snapshot: header, normaliser statistics, weights.
+pub fn publish_policy(
+    publisher: &SlicePublisher<PolicyHeader>,
+    cfg: &RunConfig,
+    d: &Dims,
+    version: u64,
+    flags: u32,
+    layout_hash: u64,
+    env_steps: u64,
+    updates: u64,
+    norm: &[f32],
+    weights: &[f32],
+) -> Result<()> {
+    let len = protocol::policy_len(d, weights.len());
+    let header = PolicyHeader {
+        protocol_version: PROTOCOL_VERSION,
+        flags,
+        run_id: cfg.run.run_id,
+        version,
+        layout_hash,
+        env_steps,
+        updates,
+        obs_dim: d.obs as u32,
+        goal_dim: d.goal as u32,
+        n_weights: weights.len() as u32,
+        payload_len: len as u32,
+    };
+    transport::send_slice_with(publisher, header, len, |buf| {
+        let (n, w) = buf.split_at_mut(norm.len());
+        n.copy_from_slice(norm);
+        w.copy_from_slice(weights);
+    })?;
+    Ok(())
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+pub fn run(cfg: &RunConfig) -> Result<()> {
+    let (dims, spec) = dims(cfg)?;
+    let Some(n_actions) = spec.discrete_actions else {
+        bail!("learner.algo = \"dqn\" needs discrete actions; env {} has continuous ones", cfg.env.kind);
+    };
+    let l = &cfg.learner;
+    let mut dqn = Dqn::new(dims.obs, dims.goal, n_actions, l, cfg.run.seed, device()?);
+    let layout = crate::nets::layout_hash("dqn", &dqn.sizes);
+    let n_weights = crate::nets::n_weights(&dqn.sizes);
+
+    let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "learner")?;
+    let policy = domain.policy_publisher(protocol::policy_len(&dims, n_weights))?;
+    let requests = domain.request_publisher()?;
+    let batches = domain.batch_subscriber()?;
+    let stats = domain.stats_publisher()?;
+    let wake = domain.listener(transport::LEARNER_WAKE)?;
+    let wake_replay = domain.notifier(transport::REPLAY_WAKE)?;
+    let wake_actors = domain.notifier(transport::ACTOR_WAKE)?;
+
+    let mut norm = vec![0.0f32; 2 * (dims.obs + dims.goal)];
+    norm[dims.obs..2 * dims.obs].fill(1.0);
+    norm[2 * dims.obs + dims.goal..].fill(1.0);
+    let mut version = 0u64;
+    let mut env_steps = 0u64;
+    publish_policy(&policy, cfg, &dims, version, 0, layout, 0, 0, &norm, dqn.policy_weights())?;
+    let _ = wake_actors.notify();
+    tracing::info!(run = cfg.run.run_id, weights = n_weights, "learner ready, policy v0 published");
+
+    let mut rejects = RejectCounter::default();
+    let mut in_flight = 0usize;
+    let mut seq = 0u64;
+    let mut last_batch = Instant::now();
+    let mut waited = Duration::ZERO;
+    let mut latencies: Vec<f64> = Vec::with_capacity(1024);
+    let (mut loss_sum, mut q_sum, mut n_sum) = (0.0f64, 0.0f64, 0u64);
+    let (mut last_loss, mut last_q) = (0.0, 0.0);
+    let mut last_stats = Instant::now();
+    let mut stats_seq = 0u64;
+    let stats_every = Duration::from_millis(cfg.run.stats_interval_ms);
+    let mut finished = false;
+
+    while domain.keep_running() && !finished {
+        while in_flight < l.prefetch {
+            let req = BatchRequest {
+                protocol_version: PROTOCOL_VERSION,
+                batch_size: l.batch_size as u32,
+                run_id: cfg.run.run_id,
+                seq,
+                sent_ns: protocol::now_ns(),
+            };
+            seq += 1;
+            transport::send_value(&requests, req)?;
+            in_flight += 1;
+            let _ = wake_replay.notify();
+        }
+
+        let mut got = false;
+        while let Some(sample) = batches.receive().map_err(|e| anyhow::anyhow!("batch receive: {e:?}"))? {
+            in_flight = in_flight.saturating_sub(1);
+            got = true;
+            last_batch = Instant::now();
+            let h = *sample.user_header();
+            let view = match protocol::validate_batch(&h, sample.payload(), &dims, cfg.run.run_id, l.batch_size) {
+                Ok(v) => v,
+                Err(r) => {
+                    rejects.record("batch", r);
+                    continue;
+                }
+            };
+            if latencies.len() == latencies.capacity() {
+                latencies.clear();
+            }
+            latencies.push(protocol::now_ns().saturating_sub(h.request_sent_ns) as f64 / 1e6);
+            norm.copy_from_slice(view.norm);
+            env_steps = env_steps.max(h.env_steps);
+            let s = dqn.update(&view);
+            loss_sum += s.loss as f64;
+            q_sum += s.mean_q as f64;
+            n_sum += 1;
+            if dqn.updates % l.target_update_every == 0 {
+                dqn.update_target();
+            }
+            if dqn.updates % l.publish_every == 0 {
+                version += 1;
+                publish_policy(&policy, cfg, &dims, version, 0, layout, env_steps, dqn.updates, &norm, dqn.policy_weights())?;
+                let _ = wake_actors.notify();
+            }
+            if env_steps >= cfg.run.total_env_steps {
+                finished = true;
+                break;
+            }
+            if in_flight < l.prefetch {
+                break; // top the requests up before training on
+            }
+        }
+
+        if last_stats.elapsed() >= stats_every || finished {
+            last_stats = Instant::now();
+            if n_sum > 0 {
+                last_loss = loss_sum / n_sum as f64;
+                last_q = q_sum / n_sum as f64;
+                (loss_sum, q_sum, n_sum) = (0.0, 0.0, 0);
+            }
+            let mut sorted = latencies.clone();
+            sorted.sort_by(|a, b| a.total_cmp(b));
+            let mut v = [0.0; STATS_VALUES];
+            v[ls::UPDATES] = dqn.updates as f64;
+            v[ls::POLICY_VERSION] = version as f64;
+            v[ls::LOSS] = last_loss;
+            v[ls::MEAN_Q] = last_q;
+            v[ls::ENV_STEPS] = env_steps as f64;
+            v[ls::REJECTED] = rejects.total() as f64;
+            v[ls::WAIT_S] = waited.as_secs_f64();
+            v[ls::BATCH_LATENCY_P50_MS] = percentile(&sorted, 0.5);
+            v[ls::BATCH_LATENCY_P99_MS] = percentile(&sorted, 0.99);
+            stats_seq += 1;
+            let _ = transport::send_value(&stats, transport::stats_msg(cfg.run.run_id, Source::Learner, 0, stats_seq, v));
+        }
+
+        if !got && !finished {
+            let t = Instant::now();
+            transport::wait_for(&wake, Duration::from_millis(100));
+            waited += t.elapsed();
+            // Requests die with a restarted replay service: ask again.
+            if last_batch.elapsed() > Duration::from_secs(5) && in_flight > 0 {
+                in_flight = 0;
+                last_batch = Instant::now();
+            }
+        }
+    }
+
+    if finished {
+        version += 1;
+        publish_policy(&policy, cfg, &dims, version, POLICY_FINAL, layout, env_steps, dqn.updates, &norm, dqn.policy_weights())?;
+        let _ = wake_actors.notify();
+        tracing::info!(env_steps, updates = dqn.updates, version, "budget spent, final policy published");
+        // Give subscribers a moment to take the final snapshot before the publisher goes.
+        domain.sleep(Duration::from_millis(500));
+    }
+    Ok(())
+}

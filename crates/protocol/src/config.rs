@@ -1,0 +1,424 @@
+//! The run configuration: a preset TOML file, optionally overridden by
+//! `section.key=value` pairs, checked before any process starts.
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    pub run: RunSection,
+    pub env: EnvSection,
+    pub replay: ReplaySection,
+    pub learner: LearnerSection,
+    pub actor: ActorSection,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RunSection {
+    pub name: String,
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Environment steps (transitions inserted into replay) after which the
+    /// learner ends the run.
+    pub total_env_steps: u64,
+    /// Environment steps per epoch: one evaluation and one metrics line each.
+    pub epoch_env_steps: u64,
+    pub actors: usize,
+    #[serde(default = "one")]
+    pub envs_per_actor: usize,
+    #[serde(default = "default_eval_episodes")]
+    pub eval_episodes: usize,
+    #[serde(default = "default_stats_ms")]
+    pub stats_interval_ms: u64,
+    /// Filled in by the launcher (or `--run-id`): identifies the run in every
+    /// message and names its iceoryx2 domain.
+    #[serde(default)]
+    pub run_id: u64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct EnvSection {
+    pub kind: String,
+    #[serde(default)]
+    pub bits: usize,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum HerStrategy {
+    Final,
+    Future,
+    Episode,
+    Random,
+    None,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ReplaySection {
+    /// Capacity in transitions; the oldest episodes are evicted first.
+    pub capacity: usize,
+    pub strategy: HerStrategy,
+    #[serde(default = "default_k")]
+    pub k: f64,
+    /// Transitions sampled per transition inserted (Reverb's SampleToInsertRatio).
+    pub samples_per_insert: f64,
+    /// How far, in sampled transitions, the ratio may drift either way.
+    pub error_band: f64,
+    /// Transitions stored before the first sample is served.
+    pub min_size: usize,
+    /// Episodes an actor may queue in the replay service's inbox.
+    #[serde(default = "default_inbox")]
+    pub inbox_episodes: usize,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LearnerSection {
+    pub algo: String,
+    pub hidden: Vec<usize>,
+    pub lr: f64,
+    #[serde(default = "default_adam_eps")]
+    pub adam_epsilon: f32,
+    pub gamma: f32,
+    pub batch_size: usize,
+    /// Target networks: target = polyak * target + (1 - polyak) * online.
+    pub polyak: f32,
+    /// Updates between two Polyak steps (one reference "cycle").
+    pub target_update_every: u64,
+    /// Updates between two policy snapshots.
+    pub publish_every: u64,
+    #[serde(default = "yes")]
+    pub clip_target: bool,
+    #[serde(default)]
+    pub normalize: bool,
+    /// Batch requests kept in flight to hide the replay round trip.
+    #[serde(default = "default_prefetch")]
+    pub prefetch: usize,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ActorSection {
+    /// DQN: probability of a uniformly random action.
+    #[serde(default)]
+    pub epsilon: f64,
+}
+
+fn default_seed() -> u64 {
+    1
+}
+fn one() -> usize {
+    1
+}
+fn yes() -> bool {
+    true
+}
+fn default_eval_episodes() -> usize {
+    10
+}
+fn default_stats_ms() -> u64 {
+    500
+}
+fn default_k() -> f64 {
+    4.0
+}
+fn default_inbox() -> usize {
+    16
+}
+fn default_adam_eps() -> f32 {
+    1e-8
+}
+fn default_prefetch() -> usize {
+    2
+}
+
+impl RunConfig {
+    /// Parses TOML text, applies `section.key=value` overrides, validates.
+    pub fn from_toml_str(text: &str, overrides: &[String]) -> Result<Self> {
+        let mut value: toml::Table = toml::from_str(text).context("preset is not valid TOML")?;
+        for ov in overrides {
+            apply_override(&mut value, ov)?;
+        }
+        let cfg: RunConfig = toml::Value::Table(value)
+            .try_into()
+            .map_err(|e: toml::de::Error| anyhow::anyhow!("{}", e.message()))
+            .context("preset does not describe a run")?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Loads a preset by file path, or by name from the presets folder.
+    pub fn load(preset: &str, overrides: &[String]) -> Result<Self> {
+        let path = resolve_preset(preset)?;
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot read preset {}", path.display()))?;
+        Self::from_toml_str(&text, overrides)
+            .with_context(|| format!("bad preset {}", path.display()))
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a RunConfig always serialises")
+    }
+
+    /// The name of this run's iceoryx2 domain: every file it creates starts
+    /// with it, so runs never see each other's services.
+    pub fn domain(&self) -> String {
+        format!("hs{:016x}_", self.run.run_id)
+    }
+
+    pub fn future_p(&self) -> f64 {
+        match self.replay.strategy {
+            HerStrategy::None => 0.0,
+            _ => 1.0 - 1.0 / (1.0 + self.replay.k),
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let r = &self.run;
+        let rp = &self.replay;
+        let l = &self.learner;
+        if r.total_env_steps == 0 || r.epoch_env_steps == 0 {
+            bail!("run.total_env_steps and run.epoch_env_steps must be positive");
+        }
+        if r.actors == 0 || r.actors > 32 {
+            bail!("run.actors must be in 1..=32, got {}", r.actors);
+        }
+        if r.envs_per_actor == 0 || r.envs_per_actor > 256 {
+            bail!("run.envs_per_actor must be in 1..=256, got {}", r.envs_per_actor);
+        }
+        if r.eval_episodes == 0 {
+            bail!("run.eval_episodes must be positive");
+        }
+        match self.env.kind.as_str() {
+            "bitflip" => {
+                if !(1..=256).contains(&self.env.bits) {
+                    bail!("env.bits must be in 1..=256 for bitflip, got {}", self.env.bits);
+                }
+            }
+            other => bail!("env.kind {other:?} is unknown (known: \"bitflip\")"),
+        }
+        if l.algo != "dqn" {
+            bail!("learner.algo {:?} is unknown (known: \"dqn\")", l.algo);
+        }
+        if !(rp.k >= 0.0 && rp.k.is_finite()) {
+            bail!("replay.k must be a non-negative number, got {}", rp.k);
+        }
+        if !(rp.samples_per_insert > 0.0 && rp.samples_per_insert.is_finite()) {
+            bail!("replay.samples_per_insert must be positive");
+        }
+        let max_episode = self.max_episode_steps() as f64;
+        let need = l.batch_size as f64 + max_episode * rp.samples_per_insert;
+        if rp.error_band < need {
+            bail!(
+                "replay.error_band {} is too small: it must hold one batch plus one episode's worth of samples ({} + {} x {} = {}), or actors and learner wait on each other forever",
+                rp.error_band,
+                l.batch_size,
+                max_episode,
+                rp.samples_per_insert,
+                need
+            );
+        }
+        if rp.capacity < rp.min_size || rp.capacity < l.batch_size {
+            bail!("replay.capacity must be at least replay.min_size and learner.batch_size");
+        }
+        if rp.inbox_episodes == 0 || rp.inbox_episodes > 1024 {
+            bail!("replay.inbox_episodes must be in 1..=1024");
+        }
+        if l.hidden.is_empty() || l.hidden.iter().any(|&h| h == 0 || h > 4096) {
+            bail!("learner.hidden must list 1..=4096 units per layer, got {:?}", l.hidden);
+        }
+        if !(l.lr > 0.0 && l.lr < 1.0) {
+            bail!("learner.lr must be in (0, 1), got {}", l.lr);
+        }
+        if !(l.gamma > 0.0 && l.gamma < 1.0) {
+            bail!("learner.gamma must be in (0, 1), got {}", l.gamma);
+        }
+        if !(0.0..1.0).contains(&l.polyak) {
+            bail!("learner.polyak must be in [0, 1), got {}", l.polyak);
+        }
+        if l.batch_size == 0 || l.batch_size > 65536 {
+            bail!("learner.batch_size must be in 1..=65536");
+        }
+        if l.target_update_every == 0 || l.publish_every == 0 {
+            bail!("learner.target_update_every and learner.publish_every must be positive");
+        }
+        if l.prefetch == 0 || l.prefetch > 8 {
+            bail!("learner.prefetch must be in 1..=8");
+        }
+        if !(0.0..=1.0).contains(&self.actor.epsilon) {
+            bail!("actor.epsilon must be in [0, 1], got {}", self.actor.epsilon);
+        }
+        Ok(())
+    }
+
+    /// The longest episode the environment produces (its time limit).
+    pub fn max_episode_steps(&self) -> usize {
+        match self.env.kind.as_str() {
+            "bitflip" => self.env.bits,
+            _ => 50,
+        }
+    }
+}
+
+fn apply_override(table: &mut toml::Table, ov: &str) -> Result<()> {
+    let Some((path, raw)) = ov.split_once('=') else {
+        bail!("override {ov:?} is not of the form section.key=value");
+    };
+    let keys: Vec<&str> = path.trim().split('.').collect();
+    if keys.len() != 2 || keys.iter().any(|k| k.is_empty()) {
+        bail!("override {ov:?}: the key must be section.key, e.g. replay.strategy");
+    }
+    let raw = raw.trim();
+    // A bare word that is not TOML (none, future, ...) is taken as a string.
+    let value: toml::Value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+    let section = table
+        .entry(keys[0].to_string())
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    let Some(section) = section.as_table_mut() else {
+        bail!("override {ov:?}: {} is not a section", keys[0]);
+    };
+    section.insert(keys[1].to_string(), value);
+    Ok(())
+}
+
+/// A path that exists is taken as it is; a bare name is looked up as
+/// `NAME.toml` in `$HINDSIGHT_PRESETS`, `./deploy/presets`, and the presets
+/// folder of the checkout the running binary was built in.
+pub fn resolve_preset(preset: &str) -> Result<PathBuf> {
+    let direct = Path::new(preset);
+    if direct.is_file() {
+        return Ok(direct.to_path_buf());
+    }
+    let file = format!("{preset}.toml");
+    let mut dirs: Vec<PathBuf> = Vec::new();
+    if let Ok(d) = std::env::var("HINDSIGHT_PRESETS") {
+        dirs.push(d.into());
+    }
+    dirs.push("deploy/presets".into());
+    if let Ok(exe) = std::env::current_exe() {
+        // target/release/<bin> -> <checkout>/deploy/presets
+        if let Some(root) = exe.parent().and_then(|p| p.parent()).and_then(|p| p.parent()) {
+            dirs.push(root.join("deploy/presets"));
+        }
+    }
+    for d in &dirs {
+        let p = d.join(&file);
+        if p.is_file() {
+            return Ok(p);
+        }
+    }
+    let mut known: Vec<String> = dirs
+        .iter()
+        .filter_map(|d| std::fs::read_dir(d).ok())
+        .flat_map(|rd| rd.filter_map(|e| e.ok()))
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().to_string();
+            name.strip_suffix(".toml").map(str::to_string)
+        })
+        .collect();
+    known.sort();
+    known.dedup();
+    bail!(
+        "no preset named {preset:?} (known presets: {})",
+        if known.is_empty() { "none found".to_string() } else { known.join(", ") }
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const BASE: &str = r#"
+[run]
+name = "t"
+total_env_steps = 1000
+epoch_env_steps = 100
+actors = 1
+[env]
+kind = "bitflip"
+bits = 8
+[replay]
+capacity = 10000
+strategy = "future"
+samples_per_insert = 4.0
+error_band = 1000.0
+min_size = 100
+[learner]
+algo = "dqn"
+hidden = [64]
+lr = 1e-3
+gamma = 0.98
+batch_size = 32
+polyak = 0.95
+target_update_every = 10
+publish_every = 10
+[actor]
+epsilon = 0.1
+"#;
+
+    #[test]
+    fn parses_and_overrides() {
+        let c = RunConfig::from_toml_str(BASE, &["replay.strategy=none".into(), "env.bits=9".into()])
+            .unwrap();
+        assert_eq!(c.replay.strategy, HerStrategy::None);
+        assert_eq!(c.env.bits, 9);
+        assert_eq!(c.future_p(), 0.0);
+    }
+
+    #[test]
+    fn refuses_bad_values_with_a_reason() {
+        let e = RunConfig::from_toml_str(BASE, &["replay.strategy=sometimes".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("strategy"), "{e:#}");
+        let e = RunConfig::from_toml_str(BASE, &["env.kind=\"chess\"".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("chess"));
+        let e = RunConfig::from_toml_str(BASE, &["replay.error_band=10".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("error_band"));
+        let e = RunConfig::from_toml_str(BASE, &["learner.typo=1".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("typo"), "{e:#}");
+        let e = RunConfig::from_toml_str(BASE, &["nokey".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("section.key"));
+    }
+}
+
+/// The command line every process of a run shares.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ProcessArgs {
+    /// Preset name or config file (a run directory's config.toml).
+    #[arg(long)]
+    pub config: String,
+    /// `section.key=value` overrides, e.g. `--set replay.strategy=none`.
+    #[arg(long = "set")]
+    pub set: Vec<String>,
+    /// Run id (names the iceoryx2 domain); overrides the config's.
+    #[arg(long)]
+    pub run_id: Option<u64>,
+}
+
+impl ProcessArgs {
+    pub fn load(&self) -> Result<RunConfig> {
+        let mut cfg = RunConfig::load(&self.config, &self.set)?;
+        if let Some(id) = self.run_id {
+            cfg.run.run_id = id;
+        }
+        Ok(cfg)
+    }
+}
+
+/// Runs a process's body and turns an error into a message and exit code 1.
+pub fn exit_with(name: &str, result: Result<()>) -> std::process::ExitCode {
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{name}: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

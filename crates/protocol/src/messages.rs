@@ -1,0 +1,557 @@
+//! Message layouts: fixed `#[repr(C)]` headers followed by one `[f32]`
+//! slice. Receivers call the `validate_*` functions before touching a
+//! payload; a failure is a counted, named [`Reject`], never a panic.
+
+use crate::PROTOCOL_VERSION;
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Flag on an episode: produced by the evaluator (never to be stored).
+pub const EPISODE_TEST: u32 = 1;
+/// Flag on a policy snapshot: the run's last; receivers finish and exit.
+pub const POLICY_FINAL: u32 = 1;
+
+/// Sizes that both ends derive from the run configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Dims {
+    pub obs: usize,
+    pub goal: usize,
+    /// Floats per action (1 for a discrete action index).
+    pub act: usize,
+    pub max_steps: usize,
+}
+
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct EpisodeHeader {
+    pub protocol_version: u32,
+    pub flags: u32,
+    pub run_id: u64,
+    pub actor_id: u32,
+    pub env_index: u32,
+    pub episode_id: u64,
+    pub policy_version: u64,
+    pub steps: u32,
+    pub obs_dim: u32,
+    pub goal_dim: u32,
+    pub act_dim: u32,
+    /// 1 when the episode's final step is a success.
+    pub success: u32,
+    pub payload_len: u32,
+}
+
+/// Episode payload: `obs[(T+1)*O] | achieved[(T+1)*G] | desired[G] | actions[T*A]`.
+pub fn episode_len(d: &Dims, steps: usize) -> usize {
+    (steps + 1) * (d.obs + d.goal) + d.goal + steps * d.act
+}
+
+/// Borrowed parts of a validated episode payload.
+#[derive(Debug, Clone, Copy)]
+pub struct EpisodeView<'a> {
+    pub steps: usize,
+    pub obs: &'a [f32],
+    pub achieved: &'a [f32],
+    pub desired: &'a [f32],
+    pub actions: &'a [f32],
+}
+
+impl<'a> EpisodeView<'a> {
+    pub fn split(d: &Dims, steps: usize, p: &'a [f32]) -> Self {
+        let (obs, rest) = p.split_at((steps + 1) * d.obs);
+        let (achieved, rest) = rest.split_at((steps + 1) * d.goal);
+        let (desired, actions) = rest.split_at(d.goal);
+        EpisodeView { steps, obs, achieved, desired, actions }
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct PolicyHeader {
+    pub protocol_version: u32,
+    pub flags: u32,
+    pub run_id: u64,
+    pub version: u64,
+    pub layout_hash: u64,
+    /// Environment steps in replay when this snapshot was taken.
+    pub env_steps: u64,
+    pub updates: u64,
+    pub obs_dim: u32,
+    pub goal_dim: u32,
+    pub n_weights: u32,
+    pub payload_len: u32,
+}
+
+/// Policy payload: `obs_mean[O] | obs_std[O] | goal_mean[G] | goal_std[G] | weights[n]`.
+pub fn policy_len(d: &Dims, n_weights: usize) -> usize {
+    2 * (d.obs + d.goal) + n_weights
+}
+
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct BatchRequest {
+    pub protocol_version: u32,
+    pub batch_size: u32,
+    pub run_id: u64,
+    pub seq: u64,
+    pub sent_ns: u64,
+}
+
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct BatchHeader {
+    pub protocol_version: u32,
+    pub batch_size: u32,
+    pub run_id: u64,
+    pub seq: u64,
+    /// When the learner sent the request this batch answers.
+    pub request_sent_ns: u64,
+    /// Transitions ever inserted (the run's environment-step count).
+    pub env_steps: u64,
+    pub episodes: u64,
+    pub stored: u64,
+    pub obs_dim: u32,
+    pub goal_dim: u32,
+    pub act_dim: u32,
+    pub payload_len: u32,
+}
+
+/// Batch payload: `obs[B*O] | goal[B*G] | act[B*A] | reward[B] | next_obs[B*O] | done[B] | norm stats[2O+2G]`.
+pub fn batch_len(d: &Dims, b: usize) -> usize {
+    b * (2 * d.obs + d.goal + d.act + 2) + 2 * (d.obs + d.goal)
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct BatchView<'a> {
+    pub batch: usize,
+    pub obs: &'a [f32],
+    pub goal: &'a [f32],
+    pub act: &'a [f32],
+    pub reward: &'a [f32],
+    pub next_obs: &'a [f32],
+    pub done: &'a [f32],
+    pub norm: &'a [f32],
+}
+
+impl<'a> BatchView<'a> {
+    pub fn split(d: &Dims, b: usize, p: &'a [f32]) -> Self {
+        let (obs, rest) = p.split_at(b * d.obs);
+        let (goal, rest) = rest.split_at(b * d.goal);
+        let (act, rest) = rest.split_at(b * d.act);
+        let (reward, rest) = rest.split_at(b);
+        let (next_obs, rest) = rest.split_at(b * d.obs);
+        let (done, norm) = rest.split_at(b);
+        BatchView { batch: b, obs, goal, act, reward, next_obs, done, norm }
+    }
+}
+
+/// Who sent a stats message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Source {
+    Replay = 1,
+    Learner = 2,
+    Actor = 3,
+    Evaluator = 4,
+}
+
+impl Source {
+    pub fn from_u32(v: u32) -> Option<Self> {
+        match v {
+            1 => Some(Self::Replay),
+            2 => Some(Self::Learner),
+            3 => Some(Self::Actor),
+            4 => Some(Self::Evaluator),
+            _ => None,
+        }
+    }
+}
+
+pub const STATS_VALUES: usize = 16;
+
+/// Periodic counters from one process; `values` is indexed by the
+/// constants of the module named after the source.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct StatsMsg {
+    pub protocol_version: u32,
+    pub source: u32,
+    pub run_id: u64,
+    pub source_id: u32,
+    pub pid: u32,
+    pub seq: u64,
+    pub values: [f64; STATS_VALUES],
+}
+
+pub mod replay_stats {
+    pub const INSERTED_TRANSITIONS: usize = 0;
+    pub const INSERTED_EPISODES: usize = 1;
+    pub const STORED_TRANSITIONS: usize = 2;
+    pub const EVICTED_EPISODES: usize = 3;
+    pub const SAMPLED_TRANSITIONS: usize = 4;
+    pub const BATCHES_SERVED: usize = 5;
+    pub const REJECTED: usize = 6;
+    pub const QUEUE_DEPTH: usize = 7;
+    /// Seconds an episode waited because inserts were ahead of the ratio.
+    pub const INSERT_WAIT_S: usize = 8;
+    /// Seconds a batch request waited because samples were ahead of the ratio.
+    pub const SAMPLE_WAIT_S: usize = 9;
+    pub const PENDING_REQUESTS: usize = 10;
+    pub const DROPPED_BATCHES: usize = 11;
+}
+
+pub mod learner_stats {
+    pub const UPDATES: usize = 0;
+    pub const POLICY_VERSION: usize = 1;
+    pub const LOSS: usize = 2;
+    pub const MEAN_Q: usize = 3;
+    pub const ENV_STEPS: usize = 4;
+    pub const REJECTED: usize = 5;
+    pub const WAIT_S: usize = 6;
+    pub const BATCH_LATENCY_P50_MS: usize = 7;
+    pub const BATCH_LATENCY_P99_MS: usize = 8;
+}
+
+pub mod actor_stats {
+    pub const ENV_STEPS: usize = 0;
+    pub const EPISODES: usize = 1;
+    pub const SUCCESSES: usize = 2;
+    pub const POLICY_VERSION: usize = 3;
+    pub const REJECTED: usize = 4;
+    /// Seconds spent waiting for replay to accept an episode (backpressure).
+    pub const BLOCKED_S: usize = 5;
+    pub const PUBLISHED: usize = 6;
+}
+
+pub mod eval_stats {
+    pub const EPOCH: usize = 0;
+    pub const ENV_STEPS: usize = 1;
+    pub const SUCCESS_RATE: usize = 2;
+    pub const POLICY_VERSION: usize = 3;
+    pub const EPISODES: usize = 4;
+    pub const FINAL: usize = 5;
+    pub const REJECTED: usize = 6;
+    pub const UPDATES: usize = 7;
+}
+
+/// Why a message was refused. Each has its own counter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reject {
+    Version,
+    Run,
+    Dims,
+    Steps,
+    Length,
+    NonFinite,
+    Layout,
+    Flags,
+}
+
+impl Reject {
+    pub const ALL: [Reject; 8] = [
+        Reject::Version,
+        Reject::Run,
+        Reject::Dims,
+        Reject::Steps,
+        Reject::Length,
+        Reject::NonFinite,
+        Reject::Layout,
+        Reject::Flags,
+    ];
+    pub fn name(self) -> &'static str {
+        match self {
+            Reject::Version => "protocol version mismatch",
+            Reject::Run => "message from another run",
+            Reject::Dims => "dimensions differ from the run's",
+            Reject::Steps => "step count out of range",
+            Reject::Length => "payload length does not match the header",
+            Reject::NonFinite => "payload holds NaN or infinity",
+            Reject::Layout => "network layout differs",
+            Reject::Flags => "unknown flags",
+        }
+    }
+}
+
+/// Counts rejects per reason and logs the first few of each.
+#[derive(Debug, Default, Clone)]
+pub struct RejectCounter {
+    counts: [u64; 8],
+}
+
+impl RejectCounter {
+    pub fn record(&mut self, what: &str, r: Reject) {
+        let i = Reject::ALL.iter().position(|x| *x == r).unwrap_or(0);
+        self.counts[i] += 1;
+        if self.counts[i] <= 5 || self.counts[i].is_power_of_two() {
+            tracing::warn!(reason = r.name(), count = self.counts[i], "rejected {what}");
+        }
+    }
+    pub fn total(&self) -> u64 {
+        self.counts.iter().sum()
+    }
+    pub fn count(&self, r: Reject) -> u64 {
+        self.counts[Reject::ALL.iter().position(|x| *x == r).unwrap_or(0)]
+    }
+}
+
+fn all_finite(p: &[f32]) -> bool {
+    p.iter().all(|v| v.is_finite())
+}
+
+pub fn validate_episode<'a>(
+    h: &EpisodeHeader,
+    payload: &'a [f32],
+    d: &Dims,
+    run_id: u64,
+) -> Result<EpisodeView<'a>, Reject> {
+    if h.protocol_version != PROTOCOL_VERSION {
+        return Err(Reject::Version);
+    }
+    if h.run_id != run_id {
+        return Err(Reject::Run);
+    }
+    if h.flags & !EPISODE_TEST != 0 {
+        return Err(Reject::Flags);
+    }
+    if (h.obs_dim as usize, h.goal_dim as usize, h.act_dim as usize) != (d.obs, d.goal, d.act) {
+        return Err(Reject::Dims);
+    }
+    let steps = h.steps as usize;
+    if steps == 0 || steps > d.max_steps {
+        return Err(Reject::Steps);
+    }
+    let len = episode_len(d, steps);
+    if h.payload_len as usize != len || payload.len() != len {
+        return Err(Reject::Length);
+    }
+    if !all_finite(payload) {
+        return Err(Reject::NonFinite);
+    }
+    Ok(EpisodeView::split(d, steps, payload))
+}
+
+pub fn validate_policy<'a>(
+    h: &PolicyHeader,
+    payload: &'a [f32],
+    d: &Dims,
+    run_id: u64,
+    layout_hash: u64,
+    n_weights: usize,
+) -> Result<(&'a [f32], &'a [f32]), Reject> {
+    if h.protocol_version != PROTOCOL_VERSION {
+        return Err(Reject::Version);
+    }
+    if h.run_id != run_id {
+        return Err(Reject::Run);
+    }
+    if h.flags & !POLICY_FINAL != 0 {
+        return Err(Reject::Flags);
+    }
+    if (h.obs_dim as usize, h.goal_dim as usize) != (d.obs, d.goal) {
+        return Err(Reject::Dims);
+    }
+    if h.layout_hash != layout_hash || h.n_weights as usize != n_weights {
+        return Err(Reject::Layout);
+    }
+    let len = policy_len(d, n_weights);
+    if h.payload_len as usize != len || payload.len() != len {
+        return Err(Reject::Length);
+    }
+    if !all_finite(payload) {
+        return Err(Reject::NonFinite);
+    }
+    Ok(payload.split_at(2 * (d.obs + d.goal)))
+}
+
+pub fn validate_batch<'a>(
+    h: &BatchHeader,
+    payload: &'a [f32],
+    d: &Dims,
+    run_id: u64,
+    batch_size: usize,
+) -> Result<BatchView<'a>, Reject> {
+    if h.protocol_version != PROTOCOL_VERSION {
+        return Err(Reject::Version);
+    }
+    if h.run_id != run_id {
+        return Err(Reject::Run);
+    }
+    if (h.obs_dim as usize, h.goal_dim as usize, h.act_dim as usize) != (d.obs, d.goal, d.act) {
+        return Err(Reject::Dims);
+    }
+    if h.batch_size as usize != batch_size {
+        return Err(Reject::Steps);
+    }
+    let len = batch_len(d, batch_size);
+    if h.payload_len as usize != len || payload.len() != len {
+        return Err(Reject::Length);
+    }
+    if !all_finite(payload) {
+        return Err(Reject::NonFinite);
+    }
+    Ok(BatchView::split(d, batch_size, payload))
+}
+
+pub fn validate_request(r: &BatchRequest, run_id: u64, max_batch: usize) -> Result<(), Reject> {
+    if r.protocol_version != PROTOCOL_VERSION {
+        return Err(Reject::Version);
+    }
+    if r.run_id != run_id {
+        return Err(Reject::Run);
+    }
+    if r.batch_size == 0 || r.batch_size as usize > max_batch {
+        return Err(Reject::Steps);
+    }
+    Ok(())
+}
+
+pub fn validate_stats(s: &StatsMsg, run_id: u64) -> Result<Source, Reject> {
+    if s.protocol_version != PROTOCOL_VERSION {
+        return Err(Reject::Version);
+    }
+    if s.run_id != run_id {
+        return Err(Reject::Run);
+    }
+    let src = Source::from_u32(s.source).ok_or(Reject::Flags)?;
+    if !s.values.iter().all(|v| v.is_finite()) {
+        return Err(Reject::NonFinite);
+    }
+    Ok(src)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const D: Dims = Dims { obs: 3, goal: 2, act: 1, max_steps: 4 };
+
+    fn good(steps: u32) -> (EpisodeHeader, Vec<f32>) {
+        let len = episode_len(&D, steps as usize);
+        (
+            EpisodeHeader {
+                protocol_version: PROTOCOL_VERSION,
+                flags: 0,
+                run_id: 7,
+                actor_id: 0,
+                env_index: 0,
+                episode_id: 1,
+                policy_version: 0,
+                steps,
+                obs_dim: 3,
+                goal_dim: 2,
+                act_dim: 1,
+                success: 0,
+                payload_len: len as u32,
+            },
+            (0..len).map(|i| i as f32).collect(),
+        )
+    }
+
+    #[test]
+    fn accepts_a_good_episode_and_splits_it() {
+        let (h, p) = good(4);
+        let v = validate_episode(&h, &p, &D, 7).unwrap();
+        assert_eq!(v.obs.len(), 15);
+        assert_eq!(v.achieved.len(), 10);
+        assert_eq!(v.desired, &[25.0, 26.0]);
+        assert_eq!(v.actions.len(), 4);
+    }
+
+    #[test]
+    fn rejects_each_malformed_episode_case() {
+        let check = |f: &dyn Fn(&mut EpisodeHeader, &mut Vec<f32>), want: Reject| {
+            let (mut h, mut p) = good(3);
+            f(&mut h, &mut p);
+            assert_eq!(validate_episode(&h, &p, &D, 7).unwrap_err(), want);
+        };
+        check(&|h, _| h.protocol_version = 99, Reject::Version);
+        check(&|h, _| h.run_id = 8, Reject::Run);
+        check(&|h, _| h.flags = 4, Reject::Flags);
+        check(&|h, _| h.obs_dim = 4, Reject::Dims);
+        check(&|h, _| h.act_dim = 2, Reject::Dims);
+        check(&|h, _| h.steps = 0, Reject::Steps);
+        check(&|h, _| h.steps = 5, Reject::Steps);
+        check(&|h, _| h.payload_len += 1, Reject::Length);
+        check(&|_, p| p.truncate(p.len() - 1), Reject::Length);
+        check(&|h, _| h.steps = 2, Reject::Length);
+        check(&|_, p| p[3] = f32::NAN, Reject::NonFinite);
+        check(&|_, p| p[0] = f32::INFINITY, Reject::NonFinite);
+    }
+
+    #[test]
+    fn rejects_malformed_policy_batch_request_and_stats() {
+        let n = 10;
+        let len = policy_len(&D, n);
+        let mut h = PolicyHeader {
+            protocol_version: PROTOCOL_VERSION,
+            flags: 0,
+            run_id: 7,
+            version: 1,
+            layout_hash: 42,
+            env_steps: 0,
+            updates: 0,
+            obs_dim: 3,
+            goal_dim: 2,
+            n_weights: n as u32,
+            payload_len: len as u32,
+        };
+        let mut p = vec![0.5; len];
+        let (norm, w) = validate_policy(&h, &p, &D, 7, 42, n).unwrap();
+        assert_eq!((norm.len(), w.len()), (10, 10));
+        assert_eq!(validate_policy(&h, &p, &D, 7, 43, n).unwrap_err(), Reject::Layout);
+        assert_eq!(validate_policy(&h, &p, &D, 7, 42, 11).unwrap_err(), Reject::Layout);
+        p[1] = f32::NAN;
+        assert_eq!(validate_policy(&h, &p, &D, 7, 42, n).unwrap_err(), Reject::NonFinite);
+        h.payload_len = 3;
+        assert_eq!(validate_policy(&h, &p, &D, 7, 42, n).unwrap_err(), Reject::Length);
+
+        let b = 4;
+        let bl = batch_len(&D, b);
+        let bh = BatchHeader {
+            protocol_version: PROTOCOL_VERSION,
+            batch_size: b as u32,
+            run_id: 7,
+            seq: 0,
+            request_sent_ns: 0,
+            env_steps: 0,
+            episodes: 0,
+            stored: 0,
+            obs_dim: 3,
+            goal_dim: 2,
+            act_dim: 1,
+            payload_len: bl as u32,
+        };
+        let bp = vec![0.0; bl];
+        assert!(validate_batch(&bh, &bp, &D, 7, b).is_ok());
+        assert_eq!(validate_batch(&bh, &bp, &D, 7, 5).unwrap_err(), Reject::Steps);
+        assert_eq!(validate_batch(&bh, &bp[1..], &D, 7, b).unwrap_err(), Reject::Length);
+        assert_eq!(validate_batch(&bh, &bp, &D, 6, b).unwrap_err(), Reject::Run);
+
+        let r = BatchRequest { protocol_version: PROTOCOL_VERSION, batch_size: 0, run_id: 7, seq: 0, sent_ns: 0 };
+        assert_eq!(validate_request(&r, 7, 256).unwrap_err(), Reject::Steps);
+        let r = BatchRequest { batch_size: 1000, ..r };
+        assert_eq!(validate_request(&r, 7, 256).unwrap_err(), Reject::Steps);
+
+        let mut s = StatsMsg {
+            protocol_version: PROTOCOL_VERSION,
+            source: 9,
+            run_id: 7,
+            source_id: 0,
+            pid: 0,
+            seq: 0,
+            values: [0.0; STATS_VALUES],
+        };
+        assert_eq!(validate_stats(&s, 7).unwrap_err(), Reject::Flags);
+        s.source = 1;
+        s.values[3] = f64::NAN;
+        assert_eq!(validate_stats(&s, 7).unwrap_err(), Reject::NonFinite);
+    }
+
+    #[test]
+    fn reject_counter_counts_per_reason() {
+        let mut c = RejectCounter::default();
+        c.record("episode", Reject::Length);
+        c.record("episode", Reject::Length);
+        c.record("episode", Reject::Run);
+        assert_eq!(c.total(), 3);
+        assert_eq!(c.count(Reject::Length), 2);
+    }
+}

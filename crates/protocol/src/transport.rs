@@ -1,0 +1,391 @@
+//! The services of one run. Every process opens them through these helpers
+//! so that all sides ask for the same quality of service, inside the run's
+//! own iceoryx2 domain (a file-name prefix unique to the run).
+
+use crate::messages::*;
+use anyhow::{Context, Result, anyhow};
+use iceoryx2::port::{BackpressureAction, SendError};
+use iceoryx2::prelude::*;
+use std::time::Duration;
+
+pub type Ipc = ipc::Service;
+pub type SlicePublisher<H> = iceoryx2::port::publisher::Publisher<Ipc, [f32], H>;
+pub type SliceSubscriber<H> = iceoryx2::port::subscriber::Subscriber<Ipc, [f32], H>;
+pub type Publisher<T> = iceoryx2::port::publisher::Publisher<Ipc, T, ()>;
+pub type Subscriber<T> = iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>;
+pub type Listener = iceoryx2::port::listener::Listener<Ipc>;
+pub type Notifier = iceoryx2::port::notifier::Notifier<Ipc>;
+
+pub const EPISODES: &str = "hindsight/episodes";
+pub const POLICY: &str = "hindsight/policy";
+pub const BATCH_REQUESTS: &str = "hindsight/batch-requests";
+pub const BATCHES: &str = "hindsight/batches";
+pub const STATS: &str = "hindsight/stats";
+/// Wakes the replay service: an episode or a batch request arrived.
+pub const REPLAY_WAKE: &str = "hindsight/wake/replay";
+/// Wakes the learner: a batch arrived.
+pub const LEARNER_WAKE: &str = "hindsight/wake/learner";
+/// Wakes actors: replay has room again, or a policy arrived.
+pub const ACTOR_WAKE: &str = "hindsight/wake/actors";
+
+const MAX_NODES: usize = 128;
+const MAX_PORTS: usize = 64;
+const BATCH_INBOX: usize = 8;
+const STATS_INBOX: usize = 512;
+
+/// Result of offering a message to its receivers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Delivery {
+    /// Reached this many receivers.
+    Delivered(usize),
+    /// No receiver exists (yet): the message was not taken.
+    NoReceiver,
+    /// A receiver's inbox is full: the message was not taken (backpressure).
+    Full,
+}
+
+/// One process's handle on a run's domain.
+pub struct Domain {
+    pub node: Node<Ipc>,
+    pub run_id: u64,
+}
+
+impl Domain {
+    pub fn join(domain: &str, run_id: u64, node_name: &str) -> Result<Self> {
+        let mut cfg = Config::default();
+        cfg.global.prefix = FileName::new(domain.as_bytes())
+            .map_err(|e| anyhow!("invalid domain name {domain:?}: {e:?}"))?;
+        let node = NodeBuilder::new()
+            .name(&NodeName::new(node_name).map_err(|e| anyhow!("bad node name: {e:?}"))?)
+            .config(&cfg)
+            .create::<Ipc>()
+            .map_err(|e| anyhow!("cannot create iceoryx2 node: {e:?}"))?;
+        Ok(Domain { node, run_id })
+    }
+
+    /// False once SIGINT or SIGTERM arrived.
+    pub fn keep_running(&self) -> bool {
+        self.node.wait(Duration::ZERO).is_ok()
+    }
+
+    /// Sleeps without spinning; false once a termination signal arrived.
+    pub fn sleep(&self, d: Duration) -> bool {
+        self.node.wait(d).is_ok()
+    }
+
+    fn name(name: &str) -> Result<ServiceName> {
+        ServiceName::new(name).map_err(|e| anyhow!("bad service name {name}: {e:?}"))
+    }
+
+    fn event(&self, name: &str) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>> {
+        self.node
+            .service_builder(&Self::name(name)?)
+            .event()
+            .max_nodes(MAX_NODES)
+            .max_listeners(MAX_PORTS)
+            .max_notifiers(MAX_PORTS)
+            .open_or_create()
+            .map_err(|e| anyhow!("cannot open event service {name}: {e:?}"))
+    }
+
+    pub fn listener(&self, name: &str) -> Result<Listener> {
+        self.event(name)?
+            .listener_builder()
+            .create()
+            .map_err(|e| anyhow!("cannot create listener on {name}: {e:?}"))
+    }
+
+    pub fn notifier(&self, name: &str) -> Result<Notifier> {
+        self.event(name)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow!("cannot create notifier on {name}: {e:?}"))
+    }
+
+    fn episodes(
+        &self,
+        inbox: usize,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [f32], EpisodeHeader>>
+    {
+        self.node
+            .service_builder(&Self::name(EPISODES)?)
+            .publish_subscribe::<[f32]>()
+            .user_header::<EpisodeHeader>()
+            // Episodes are never overwritten: a full inbox pushes back on the actor.
+            .enable_safe_overflow(false)
+            .subscriber_max_buffer_size(inbox)
+            .subscriber_max_borrowed_samples(2)
+            .history_size(0)
+            .max_publishers(MAX_PORTS)
+            .max_subscribers(4)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| anyhow!("cannot open {EPISODES}: {e:?}"))
+    }
+
+    pub fn episode_publisher(&self, inbox: usize, max_len: usize) -> Result<SlicePublisher<EpisodeHeader>> {
+        self.episodes(inbox)?
+            .publisher_builder()
+            .initial_max_slice_len(max_len)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            // Fail the send at once on a full inbox; the actor keeps the
+            // episode and waits for the replay's wake-up to try again.
+            .set_backpressure_handler(|_| BackpressureAction::DiscardDataAndFail)
+            .create()
+            .map_err(|e| anyhow!("cannot create episode publisher: {e:?}"))
+    }
+
+    pub fn episode_subscriber(&self, inbox: usize) -> Result<SliceSubscriber<EpisodeHeader>> {
+        self.episodes(inbox)?
+            .subscriber_builder()
+            .buffer_size(inbox)
+            .create()
+            .map_err(|e| anyhow!("cannot create episode subscriber: {e:?}"))
+    }
+
+    fn policy(
+        &self,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [f32], PolicyHeader>>
+    {
+        self.node
+            .service_builder(&Self::name(POLICY)?)
+            .publish_subscribe::<[f32]>()
+            .user_header::<PolicyHeader>()
+            // Latest wins; a late joiner gets the newest at once.
+            .enable_safe_overflow(true)
+            .history_size(1)
+            .subscriber_max_buffer_size(1)
+            .subscriber_max_borrowed_samples(1)
+            .max_publishers(2)
+            .max_subscribers(MAX_PORTS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| anyhow!("cannot open {POLICY}: {e:?}"))
+    }
+
+    pub fn policy_publisher(&self, max_len: usize) -> Result<SlicePublisher<PolicyHeader>> {
+        self.policy()?
+            .publisher_builder()
+            .initial_max_slice_len(max_len)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(|e| anyhow!("cannot create policy publisher: {e:?}"))
+    }
+
+    pub fn policy_subscriber(&self) -> Result<SliceSubscriber<PolicyHeader>> {
+        self.policy()?
+            .subscriber_builder()
+            .buffer_size(1)
+            .history_request(1)
+            .create()
+            .map_err(|e| anyhow!("cannot create policy subscriber: {e:?}"))
+    }
+
+    fn requests(
+        &self,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, BatchRequest, ()>> {
+        self.node
+            .service_builder(&Self::name(BATCH_REQUESTS)?)
+            .publish_subscribe::<BatchRequest>()
+            .enable_safe_overflow(true)
+            .subscriber_max_buffer_size(16)
+            .history_size(0)
+            .max_publishers(4)
+            .max_subscribers(4)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| anyhow!("cannot open {BATCH_REQUESTS}: {e:?}"))
+    }
+
+    pub fn request_publisher(&self) -> Result<Publisher<BatchRequest>> {
+        self.requests()?
+            .publisher_builder()
+            .create()
+            .map_err(|e| anyhow!("cannot create request publisher: {e:?}"))
+    }
+
+    pub fn request_subscriber(&self) -> Result<Subscriber<BatchRequest>> {
+        self.requests()?
+            .subscriber_builder()
+            .buffer_size(16)
+            .create()
+            .map_err(|e| anyhow!("cannot create request subscriber: {e:?}"))
+    }
+
+    fn batches(
+        &self,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [f32], BatchHeader>>
+    {
+        self.node
+            .service_builder(&Self::name(BATCHES)?)
+            .publish_subscribe::<[f32]>()
+            .user_header::<BatchHeader>()
+            .enable_safe_overflow(true)
+            .subscriber_max_buffer_size(BATCH_INBOX)
+            .subscriber_max_borrowed_samples(2)
+            .history_size(0)
+            .max_publishers(2)
+            .max_subscribers(4)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| anyhow!("cannot open {BATCHES}: {e:?}"))
+    }
+
+    pub fn batch_publisher(&self, max_len: usize) -> Result<SlicePublisher<BatchHeader>> {
+        self.batches()?
+            .publisher_builder()
+            .initial_max_slice_len(max_len)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(|e| anyhow!("cannot create batch publisher: {e:?}"))
+    }
+
+    pub fn batch_subscriber(&self) -> Result<SliceSubscriber<BatchHeader>> {
+        self.batches()?
+            .subscriber_builder()
+            .buffer_size(BATCH_INBOX)
+            .create()
+            .map_err(|e| anyhow!("cannot create batch subscriber: {e:?}"))
+    }
+
+    fn stats(&self) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, StatsMsg, ()>> {
+        self.node
+            .service_builder(&Self::name(STATS)?)
+            .publish_subscribe::<StatsMsg>()
+            .enable_safe_overflow(true)
+            .subscriber_max_buffer_size(STATS_INBOX)
+            .history_size(0)
+            .max_publishers(MAX_PORTS)
+            .max_subscribers(8)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| anyhow!("cannot open {STATS}: {e:?}"))
+    }
+
+    pub fn stats_publisher(&self) -> Result<Publisher<StatsMsg>> {
+        self.stats()?
+            .publisher_builder()
+            .create()
+            .map_err(|e| anyhow!("cannot create stats publisher: {e:?}"))
+    }
+
+    pub fn stats_subscriber(&self) -> Result<Subscriber<StatsMsg>> {
+        self.stats()?
+            .subscriber_builder()
+            .buffer_size(STATS_INBOX)
+            .create()
+            .map_err(|e| anyhow!("cannot create stats subscriber: {e:?}"))
+    }
+}
+
+/// Copies `data` behind `header` into shared memory and sends it.
+pub fn send_slice<H: std::fmt::Debug + ZeroCopySend + Copy + Default>(
+    publisher: &SlicePublisher<H>,
+    header: H,
+    data: &[f32],
+) -> Result<Delivery> {
+    let mut sample = publisher
+        .loan_slice_uninit(data.len())
+        .map_err(|e| anyhow!("cannot loan {} floats: {e:?}", data.len()))?;
+    *sample.user_header_mut() = header;
+    let sample = sample.write_from_slice(data);
+    delivery(sample.send())
+}
+
+/// Like [`send_slice`], filling the payload in place (no intermediate copy).
+pub fn send_slice_with<H: std::fmt::Debug + ZeroCopySend + Copy + Default>(
+    publisher: &SlicePublisher<H>,
+    header: H,
+    len: usize,
+    fill: impl FnOnce(&mut [f32]),
+) -> Result<Delivery> {
+    let mut sample = publisher
+        .loan_slice_uninit(len)
+        .map_err(|e| anyhow!("cannot loan {len} floats: {e:?}"))?;
+    *sample.user_header_mut() = header;
+    let mut sample = sample.write_from_fn(|_| 0.0);
+    fill(sample.payload_mut());
+    delivery(sample.send())
+}
+
+pub fn send_value<T: std::fmt::Debug + ZeroCopySend + Copy>(publisher: &Publisher<T>, value: T) -> Result<Delivery> {
+    let sample = publisher
+        .loan_uninit()
+        .map_err(|e| anyhow!("cannot loan a sample: {e:?}"))?;
+    delivery(sample.write_payload(value).send())
+}
+
+fn delivery(r: Result<usize, SendError>) -> Result<Delivery> {
+    match r {
+        Ok(0) => Ok(Delivery::NoReceiver),
+        Ok(n) => Ok(Delivery::Delivered(n)),
+        Err(SendError::UnableToDeliver) => Ok(Delivery::Full),
+        Err(e) => Err(anyhow!("send failed: {e:?}")).context("iceoryx2"),
+    }
+}
+
+/// Waits on a listener for up to `timeout`; returns how many wake-ups arrived.
+pub fn wait_for(listener: &Listener, timeout: Duration) -> u64 {
+    listener.timed_wait(|_| {}, timeout).unwrap_or(0)
+}
+
+/// Removes whatever a domain left in shared memory and in iceoryx2's
+/// bookkeeping folder (after a `kill -9`, say). Only files of this domain
+/// are touched; returns how many were removed.
+pub fn remove_domain_files(domain: &str) -> usize {
+    let mut removed = 0;
+    let mut dirs = vec![std::path::PathBuf::from("/dev/shm")];
+    let root = std::path::PathBuf::from("/tmp/iceoryx2");
+    let mut stack = vec![root];
+    while let Some(d) = stack.pop() {
+        if let Ok(rd) = std::fs::read_dir(&d) {
+            for e in rd.flatten() {
+                if e.file_type().map(|t| t.is_dir()).unwrap_or(false) {
+                    stack.push(e.path());
+                }
+            }
+            dirs.push(d);
+        }
+    }
+    for d in dirs {
+        if let Ok(rd) = std::fs::read_dir(&d) {
+            for e in rd.flatten() {
+                if e.file_name().to_string_lossy().starts_with(domain) {
+                    let p = e.path();
+                    let ok = if p.is_dir() {
+                        std::fs::remove_dir_all(&p).is_ok()
+                    } else {
+                        std::fs::remove_file(&p).is_ok()
+                    };
+                    removed += ok as usize;
+                }
+            }
+        }
+    }
+    removed
+}
+
+/// Files of a domain still present in `/dev/shm`.
+pub fn domain_shm_files(domain: &str) -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|rd| {
+            rd.flatten()
+                .map(|e| e.file_name().to_string_lossy().to_string())
+                .filter(|n| n.starts_with(domain))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// A stats message stamped for this process.
+pub fn stats_msg(run_id: u64, source: Source, source_id: u32, seq: u64, values: [f64; STATS_VALUES]) -> StatsMsg {
+    StatsMsg {
+        protocol_version: crate::PROTOCOL_VERSION,
+        source: source as u32,
+        run_id,
+        source_id,
+        pid: std::process::id(),
+        seq,
+        values,
+    }
+}

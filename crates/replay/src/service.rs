@@ -1,0 +1,184 @@
+//! The replay process: takes episodes from actors, answers the learner's
+//! batch requests as the rate limiter allows, publishes its counters.
+
+use crate::{Normalizer, RateLimiter, Relabel, Store, store::BatchOut, store::Episode};
+use anyhow::Result;
+use protocol::transport::{self, Delivery, Domain};
+use protocol::{
+    BatchHeader, BatchRequest, Dims, PROTOCOL_VERSION, RejectCounter, RunConfig, STATS_VALUES, Source,
+    replay_stats as rs,
+};
+use rand::{SeedableRng, rngs::SmallRng};
+use std::collections::VecDeque;
+use std::time::{Duration, Instant};
+
+pub fn dims_of(cfg: &RunConfig) -> Result<(Dims, sim::EnvSpec)> {
+    let env = sim::make_env(&cfg.env.kind, cfg.env.bits)?;
+    let s = env.spec();
+    Ok((Dims { obs: s.obs_dim, goal: s.goal_dim, act: s.act_dim, max_steps: s.max_steps }, s))
+}
+
+struct Pending {
+    req: BatchRequest,
+    since: Instant,
+}
+
+pub fn run(cfg: &RunConfig) -> Result<()> {
+    let env = sim::make_env(&cfg.env.kind, cfg.env.bits)?;
+    let spec = env.spec();
+    let (dims, _) = dims_of(cfg)?;
+    let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "replay")?;
+    let rp = &cfg.replay;
+    let inbox = rp.inbox_episodes;
+    let episodes = domain.episode_subscriber(inbox)?;
+    let requests = domain.request_subscriber()?;
+    let max_batch = cfg.learner.batch_size.max(1);
+    let batches = domain.batch_publisher(protocol::batch_len(&dims, max_batch))?;
+    let stats = domain.stats_publisher()?;
+    let wake = domain.listener(transport::REPLAY_WAKE)?;
+    let wake_learner = domain.notifier(transport::LEARNER_WAKE)?;
+    let wake_actors = domain.notifier(transport::ACTOR_WAKE)?;
+
+    let mut store = Store::new(dims, rp.capacity);
+    let mut limiter = RateLimiter::new(rp.samples_per_insert, rp.min_size, rp.error_band);
+    let mut norm = Normalizer::new(dims.obs, dims.goal);
+    let relabel = Relabel { strategy: rp.strategy, future_p: cfg.future_p(), terminal_on_success: spec.terminate_on_success };
+    let reward = |a: &[f32], d: &[f32]| env.compute_reward(a, d);
+    let mut rng = SmallRng::seed_from_u64(cfg.run.seed ^ 0x5eed_0001);
+    let mut rejects = RejectCounter::default();
+    let mut held: Option<(Episode, Instant)> = None;
+    let mut pending: VecDeque<Pending> = VecDeque::new();
+    let mut sampled: u64 = 0;
+    let mut served: u64 = 0;
+    let mut dropped_batches: u64 = 0;
+    let mut insert_wait = Duration::ZERO;
+    let mut sample_wait = Duration::ZERO;
+    let mut last_stats = Instant::now();
+    let mut seq = 0u64;
+    let stats_every = Duration::from_millis(cfg.run.stats_interval_ms);
+    tracing::info!(run = cfg.run.run_id, capacity = rp.capacity, strategy = ?rp.strategy, "replay ready");
+
+    while domain.keep_running() {
+        let mut progressed = false;
+
+        // Episodes: take them while the limiter lets inserts through.
+        let mut took_any = false;
+        loop {
+            if held.is_none() {
+                match episodes.receive() {
+                    Ok(Some(sample)) => {
+                        took_any = true;
+                        match protocol::validate_episode(sample.user_header(), sample.payload(), &dims, cfg.run.run_id) {
+                            Ok(view) if sample.user_header().flags & protocol::EPISODE_TEST != 0 => {
+                                let _ = view; // scored by the evaluator, never stored
+                            }
+                            Ok(view) => held = Some((Episode::from_view(&view), Instant::now())),
+                            Err(r) => rejects.record("episode", r),
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(e) => {
+                        tracing::warn!("episode receive failed: {e:?}");
+                        break;
+                    }
+                }
+            }
+            let Some((ep, since)) = held.take() else { continue };
+            if !limiter.can_insert(ep.steps) {
+                held = Some((ep, since));
+                break;
+            }
+            insert_wait += since.elapsed();
+            limiter.inserted(ep.steps);
+            store.insert(ep);
+            let last = store.episodes() - 1;
+            store.for_each_relabeled_step(&mut rng, last, &relabel, |o, g| norm.add(o, g));
+            progressed = true;
+        }
+        if took_any {
+            // Room in the inbox again: actors blocked on a full one retry.
+            let _ = wake_actors.notify();
+        }
+
+        // Batch requests.
+        loop {
+            match requests.receive() {
+                Ok(Some(s)) => match protocol::validate_request(s.payload(), cfg.run.run_id, max_batch) {
+                    Ok(()) => pending.push_back(Pending { req: *s.payload(), since: Instant::now() }),
+                    Err(r) => rejects.record("batch request", r),
+                },
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!("request receive failed: {e:?}");
+                    break;
+                }
+            }
+        }
+        while let Some(p) = pending.front() {
+            let b = p.req.batch_size as usize;
+            if !limiter.can_sample(b) {
+                break;
+            }
+            let p = pending.pop_front().expect("front exists");
+            sample_wait += p.since.elapsed();
+            let header = BatchHeader {
+                protocol_version: PROTOCOL_VERSION,
+                batch_size: b as u32,
+                run_id: cfg.run.run_id,
+                seq: p.req.seq,
+                request_sent_ns: p.req.sent_ns,
+                env_steps: store.inserted_transitions(),
+                episodes: store.inserted_episodes,
+                stored: store.len() as u64,
+                obs_dim: dims.obs as u32,
+                goal_dim: dims.goal as u32,
+                act_dim: dims.act as u32,
+                payload_len: protocol::batch_len(&dims, b) as u32,
+            };
+            let sent = transport::send_slice_with(&batches, header, protocol::batch_len(&dims, b), |buf| {
+                let (mut out, norm_out) = BatchOut::split(&dims, b, buf);
+                store.sample_batch(&mut rng, b, &relabel, &reward, &mut out);
+                norm.write(norm_out);
+            })?;
+            limiter.sampled(b);
+            sampled += b as u64;
+            served += 1;
+            if !matches!(sent, Delivery::Delivered(_)) {
+                dropped_batches += 1;
+            }
+            let _ = wake_learner.notify();
+            progressed = true;
+        }
+
+        if last_stats.elapsed() >= stats_every {
+            last_stats = Instant::now();
+            let mut v = [0.0; STATS_VALUES];
+            v[rs::INSERTED_TRANSITIONS] = store.inserted_transitions() as f64;
+            v[rs::INSERTED_EPISODES] = store.inserted_episodes as f64;
+            v[rs::STORED_TRANSITIONS] = store.len() as f64;
+            v[rs::EVICTED_EPISODES] = store.evicted_episodes as f64;
+            v[rs::SAMPLED_TRANSITIONS] = sampled as f64;
+            v[rs::BATCHES_SERVED] = served as f64;
+            v[rs::REJECTED] = rejects.total() as f64;
+            v[rs::QUEUE_DEPTH] = held.is_some() as u8 as f64;
+            v[rs::INSERT_WAIT_S] = insert_wait.as_secs_f64();
+            v[rs::SAMPLE_WAIT_S] = sample_wait.as_secs_f64();
+            v[rs::PENDING_REQUESTS] = pending.len() as f64;
+            v[rs::DROPPED_BATCHES] = dropped_batches as f64;
+            seq += 1;
+            let _ = transport::send_value(&stats, transport::stats_msg(cfg.run.run_id, Source::Replay, 0, seq, v));
+        }
+
+        if !progressed {
+            transport::wait_for(&wake, Duration::from_millis(50));
+        }
+    }
+    tracing::info!(
+        inserted = store.inserted_transitions(),
+        episodes = store.inserted_episodes,
+        sampled,
+        rejected = rejects.total(),
+        "replay stopping"
+    );
+    Ok(())
+}

@@ -1,0 +1,70 @@
+//! Goal-conditioned environments, in the spirit of Gymnasium's `GoalEnv`.
+//! No IPC and no learning code lives here.
+
+mod bitflip;
+
+pub use bitflip::BitFlip;
+
+/// Sizes of an environment's vectors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EnvSpec {
+    pub obs_dim: usize,
+    pub goal_dim: usize,
+    /// Floats per action; 1 for a discrete action given as its index.
+    pub act_dim: usize,
+    /// `Some(n)`: actions are indices in `0..n`.
+    pub discrete_actions: Option<usize>,
+    /// Time limit (truncation).
+    pub max_steps: usize,
+    /// Whether reaching the goal ends the episode (then learning targets
+    /// must not bootstrap past it).
+    pub terminate_on_success: bool,
+}
+
+/// What the agent sees.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Obs {
+    pub observation: Vec<f32>,
+    pub achieved_goal: Vec<f32>,
+    pub desired_goal: Vec<f32>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepInfo {
+    pub reward: f32,
+    pub terminated: bool,
+    pub truncated: bool,
+    pub is_success: bool,
+}
+
+pub trait GoalEnv: Send {
+    fn spec(&self) -> EnvSpec;
+    /// Starts an episode; the same seed gives the same episode.
+    fn reset(&mut self, seed: u64) -> &Obs;
+    /// Applies one action; the new observation is available from [`GoalEnv::obs`].
+    fn step(&mut self, action: &[f32]) -> StepInfo;
+    fn obs(&self) -> &Obs;
+    /// Sparse reward of one (achieved, desired) pair. Pure: depends on its
+    /// arguments only, so the replay service can call it on relabeled goals.
+    fn compute_reward(&self, achieved: &[f32], desired: &[f32]) -> f32;
+    fn is_success(&self, achieved: &[f32], desired: &[f32]) -> bool {
+        self.compute_reward(achieved, desired) == 0.0
+    }
+    /// Vectorised [`GoalEnv::compute_reward`] over `n` rows of `goal_dim` floats.
+    fn compute_rewards(&self, achieved: &[f32], desired: &[f32], out: &mut [f32]) {
+        let g = self.spec().goal_dim;
+        assert_eq!(achieved.len(), desired.len(), "achieved and desired must have the same rows");
+        assert_eq!(achieved.len(), out.len() * g, "one reward per row");
+        for (i, r) in out.iter_mut().enumerate() {
+            *r = self.compute_reward(&achieved[i * g..(i + 1) * g], &desired[i * g..(i + 1) * g]);
+        }
+    }
+}
+
+/// Builds the environment a run configuration names.
+pub fn make_env(kind: &str, bits: usize) -> anyhow::Result<Box<dyn GoalEnv>> {
+    match kind {
+        "bitflip" => Ok(Box::new(BitFlip::new(bits))),
+        other => anyhow::bail!("unknown environment {other:?}"),
+    }
+}
