@@ -1,1 +1,69 @@
-fn main() {}
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+
+/// hindsight: distributed Hindsight Experience Replay.
+#[derive(Parser)]
+#[command(version)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Start a run: replay, learner, actors and evaluator, until the budget is spent.
+    Launch {
+        /// Preset name (deploy/presets/NAME.toml) or path.
+        #[arg(long, default_value = "bitflip15")]
+        preset: String,
+        /// `section.key=value` overrides, e.g. `--set replay.strategy=none`.
+        #[arg(long = "set")]
+        set: Vec<String>,
+        /// Run folder (default: RUNS/NAME-DATE-TIME).
+        #[arg(long)]
+        run_dir: Option<PathBuf>,
+        #[arg(long, default_value = "runs")]
+        runs: PathBuf,
+        /// Folder holding the replay, learner and actor binaries (default: next to this one).
+        #[arg(long)]
+        bin_dir: Option<PathBuf>,
+        /// No progress lines.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Check a preset (with overrides) and print it resolved.
+    Check {
+        #[arg(long)]
+        preset: String,
+        #[arg(long = "set")]
+        set: Vec<String>,
+    },
+}
+
+fn main() -> std::process::ExitCode {
+    protocol::init_logging();
+    match Cli::parse().cmd {
+        Cmd::Launch { preset, set, run_dir, runs, bin_dir, quiet } => {
+            let opts = hindsight::LaunchOptions { preset, overrides: set, run_dir, runs_root: runs, bin_dir, quiet };
+            match hindsight::launch(&opts) {
+                Ok((hindsight::Outcome::Finished, _)) => std::process::ExitCode::SUCCESS,
+                Ok((hindsight::Outcome::Interrupted, _)) => std::process::ExitCode::from(130),
+                Ok((hindsight::Outcome::Failed, _)) => std::process::ExitCode::FAILURE,
+                Err(e) => {
+                    eprintln!("hindsight: {e:#}");
+                    std::process::ExitCode::from(2)
+                }
+            }
+        }
+        Cmd::Check { preset, set } => match protocol::RunConfig::load(&preset, &set) {
+            Ok(cfg) => {
+                print!("{}", cfg.to_toml());
+                std::process::ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("hindsight: {e:#}");
+                std::process::ExitCode::from(2)
+            }
+        },
+    }
+}

@@ -122,7 +122,7 @@ fn default_eval_episodes() -> usize {
     10
 }
 fn default_stats_ms() -> u64 {
-    500
+    250
 }
 fn default_k() -> f64 {
     4.0

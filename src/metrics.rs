@@ -1,0 +1,173 @@
+//! Turns the processes' stats messages into one metrics line per epoch.
+
+use protocol::{RejectCounter, RunConfig, Source, StatsMsg, actor_stats as ac, eval_stats as ev, learner_stats as ls, replay_stats as rs};
+use serde_json::json;
+use std::collections::HashMap;
+use std::time::Instant;
+
+pub struct Line {
+    pub json: String,
+    pub progress: String,
+    pub final_: bool,
+}
+
+#[derive(Default, Clone, Copy)]
+struct Mark {
+    wall: f64,
+    inserted: f64,
+    updates: f64,
+    episodes: f64,
+    successes: f64,
+}
+
+pub struct Aggregator {
+    run_id: u64,
+    start: Instant,
+    /// Latest message per (source, id, pid): a restarted actor's
+    /// predecessor keeps its last counters, so totals never go back.
+    latest: HashMap<(u32, u32, u32), StatsMsg>,
+    last: Mark,
+    final_seen: bool,
+    pub restarts: u64,
+    rejects: RejectCounter,
+    best: f64,
+    lines: u64,
+}
+
+impl Aggregator {
+    pub fn new(cfg: &RunConfig) -> Self {
+        Aggregator {
+            run_id: cfg.run.run_id,
+            start: Instant::now(),
+            latest: HashMap::new(),
+            last: Mark::default(),
+            final_seen: false,
+            restarts: 0,
+            rejects: RejectCounter::default(),
+            best: 0.0,
+            lines: 0,
+        }
+    }
+
+    pub fn final_seen(&self) -> bool {
+        self.final_seen
+    }
+
+    fn sum(&self, src: Source, i: usize) -> f64 {
+        self.latest.values().filter(|m| m.source == src as u32).map(|m| m.values[i]).sum()
+    }
+
+    fn one(&self, src: Source, i: usize) -> f64 {
+        self.latest.values().filter(|m| m.source == src as u32).map(|m| m.values[i]).fold(0.0, f64::max)
+    }
+
+    /// Records one message; returns a metrics line when it is an evaluation report.
+    pub fn take(&mut self, m: &StatsMsg) -> Option<Line> {
+        let src = match protocol::validate_stats(m, self.run_id) {
+            Ok(s) => s,
+            Err(r) => {
+                self.rejects.record("stats message", r);
+                return None;
+            }
+        };
+        let key = (m.source, m.source_id, m.pid);
+        if self.latest.get(&key).is_some_and(|old| old.seq >= m.seq) {
+            return None;
+        }
+        self.latest.insert(key, *m);
+        (src == Source::Evaluator).then(|| self.line(m))
+    }
+
+    fn line(&mut self, e: &StatsMsg) -> Line {
+        let wall = self.start.elapsed().as_secs_f64();
+        // Rates from the evaluated snapshot's own counters: stats messages
+        // may be older than a short epoch.
+        let inserted = e.values[ev::ENV_STEPS];
+        let updates = e.values[ev::UPDATES];
+        let episodes = self.sum(Source::Actor, ac::EPISODES);
+        let successes = self.sum(Source::Actor, ac::SUCCESSES);
+        let dt = (wall - self.last.wall).max(1e-9);
+        let steps_per_s = (inserted - self.last.inserted) / dt;
+        let updates_per_s = (updates - self.last.updates) / dt;
+        let d_eps = episodes - self.last.episodes;
+        // None when no actor reported a finished episode since the last line.
+        let train_success = (d_eps > 0.0).then(|| (successes - self.last.successes) / d_eps);
+        self.last = Mark { wall, inserted, updates, episodes: if d_eps > 0.0 { episodes } else { self.last.episodes }, successes: if d_eps > 0.0 { successes } else { self.last.successes } };
+
+        let version = self.one(Source::Learner, ls::POLICY_VERSION);
+        // Lag of the live actors only: one (id, pid) each, newest pid per id.
+        let mut per_actor: HashMap<u32, &StatsMsg> = HashMap::new();
+        for m in self.latest.values().filter(|m| m.source == Source::Actor as u32) {
+            let keep = per_actor.get(&m.source_id).is_none_or(|o| o.values[ac::POLICY_VERSION] <= m.values[ac::POLICY_VERSION]);
+            if keep {
+                per_actor.insert(m.source_id, m);
+            }
+        }
+        let lag = if per_actor.is_empty() {
+            0.0
+        } else {
+            per_actor.values().map(|m| (version - m.values[ac::POLICY_VERSION]).max(0.0)).sum::<f64>() / per_actor.len() as f64
+        };
+        let rejected = self.one(Source::Replay, rs::REJECTED)
+            + self.one(Source::Learner, ls::REJECTED)
+            + self.sum(Source::Actor, ac::REJECTED)
+            + self.one(Source::Evaluator, ev::REJECTED)
+            + self.rejects.total() as f64;
+        let test = e.values[ev::SUCCESS_RATE];
+        let final_ = e.values[ev::FINAL] > 0.0;
+        self.final_seen |= final_;
+        self.best = self.best.max(test);
+        self.lines += 1;
+        let env_steps = e.values[ev::ENV_STEPS];
+        let j = json!({
+            "epoch": e.values[ev::EPOCH] as u64,
+            "env_steps": env_steps as u64,
+            "episodes": self.one(Source::Replay, rs::INSERTED_EPISODES) as u64,
+            "updates": e.values[ev::UPDATES] as u64,
+            "wall_s": (wall * 1000.0).round() / 1000.0,
+            "test_success": test,
+            "train_success": train_success,
+            "loss": self.one(Source::Learner, ls::LOSS),
+            "mean_q": self.latest.values().find(|m| m.source == Source::Learner as u32).map(|m| m.values[ls::MEAN_Q]).unwrap_or(0.0),
+            "policy_version": e.values[ev::POLICY_VERSION] as u64,
+            "policy_lag": lag,
+            "steps_per_s": steps_per_s,
+            "updates_per_s": updates_per_s,
+            "replay_size": self.one(Source::Replay, rs::STORED_TRANSITIONS) as u64,
+            "replay_inserted": self.one(Source::Replay, rs::INSERTED_TRANSITIONS) as u64,
+            "sampled_transitions": self.one(Source::Replay, rs::SAMPLED_TRANSITIONS) as u64,
+            "evicted_episodes": self.one(Source::Replay, rs::EVICTED_EPISODES) as u64,
+            "rejected": rejected as u64,
+            "actor_restarts": self.restarts,
+            "insert_wait_s": self.one(Source::Replay, rs::INSERT_WAIT_S),
+            "sample_wait_s": self.one(Source::Replay, rs::SAMPLE_WAIT_S),
+            "actor_blocked_s": self.sum(Source::Actor, ac::BLOCKED_S),
+            "learner_wait_s": self.one(Source::Learner, ls::WAIT_S),
+            "batch_latency_p50_ms": self.one(Source::Learner, ls::BATCH_LATENCY_P50_MS),
+            "batch_latency_p99_ms": self.one(Source::Learner, ls::BATCH_LATENCY_P99_MS),
+            "final": final_,
+        });
+        let progress = format!(
+            "epoch {:>4} | env steps {:>9} | test success {:.2} | train {} | {:>7.0} steps/s | {:>6.0} updates/s | policy lag {:.1}{}",
+            e.values[ev::EPOCH] as u64,
+            env_steps as u64,
+            test,
+            train_success.map(|t| format!("{t:.2}")).unwrap_or_else(|| "  - ".into()),
+            steps_per_s,
+            updates_per_s,
+            lag,
+            if final_ { " | final" } else { "" }
+        );
+        Line { json: j.to_string(), progress, final_ }
+    }
+
+    pub fn summary(&self) -> String {
+        format!(
+            "{} epochs, best test success {:.2}, {} actor restarts, {:.1} s",
+            self.lines,
+            self.best,
+            self.restarts,
+            self.start.elapsed().as_secs_f64()
+        )
+    }
+}
