@@ -297,8 +297,14 @@ fn supervise(cfg: &RunConfig, run_dir: &Path, config: &Path, bin_dir: &Path, qui
         }
     }
     stop_all(&mut procs);
+    // The processes' last words: their final counters.
+    while let Ok(Some(s)) = stats.receive() {
+        agg.take(s.payload());
+    }
     drop(stats);
     let outcome = outcome.unwrap_or(Outcome::Failed);
+    let totals = agg.totals(&format!("{outcome:?}").to_lowercase());
+    std::fs::write(run_dir.join("summary.json"), serde_json::to_string_pretty(&totals)? + "\n")?;
     if !quiet {
         println!("run {:?}: {}", outcome, agg.summary());
     }

@@ -161,6 +161,32 @@ impl Aggregator {
         Line { json: j.to_string(), progress, final_ }
     }
 
+    /// Totals over the whole run, from every process's last counters.
+    pub fn totals(&self, outcome: &str) -> serde_json::Value {
+        let rejected_by = json!({
+            "replay": self.one(Source::Replay, rs::REJECTED),
+            "learner": self.one(Source::Learner, ls::REJECTED),
+            "actors": self.sum(Source::Actor, ac::REJECTED),
+            "evaluator": self.one(Source::Evaluator, ev::REJECTED),
+            "launcher": self.rejects.total(),
+        });
+        json!({
+            "outcome": outcome,
+            "wall_s": self.start.elapsed().as_secs_f64(),
+            "env_steps": self.one(Source::Replay, rs::INSERTED_TRANSITIONS) as u64,
+            "episodes": self.one(Source::Replay, rs::INSERTED_EPISODES) as u64,
+            "updates": self.one(Source::Learner, ls::UPDATES) as u64,
+            "sampled_transitions": self.one(Source::Replay, rs::SAMPLED_TRANSITIONS) as u64,
+            "evicted_episodes": self.one(Source::Replay, rs::EVICTED_EPISODES) as u64,
+            "dropped_batches": self.one(Source::Replay, rs::DROPPED_BATCHES) as u64,
+            "rejected": rejected_by.as_object().map(|o| o.values().filter_map(|v| v.as_f64()).sum::<f64>()).unwrap_or(0.0) as u64,
+            "rejected_by": rejected_by,
+            "actor_restarts": self.restarts,
+            "epochs": self.lines,
+            "best_test_success": self.best,
+        })
+    }
+
     pub fn summary(&self) -> String {
         format!(
             "{} epochs, best test success {:.2}, {} actor restarts, {:.1} s",

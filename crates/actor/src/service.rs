@@ -61,7 +61,10 @@ fn envs(cfg: &RunConfig, n: usize) -> Result<Vec<Box<dyn sim::GoalEnv>>> {
 /// A training actor: explores, publishes every episode, waits when replay is full.
 pub fn run_actor(cfg: &RunConfig, id: u32) -> Result<()> {
     let (domain, dims, mut cur, policy_sub) = setup(cfg, &format!("actor-{id}"))?;
-    let publisher = domain.episode_publisher(cfg.replay.inbox_episodes, protocol::episode_len(&dims, dims.max_steps))?;
+    if id as usize >= cfg.run.actors {
+        anyhow::bail!("actor id {id} is out of range: this run has run.actors = {} (ids 0..{})", cfg.run.actors, cfg.run.actors);
+    }
+    let publisher = domain.episode_publisher(id, cfg.replay.inbox_episodes, protocol::episode_len(&dims, dims.max_steps))?;
     let stats = domain.stats_publisher()?;
     let wake = domain.listener(transport::ACTOR_WAKE)?;
     let wake_replay = domain.notifier(transport::REPLAY_WAKE)?;
@@ -78,18 +81,21 @@ pub fn run_actor(cfg: &RunConfig, id: u32) -> Result<()> {
     let stats_every = Duration::from_millis(cfg.run.stats_interval_ms);
     tracing::info!(id, envs = stepper.len(), "actor waiting for the first policy");
 
-    while domain.keep_running() {
+    let mut running = true;
+    while running {
         cur.poll(&policy_sub, &dims, cfg.run.run_id, &mut rejects)?;
+        running = domain.keep_running() && !cur.final_;
         if cur.final_ {
             tracing::info!(id, "final policy received; actor done");
-            break;
         }
         let Some(version) = cur.version else {
             transport::wait_for(&wake, Duration::from_millis(100));
             continue;
         };
 
-        if let Some(ep) = pending.front() {
+        if !running {
+            // fall through to the last stats message
+        } else if let Some(ep) = pending.front() {
             match transport::send_slice(&publisher, ep.header, &ep.payload)? {
                 Delivery::Delivered(_) => {
                     pending.pop_front();
@@ -112,7 +118,7 @@ pub fn run_actor(cfg: &RunConfig, id: u32) -> Result<()> {
             }
         }
 
-        if last_stats.elapsed() >= stats_every {
+        if last_stats.elapsed() >= stats_every || !running {
             last_stats = Instant::now();
             let mut v = [0.0; STATS_VALUES];
             v[st::ENV_STEPS] = stepper.env_steps as f64;

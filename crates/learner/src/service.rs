@@ -4,8 +4,9 @@
 
 use crate::dqn::Dqn;
 use anyhow::{Result, bail};
+use iceoryx2::port::update_connections::UpdateConnections;
 use burn::tensor::Device;
-use protocol::transport::{self, Domain, SlicePublisher};
+use protocol::transport::{self, Delivery, Domain, SlicePublisher};
 use protocol::{
     BatchRequest, Dims, PROTOCOL_VERSION, POLICY_FINAL, PolicyHeader, RejectCounter, RunConfig, STATS_VALUES, Source,
     learner_stats as ls,
@@ -120,7 +121,10 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
                 sent_ns: protocol::now_ns(),
             };
             seq += 1;
-            transport::send_value(&requests, req)?;
+            if transport::send_value(&requests, req)? != Delivery::Delivered(1) {
+                // No replay service (yet): nothing is in flight; ask again after a wait.
+                break;
+            }
             in_flight += 1;
             let _ = wake_replay.notify();
         }
@@ -167,6 +171,12 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
 
         if last_stats.elapsed() >= stats_every || finished {
             last_stats = Instant::now();
+            // Hands the newest snapshot (history) to actors that joined since
+            // the last send; without it a late joiner waits for the next one.
+            if let Err(e) = policy.update_connections() {
+                tracing::warn!("policy connections: {e:?}");
+            }
+            let _ = wake_actors.notify();
             if n_sum > 0 {
                 last_loss = loss_sum / n_sum as f64;
                 last_q = q_sum / n_sum as f64;

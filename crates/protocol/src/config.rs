@@ -144,10 +144,9 @@ impl RunConfig {
         for ov in overrides {
             apply_override(&mut value, ov)?;
         }
-        let cfg: RunConfig = toml::Value::Table(value)
-            .try_into()
-            .map_err(|e: toml::de::Error| anyhow::anyhow!("{}", e.message()))
-            .context("preset does not describe a run")?;
+        // Through text again so that errors point at the offending line.
+        let text = toml::to_string(&value).context("preset cannot be re-encoded")?;
+        let cfg: RunConfig = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}", e.to_string().trim()))?;
         cfg.validate()?;
         Ok(cfg)
     }

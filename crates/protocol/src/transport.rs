@@ -16,6 +16,9 @@ pub type Subscriber<T> = iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>;
 pub type Listener = iceoryx2::port::listener::Listener<Ipc>;
 pub type Notifier = iceoryx2::port::notifier::Notifier<Ipc>;
 
+/// Each actor has its own episode service (`hindsight/episodes/<id>`): the
+/// replay service reads them in turn, so no actor starves another under
+/// backpressure (a subscriber always drains its first publisher first).
 pub const EPISODES: &str = "hindsight/episodes";
 pub const POLICY: &str = "hindsight/policy";
 pub const BATCH_REQUESTS: &str = "hindsight/batch-requests";
@@ -44,10 +47,30 @@ pub enum Delivery {
     Full,
 }
 
-/// One process's handle on a run's domain.
+/// One process's handle on a run's domain. Dropped last (declare it
+/// first): the last process of a domain to leave removes its files.
 pub struct Domain {
-    pub node: Node<Ipc>,
+    node: Option<Node<Ipc>>,
     pub run_id: u64,
+    config: Config,
+    prefix: String,
+}
+
+impl Drop for Domain {
+    fn drop(&mut self) {
+        // Our node (and its ports, dropped before it) goes first; then count who is left.
+        drop(self.node.take());
+        let mut others = 0;
+        let _ = Node::<Ipc>::list(&self.config, |state| {
+            others += matches!(state, NodeState::Alive(_)) as usize;
+            CallbackProgression::Continue
+        });
+        if others == 0 {
+            // iceoryx2 keeps a per-domain management file after the last
+            // node has gone; nothing of a finished run may stay in /dev/shm.
+            remove_domain_files(&self.prefix);
+        }
+    }
 }
 
 impl Domain {
@@ -60,17 +83,21 @@ impl Domain {
             .config(&cfg)
             .create::<Ipc>()
             .map_err(|e| anyhow!("cannot create iceoryx2 node: {e:?}"))?;
-        Ok(Domain { node, run_id })
+        Ok(Domain { node: Some(node), run_id, config: cfg, prefix: domain.to_string() })
+    }
+
+    pub fn node(&self) -> &Node<Ipc> {
+        self.node.as_ref().expect("the node lives until the domain is dropped")
     }
 
     /// False once SIGINT or SIGTERM arrived.
     pub fn keep_running(&self) -> bool {
-        self.node.wait(Duration::ZERO).is_ok()
+        self.node().wait(Duration::ZERO).is_ok()
     }
 
     /// Sleeps without spinning; false once a termination signal arrived.
     pub fn sleep(&self, d: Duration) -> bool {
-        self.node.wait(d).is_ok()
+        self.node().wait(d).is_ok()
     }
 
     fn name(name: &str) -> Result<ServiceName> {
@@ -78,7 +105,7 @@ impl Domain {
     }
 
     fn event(&self, name: &str) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>> {
-        self.node
+        self.node()
             .service_builder(&Self::name(name)?)
             .event()
             .max_nodes(MAX_NODES)
@@ -104,11 +131,12 @@ impl Domain {
 
     fn episodes(
         &self,
+        actor: u32,
         inbox: usize,
     ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [f32], EpisodeHeader>>
     {
-        self.node
-            .service_builder(&Self::name(EPISODES)?)
+        self.node()
+            .service_builder(&Self::name(&format!("{EPISODES}/{actor}"))?)
             .publish_subscribe::<[f32]>()
             .user_header::<EpisodeHeader>()
             // Episodes are never overwritten: a full inbox pushes back on the actor.
@@ -116,15 +144,15 @@ impl Domain {
             .subscriber_max_buffer_size(inbox)
             .subscriber_max_borrowed_samples(2)
             .history_size(0)
-            .max_publishers(MAX_PORTS)
+            .max_publishers(4)
             .max_subscribers(4)
             .max_nodes(MAX_NODES)
             .open_or_create()
-            .map_err(|e| anyhow!("cannot open {EPISODES}: {e:?}"))
+            .map_err(|e| anyhow!("cannot open {EPISODES}/{actor}: {e:?}"))
     }
 
-    pub fn episode_publisher(&self, inbox: usize, max_len: usize) -> Result<SlicePublisher<EpisodeHeader>> {
-        self.episodes(inbox)?
+    pub fn episode_publisher(&self, actor: u32, inbox: usize, max_len: usize) -> Result<SlicePublisher<EpisodeHeader>> {
+        self.episodes(actor, inbox)?
             .publisher_builder()
             .initial_max_slice_len(max_len)
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
@@ -135,8 +163,8 @@ impl Domain {
             .map_err(|e| anyhow!("cannot create episode publisher: {e:?}"))
     }
 
-    pub fn episode_subscriber(&self, inbox: usize) -> Result<SliceSubscriber<EpisodeHeader>> {
-        self.episodes(inbox)?
+    pub fn episode_subscriber(&self, actor: u32, inbox: usize) -> Result<SliceSubscriber<EpisodeHeader>> {
+        self.episodes(actor, inbox)?
             .subscriber_builder()
             .buffer_size(inbox)
             .create()
@@ -147,7 +175,7 @@ impl Domain {
         &self,
     ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [f32], PolicyHeader>>
     {
-        self.node
+        self.node()
             .service_builder(&Self::name(POLICY)?)
             .publish_subscribe::<[f32]>()
             .user_header::<PolicyHeader>()
@@ -184,7 +212,7 @@ impl Domain {
     fn requests(
         &self,
     ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, BatchRequest, ()>> {
-        self.node
+        self.node()
             .service_builder(&Self::name(BATCH_REQUESTS)?)
             .publish_subscribe::<BatchRequest>()
             .enable_safe_overflow(true)
@@ -216,7 +244,7 @@ impl Domain {
         &self,
     ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [f32], BatchHeader>>
     {
-        self.node
+        self.node()
             .service_builder(&Self::name(BATCHES)?)
             .publish_subscribe::<[f32]>()
             .user_header::<BatchHeader>()
@@ -249,7 +277,7 @@ impl Domain {
     }
 
     fn stats(&self) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, StatsMsg, ()>> {
-        self.node
+        self.node()
             .service_builder(&Self::name(STATS)?)
             .publish_subscribe::<StatsMsg>()
             .enable_safe_overflow(true)

@@ -30,7 +30,11 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "replay")?;
     let rp = &cfg.replay;
     let inbox = rp.inbox_episodes;
-    let episodes = domain.episode_subscriber(inbox)?;
+    let episodes = (0..cfg.run.actors as u32)
+        .map(|a| domain.episode_subscriber(a, inbox))
+        .collect::<Result<Vec<_>>>()?;
+    let mut next_inbox = 0usize;
+    let mut local: Vec<VecDeque<(Episode, Instant)>> = (0..cfg.run.actors).map(|_| VecDeque::new()).collect();
     let requests = domain.request_subscriber()?;
     let max_batch = cfg.learner.batch_size.max(1);
     let batches = domain.batch_publisher(protocol::batch_len(&dims, max_batch))?;
@@ -46,7 +50,6 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
     let reward = |a: &[f32], d: &[f32]| env.compute_reward(a, d);
     let mut rng = SmallRng::seed_from_u64(cfg.run.seed ^ 0x5eed_0001);
     let mut rejects = RejectCounter::default();
-    let mut held: Option<(Episode, Instant)> = None;
     let mut pending: VecDeque<Pending> = VecDeque::new();
     let mut sampled: u64 = 0;
     let mut served: u64 = 0;
@@ -58,36 +61,48 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
     let stats_every = Duration::from_millis(cfg.run.stats_interval_ms);
     tracing::info!(run = cfg.run.run_id, capacity = rp.capacity, strategy = ?rp.strategy, "replay ready");
 
-    while domain.keep_running() {
+    let mut running = true;
+    while running {
+        running = domain.keep_running();
         let mut progressed = false;
 
-        // Episodes: take them while the limiter lets inserts through.
+        // Episodes, one actor's inbox after the other. An inbox is emptied
+        // whole (it holds at most `inbox` episodes per publisher) once its
+        // local queue is empty; emptying whole keeps a second publisher on
+        // the same inbox from starving behind the first.
         let mut took_any = false;
-        loop {
-            if held.is_none() {
-                match episodes.receive() {
-                    Ok(Some(sample)) => {
-                        took_any = true;
-                        match protocol::validate_episode(sample.user_header(), sample.payload(), &dims, cfg.run.run_id) {
-                            Ok(view) if sample.user_header().flags & protocol::EPISODE_TEST != 0 => {
-                                let _ = view; // scored by the evaluator, never stored
+        let n = episodes.len();
+        for _ in 0..n {
+            let i = next_inbox;
+            if local[i].is_empty() {
+                loop {
+                    match episodes[i].receive() {
+                        Ok(Some(sample)) => {
+                            took_any = true;
+                            let h = sample.user_header();
+                            match protocol::validate_episode(h, sample.payload(), &dims, cfg.run.run_id) {
+                                Ok(_) if h.flags & protocol::EPISODE_TEST != 0 => {} // scored, never stored
+                                Ok(view) => local[i].push_back((Episode::from_view(&view), Instant::now())),
+                                Err(r) => rejects.record("episode", r),
                             }
-                            Ok(view) => held = Some((Episode::from_view(&view), Instant::now())),
-                            Err(r) => rejects.record("episode", r),
                         }
-                    }
-                    Ok(None) => break,
-                    Err(e) => {
-                        tracing::warn!("episode receive failed: {e:?}");
-                        break;
+                        Ok(None) => break,
+                        Err(e) => {
+                            tracing::warn!("episode receive failed: {e:?}");
+                            break;
+                        }
                     }
                 }
             }
-            let Some((ep, since)) = held.take() else { continue };
+            let Some((ep, _)) = local[i].front() else {
+                next_inbox = (i + 1) % n;
+                continue;
+            };
             if !limiter.can_insert(ep.steps) {
-                held = Some((ep, since));
                 break;
             }
+            let (ep, since) = local[i].pop_front().expect("front exists");
+            next_inbox = (i + 1) % n;
             insert_wait += since.elapsed();
             limiter.inserted(ep.steps);
             store.insert(ep);
@@ -150,7 +165,8 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
             progressed = true;
         }
 
-        if last_stats.elapsed() >= stats_every {
+        // Also once more on the way out, so that the run's totals are exact.
+        if last_stats.elapsed() >= stats_every || !running {
             last_stats = Instant::now();
             let mut v = [0.0; STATS_VALUES];
             v[rs::INSERTED_TRANSITIONS] = store.inserted_transitions() as f64;
@@ -160,7 +176,7 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
             v[rs::SAMPLED_TRANSITIONS] = sampled as f64;
             v[rs::BATCHES_SERVED] = served as f64;
             v[rs::REJECTED] = rejects.total() as f64;
-            v[rs::QUEUE_DEPTH] = held.is_some() as u8 as f64;
+            v[rs::QUEUE_DEPTH] = local.iter().map(VecDeque::len).sum::<usize>() as f64;
             v[rs::INSERT_WAIT_S] = insert_wait.as_secs_f64();
             v[rs::SAMPLE_WAIT_S] = sample_wait.as_secs_f64();
             v[rs::PENDING_REQUESTS] = pending.len() as f64;
@@ -169,7 +185,7 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
             let _ = transport::send_value(&stats, transport::stats_msg(cfg.run.run_id, Source::Replay, 0, seq, v));
         }
 
-        if !progressed {
+        if !progressed && running {
             transport::wait_for(&wake, Duration::from_millis(50));
         }
     }

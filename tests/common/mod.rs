@@ -1,0 +1,130 @@
+//! Helpers for the process-level tests: they start the real binaries.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// target/release, where `cargo build --release --workspace` put the binaries.
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test binary path");
+    let dir = exe.parent().and_then(|d| d.parent()).expect("target/<profile>").to_path_buf();
+    for b in ["hindsight", "replay", "learner", "actor"] {
+        assert!(
+            dir.join(b).is_file(),
+            "{} is missing: run `cargo build --release --workspace` before the tests (deploy/test.sh does)",
+            dir.join(b).display()
+        );
+    }
+    dir
+}
+
+pub fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// A fresh run folder under the system's temp dir, removed on drop.
+pub struct TempDir(pub PathBuf);
+
+impl TempDir {
+    pub fn new(tag: &str) -> Self {
+        let p = std::env::temp_dir().join(format!("hindsight-test-{tag}-{}-{}", std::process::id(), protocol::now_ns()));
+        std::fs::create_dir_all(&p).unwrap();
+        TempDir(p)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        // HINDSIGHT_KEEP_TEST_DIRS=1 keeps run folders (logs) for a look.
+        if std::env::var_os("HINDSIGHT_KEEP_TEST_DIRS").is_some() {
+            eprintln!("kept {}", self.0.display());
+            return;
+        }
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Starts `hindsight launch` on a preset with overrides.
+pub fn launch(run_dir: &Path, preset: &str, sets: &[&str]) -> Child {
+    let mut cmd = Command::new(bin_dir().join("hindsight"));
+    cmd.current_dir(repo_root())
+        .arg("launch")
+        .arg("--preset")
+        .arg(preset)
+        .arg("--run-dir")
+        .arg(run_dir)
+        .arg("--quiet")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit());
+    for s in sets {
+        cmd.arg("--set").arg(s);
+    }
+    cmd.spawn().expect("start the launcher")
+}
+
+pub fn wait_timeout(child: &mut Child, limit: Duration) -> Option<std::process::ExitStatus> {
+    let t = Instant::now();
+    while t.elapsed() < limit {
+        if let Some(s) = child.try_wait().unwrap() {
+            return Some(s);
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    None
+}
+
+pub fn metrics(run_dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run_dir.join("metrics.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| serde_json::from_str(l).expect("metrics lines are JSON"))
+        .collect()
+}
+
+pub fn config(run_dir: &Path) -> protocol::RunConfig {
+    let text = std::fs::read_to_string(run_dir.join("config.toml")).expect("run folder has config.toml");
+    protocol::RunConfig::from_toml_str(&text, &[]).expect("resolved config is valid")
+}
+
+pub fn pid_of(run_dir: &Path, role: &str) -> i32 {
+    std::fs::read_to_string(run_dir.join("pids").join(role)).expect("pid file").trim().parse().unwrap()
+}
+
+pub fn alive(pid: i32) -> bool {
+    // A zombie still answers kill(0); read its state instead.
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(s) => !s.rsplit(')').next().unwrap_or("").trim_start().starts_with('Z'),
+        Err(_) => false,
+    }
+}
+
+/// Every process the run started is gone, and its domain left nothing in /dev/shm.
+pub fn assert_clean(run_dir: &Path) {
+    for e in std::fs::read_dir(run_dir.join("pids")).unwrap().flatten() {
+        let pid: i32 = std::fs::read_to_string(e.path()).unwrap().trim().parse().unwrap();
+        assert!(!alive(pid), "{:?} (pid {pid}) outlived the run", e.file_name());
+    }
+    let domain = config(run_dir).domain();
+    let left = protocol::transport::domain_shm_files(&domain);
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+}
+
+pub fn wait_for_lines(run_dir: &Path, n: usize, limit: Duration) -> bool {
+    let t = Instant::now();
+    while t.elapsed() < limit {
+        if metrics(run_dir).len() >= n {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    false
+}
+
+pub fn best_success(lines: &[serde_json::Value]) -> f64 {
+    lines.iter().map(|l| l["test_success"].as_f64().unwrap()).fold(0.0, f64::max)
+}

@@ -1,0 +1,168 @@
+//! Faults and bad input at process level: an actor killed with SIGKILL is
+//! restarted while training goes on; malformed messages from a foreign
+//! process are rejected and counted; Ctrl-C stops everything; the pieces
+//! start in any order.
+
+mod common;
+use common::*;
+use protocol::transport::{self, Delivery, Domain};
+use protocol::{Dims, EpisodeHeader, PROTOCOL_VERSION, PolicyHeader};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn send_until_taken(p: &transport::SlicePublisher<EpisodeHeader>, h: EpisodeHeader, data: &[f32]) {
+    let t = Instant::now();
+    while t.elapsed() < Duration::from_secs(30) {
+        if let Delivery::Delivered(_) = transport::send_slice(p, h, data).unwrap() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    panic!("replay never took the injected episode");
+}
+
+/// The intruder's ports: kept open until the run ends, since samples of a
+/// publisher that has gone may never be read.
+type Intruder = (transport::SlicePublisher<PolicyHeader>, transport::SlicePublisher<EpisodeHeader>, Domain);
+
+/// Five malformed episodes and one malformed policy snapshot, from outside.
+fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
+    let d = Dims { obs: 15, goal: 15, act: 1, max_steps: 15 };
+    let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "intruder").unwrap();
+    // Posing as actor 1, on its inbox.
+    let episodes = domain.episode_publisher(1, cfg.replay.inbox_episodes, 4096).unwrap();
+    let steps = 3;
+    let len = protocol::episode_len(&d, steps);
+    let good = EpisodeHeader {
+        protocol_version: PROTOCOL_VERSION,
+        run_id: cfg.run.run_id,
+        steps: steps as u32,
+        obs_dim: 15,
+        goal_dim: 15,
+        act_dim: 1,
+        payload_len: len as u32,
+        ..Default::default()
+    };
+    let zeros = vec![0.0f32; len];
+    let mut nan = zeros.clone();
+    nan[7] = f32::NAN;
+    send_until_taken(&episodes, EpisodeHeader { protocol_version: 99, ..good }, &zeros);
+    send_until_taken(&episodes, EpisodeHeader { run_id: cfg.run.run_id ^ 1, ..good }, &zeros);
+    send_until_taken(&episodes, EpisodeHeader { obs_dim: 14, ..good }, &zeros);
+    send_until_taken(&episodes, good, &zeros[..len - 2]);
+    send_until_taken(&episodes, good, &nan);
+    let policy = domain.policy_publisher(64).unwrap();
+    let bad = PolicyHeader {
+        protocol_version: PROTOCOL_VERSION,
+        run_id: cfg.run.run_id,
+        version: u64::MAX / 2,
+        layout_hash: 1,
+        obs_dim: 15,
+        goal_dim: 15,
+        n_weights: 4,
+        payload_len: 64,
+        ..Default::default()
+    };
+    transport::send_slice(&policy, bad, &[0.5; 64]).unwrap();
+    (policy, episodes, domain)
+}
+
+#[test]
+fn actor_killed_mid_run_is_restarted_and_garbage_is_counted() {
+    let dir = TempDir::new("faults");
+    let mut child = launch(&dir.0, "bitflip15", &["run.total_env_steps=60000"]);
+    assert!(wait_for_lines(&dir.0, 2, Duration::from_secs(300)), "run made no progress");
+    let cfg = config(&dir.0);
+    let replay_pid = pid_of(&dir.0, "replay");
+    let victim = pid_of(&dir.0, "actor-0");
+    let before = metrics(&dir.0).len();
+    // SAFETY: kill(2) on a process of this test's run.
+    unsafe { libc::kill(victim, libc::SIGKILL) };
+    let t = Instant::now();
+    while pid_of(&dir.0, "actor-0") == victim {
+        assert!(t.elapsed() < Duration::from_secs(30), "actor-0 was not restarted");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(alive(pid_of(&dir.0, "actor-0")), "restarted actor runs");
+    let intruder = inject_garbage(&cfg);
+    assert!(alive(replay_pid), "replay survived the garbage");
+
+    let status = wait_timeout(&mut child, Duration::from_secs(900)).expect("run finished in time");
+    assert!(status.success(), "launcher exit: {status}");
+    // The launcher already removed the domain's files; quiet the port teardown about it.
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+    drop(intruder);
+    assert_eq!(pid_of(&dir.0, "replay"), replay_pid, "replay was never restarted: it kept its data");
+    assert_clean(&dir.0);
+
+    let lines = metrics(&dir.0);
+    let last = lines.last().unwrap();
+    assert_eq!(last["final"], true);
+    assert!(last["actor_restarts"].as_u64().unwrap() >= 1);
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.0.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["outcome"], "finished");
+    assert!(summary["rejected_by"]["replay"].as_f64().unwrap() >= 5.0, "each bad episode counted: {summary}");
+    assert!(summary["rejected_by"]["actors"].as_f64().unwrap() >= 1.0, "bad snapshot counted: {summary}");
+    // The store only grew: nothing of what replay held was lost.
+    let inserted: Vec<u64> = lines.iter().map(|l| l["replay_inserted"].as_u64().unwrap()).collect();
+    assert!(inserted.windows(2).all(|w| w[0] <= w[1]), "{inserted:?}");
+    assert_eq!(last["evicted_episodes"], 0, "replay evicted nothing: {last}");
+    assert!(last["replay_size"].as_u64().unwrap() >= 50_000, "replay holds the run: {last}");
+    let after = best_success(&lines[before..]);
+    assert!(after >= 0.9, "training went on after the kill: best {after}");
+}
+
+#[test]
+fn ctrl_c_stops_every_process_and_cleans_shared_memory() {
+    let dir = TempDir::new("sigint");
+    let mut child = launch(&dir.0, "bitflip15", &["run.total_env_steps=100000000"]);
+    assert!(wait_for_lines(&dir.0, 1, Duration::from_secs(300)), "run made no progress");
+    // SAFETY: kill(2) on the launcher we started.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let status = wait_timeout(&mut child, Duration::from_secs(20)).expect("launcher stopped");
+    assert_eq!(status.code(), Some(130));
+    assert_clean(&dir.0);
+}
+
+#[test]
+fn pieces_start_in_any_order_replay_last() {
+    let dir = TempDir::new("order");
+    let run_id = (protocol::now_ns() ^ std::process::id() as u64) & (i64::MAX as u64);
+    let bin = bin_dir();
+    let args = |extra: &[&str]| {
+        let mut v: Vec<String> = ["--config", "bitflip15", "--run-id", &run_id.to_string(), "--set", "env.bits=8", "--set", "run.total_env_steps=6000", "--set", "replay.min_size=500"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        v.extend(extra.iter().map(|s| s.to_string()));
+        v
+    };
+    let start = |exe: &str, extra: &[&str]| {
+        Command::new(bin.join(exe))
+            .current_dir(repo_root())
+            .args(args(extra))
+            .env("RAYON_NUM_THREADS", "1")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(dir.0.join(format!("{exe}{}.log", extra.join("")))).unwrap())
+            .spawn()
+            .unwrap()
+    };
+    let mut learner = start("learner", &[]);
+    let mut actor = start("actor", &["--id", "0"]);
+    let mut evaluator = start("actor", &["--test"]);
+    std::thread::sleep(Duration::from_secs(1));
+    let mut replay = start("replay", &[]);
+    for (name, c) in [("learner", &mut learner), ("evaluator", &mut evaluator), ("actor", &mut actor)] {
+        let s = wait_timeout(c, Duration::from_secs(300)).unwrap_or_else(|| panic!("{name} did not finish"));
+        assert!(s.success(), "{name}: {s}");
+    }
+    // SAFETY: kill(2) on the replay process we started.
+    unsafe { libc::kill(replay.id() as i32, libc::SIGTERM) };
+    let s = wait_timeout(&mut replay, Duration::from_secs(10)).expect("replay stops on SIGTERM");
+    assert!(s.success(), "replay: {s}");
+    let domain = format!("hs{run_id:016x}_");
+    let left = protocol::transport::domain_shm_files(&domain);
+    transport::remove_domain_files(&domain);
+    assert!(left.is_empty(), "processes that exit normally leave nothing: {left:?}");
+}
