@@ -2,6 +2,7 @@
 //! aggregates their stats into one metrics line per epoch, and tears
 //! everything down (processes and shared memory) when the run ends.
 
+pub mod bench;
 pub mod metrics;
 
 use anyhow::{Context, Result, bail};
@@ -72,10 +73,11 @@ impl Spawner {
             Role::Evaluator => ("actor", vec!["--test".into()]),
         };
         let exe = self.bin_dir.join(bin);
-        let log = OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(self.run_dir.join("logs").join(format!("{}.log", role.name())))?;
+        let log = OpenOptions::new().create(true).append(true).open(
+            self.run_dir
+                .join("logs")
+                .join(format!("{}.log", role.name())),
+        )?;
         let mut cmd = Command::new(&exe);
         cmd.arg("--config")
             .arg(&self.config)
@@ -94,8 +96,13 @@ impl Spawner {
                 Ok(())
             });
         }
-        let child = cmd.spawn().with_context(|| format!("cannot start {}", exe.display()))?;
-        std::fs::write(self.run_dir.join("pids").join(role.name()), child.id().to_string())?;
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("cannot start {}", exe.display()))?;
+        std::fs::write(
+            self.run_dir.join("pids").join(role.name()),
+            child.id().to_string(),
+        )?;
         Ok(child)
     }
 }
@@ -107,7 +114,8 @@ fn random_run_id() -> u64 {
         let _ = f.read_exact(&mut b);
     }
     // TOML integers are signed 64-bit: keep the id within 63 bits.
-    (u64::from_le_bytes(b) ^ (std::process::id() as u64) << 16 ^ protocol::now_ns()) & (i64::MAX as u64)
+    (u64::from_le_bytes(b) ^ (std::process::id() as u64) << 16 ^ protocol::now_ns())
+        & (i64::MAX as u64)
 }
 
 fn default_bin_dir() -> Result<PathBuf> {
@@ -119,7 +127,10 @@ fn default_bin_dir() -> Result<PathBuf> {
 }
 
 fn timestamp() -> String {
-    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
     let (days, rem) = (secs / 86_400, secs % 86_400);
     // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
     let z = days as i64 + 719_468;
@@ -131,7 +142,12 @@ fn timestamp() -> String {
     let d = doy - (153 * mp + 2) / 5 + 1;
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + (m <= 2) as i64;
-    format!("{y:04}{m:02}{d:02}-{:02}{:02}{:02}", rem / 3600, rem % 3600 / 60, rem % 60)
+    format!(
+        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
 }
 
 fn stop_all(procs: &mut HashMap<Role, Proc>) {
@@ -178,7 +194,9 @@ pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
     cfg.run.run_id = random_run_id();
     let run_dir = match &opts.run_dir {
         Some(d) => d.clone(),
-        None => opts.runs_root.join(format!("{}-{}", cfg.run.name, timestamp())),
+        None => opts
+            .runs_root
+            .join(format!("{}-{}", cfg.run.name, timestamp())),
     };
     std::fs::create_dir_all(run_dir.join("logs"))?;
     std::fs::create_dir_all(run_dir.join("pids"))?;
@@ -190,7 +208,10 @@ pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
     };
     for b in ["replay", "learner", "actor"] {
         if !bin_dir.join(b).is_file() {
-            bail!("{} is missing: build first with `cargo build --release`", bin_dir.join(b).display());
+            bail!(
+                "{} is missing: build first with `cargo build --release`",
+                bin_dir.join(b).display()
+            );
         }
     }
     let domain_name = cfg.domain();
@@ -203,10 +224,20 @@ pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
     result.map(|o| (o, run_dir))
 }
 
-fn supervise(cfg: &RunConfig, run_dir: &Path, config: &Path, bin_dir: &Path, quiet: bool) -> Result<Outcome> {
+fn supervise(
+    cfg: &RunConfig,
+    run_dir: &Path,
+    config: &Path,
+    bin_dir: &Path,
+    quiet: bool,
+) -> Result<Outcome> {
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "launcher")?;
     let stats = domain.stats_subscriber()?;
-    let spawner = Spawner { bin_dir: bin_dir.to_path_buf(), run_dir: run_dir.to_path_buf(), config: config.to_path_buf() };
+    let spawner = Spawner {
+        bin_dir: bin_dir.to_path_buf(),
+        run_dir: run_dir.to_path_buf(),
+        config: config.to_path_buf(),
+    };
     let mut metrics = File::create(run_dir.join("metrics.jsonl"))?;
     let mut agg = Aggregator::new(cfg);
 
@@ -218,7 +249,13 @@ fn supervise(cfg: &RunConfig, run_dir: &Path, config: &Path, bin_dir: &Path, qui
         let child = spawner.spawn(r);
         match child {
             Ok(c) => {
-                procs.insert(r, Proc { child: Some(c), restarts: 0 });
+                procs.insert(
+                    r,
+                    Proc {
+                        child: Some(c),
+                        restarts: 0,
+                    },
+                );
             }
             Err(e) => {
                 stop_all(&mut procs);
@@ -260,7 +297,9 @@ fn supervise(cfg: &RunConfig, run_dir: &Path, config: &Path, bin_dir: &Path, qui
         for &r in &roles {
             let p = procs.get_mut(&r).expect("every role has a slot");
             let Some(c) = &mut p.child else { continue };
-            let Ok(Some(status)) = c.try_wait() else { continue };
+            let Ok(Some(status)) = c.try_wait() else {
+                continue;
+            };
             p.child = None;
             match r {
                 Role::Learner if exited_cleanly(&status) => {
@@ -270,7 +309,10 @@ fn supervise(cfg: &RunConfig, run_dir: &Path, config: &Path, bin_dir: &Path, qui
                     }
                 }
                 Role::Learner => {
-                    eprintln!("learner failed ({status}); see {}", run_dir.join("logs/learner.log").display());
+                    eprintln!(
+                        "learner failed ({status}); see {}",
+                        run_dir.join("logs/learner.log").display()
+                    );
                     outcome = Some(Outcome::Failed);
                 }
                 Role::Evaluator | Role::Actor(_) if exited_cleanly(&status) => {}
@@ -283,7 +325,11 @@ fn supervise(cfg: &RunConfig, run_dir: &Path, config: &Path, bin_dir: &Path, qui
                     }
                     p.restarts += 1;
                     agg.restarts += 1;
-                    eprintln!("{} exited ({status}); restarting it (restart {})", r.name(), p.restarts);
+                    eprintln!(
+                        "{} exited ({status}); restarting it (restart {})",
+                        r.name(),
+                        p.restarts
+                    );
                     p.child = Some(spawner.spawn(r)?);
                 }
             }
@@ -304,7 +350,10 @@ fn supervise(cfg: &RunConfig, run_dir: &Path, config: &Path, bin_dir: &Path, qui
     drop(stats);
     let outcome = outcome.unwrap_or(Outcome::Failed);
     let totals = agg.totals(&format!("{outcome:?}").to_lowercase());
-    std::fs::write(run_dir.join("summary.json"), serde_json::to_string_pretty(&totals)? + "\n")?;
+    std::fs::write(
+        run_dir.join("summary.json"),
+        serde_json::to_string_pretty(&totals)? + "\n",
+    )?;
     if !quiet {
         println!("run {:?}: {}", outcome, agg.summary());
     }

@@ -31,6 +31,23 @@ enum Cmd {
         #[arg(long)]
         quiet: bool,
     },
+    /// Transport benchmarks (episodes/s into replay, minibatch and snapshot latency).
+    Bench {
+        /// Seconds of publishing per episode-rate figure.
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+        /// Subscriber process counts for the snapshot figure.
+        #[arg(long, value_delimiter = ',', default_value = "1,4,8")]
+        subscribers: Vec<usize>,
+    },
+    /// Internal: the subscriber side of the snapshot benchmark.
+    #[command(hide = true)]
+    BenchListen {
+        #[arg(long)]
+        run_id: u64,
+        #[arg(long)]
+        count: u64,
+    },
     /// Check a preset (with overrides) and print it resolved.
     Check {
         #[arg(long)]
@@ -43,8 +60,22 @@ enum Cmd {
 fn main() -> std::process::ExitCode {
     protocol::init_logging();
     match Cli::parse().cmd {
-        Cmd::Launch { preset, set, run_dir, runs, bin_dir, quiet } => {
-            let opts = hindsight::LaunchOptions { preset, overrides: set, run_dir, runs_root: runs, bin_dir, quiet };
+        Cmd::Launch {
+            preset,
+            set,
+            run_dir,
+            runs,
+            bin_dir,
+            quiet,
+        } => {
+            let opts = hindsight::LaunchOptions {
+                preset,
+                overrides: set,
+                run_dir,
+                runs_root: runs,
+                bin_dir,
+                quiet,
+            };
             match hindsight::launch(&opts) {
                 Ok((hindsight::Outcome::Finished, _)) => std::process::ExitCode::SUCCESS,
                 Ok((hindsight::Outcome::Interrupted, _)) => std::process::ExitCode::from(130),
@@ -55,6 +86,22 @@ fn main() -> std::process::ExitCode {
                 }
             }
         }
+        Cmd::Bench {
+            seconds,
+            subscribers,
+        } => {
+            let bin_dir = std::env::current_exe()
+                .ok()
+                .and_then(|p| p.parent().map(|p| p.to_path_buf()))
+                .unwrap_or_default();
+            let o = hindsight::bench::BenchOptions {
+                seconds,
+                subscribers,
+                bin_dir,
+            };
+            report(hindsight::bench::run(&o))
+        }
+        Cmd::BenchListen { run_id, count } => report(hindsight::bench::listen(run_id, count)),
         Cmd::Check { preset, set } => match protocol::RunConfig::load(&preset, &set) {
             Ok(cfg) => {
                 print!("{}", cfg.to_toml());
@@ -65,5 +112,15 @@ fn main() -> std::process::ExitCode {
                 std::process::ExitCode::from(2)
             }
         },
+    }
+}
+
+fn report(r: anyhow::Result<()>) -> std::process::ExitCode {
+    match r {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("hindsight: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
     }
 }

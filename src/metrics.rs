@@ -1,6 +1,9 @@
 //! Turns the processes' stats messages into one metrics line per epoch.
 
-use protocol::{RejectCounter, RunConfig, Source, StatsMsg, actor_stats as ac, eval_stats as ev, learner_stats as ls, replay_stats as rs};
+use protocol::{
+    RejectCounter, RunConfig, Source, StatsMsg, actor_stats as ac, eval_stats as ev,
+    learner_stats as ls, replay_stats as rs,
+};
 use serde_json::json;
 use std::collections::HashMap;
 use std::time::Instant;
@@ -54,11 +57,19 @@ impl Aggregator {
     }
 
     fn sum(&self, src: Source, i: usize) -> f64 {
-        self.latest.values().filter(|m| m.source == src as u32).map(|m| m.values[i]).sum()
+        self.latest
+            .values()
+            .filter(|m| m.source == src as u32)
+            .map(|m| m.values[i])
+            .sum()
     }
 
     fn one(&self, src: Source, i: usize) -> f64 {
-        self.latest.values().filter(|m| m.source == src as u32).map(|m| m.values[i]).fold(0.0, f64::max)
+        self.latest
+            .values()
+            .filter(|m| m.source == src as u32)
+            .map(|m| m.values[i])
+            .fold(0.0, f64::max)
     }
 
     /// Records one message; returns a metrics line when it is an evaluation report.
@@ -92,13 +103,33 @@ impl Aggregator {
         let d_eps = episodes - self.last.episodes;
         // None when no actor reported a finished episode since the last line.
         let train_success = (d_eps > 0.0).then(|| (successes - self.last.successes) / d_eps);
-        self.last = Mark { wall, inserted, updates, episodes: if d_eps > 0.0 { episodes } else { self.last.episodes }, successes: if d_eps > 0.0 { successes } else { self.last.successes } };
+        self.last = Mark {
+            wall,
+            inserted,
+            updates,
+            episodes: if d_eps > 0.0 {
+                episodes
+            } else {
+                self.last.episodes
+            },
+            successes: if d_eps > 0.0 {
+                successes
+            } else {
+                self.last.successes
+            },
+        };
 
         let version = self.one(Source::Learner, ls::POLICY_VERSION);
         // Lag of the live actors only: one (id, pid) each, newest pid per id.
         let mut per_actor: HashMap<u32, &StatsMsg> = HashMap::new();
-        for m in self.latest.values().filter(|m| m.source == Source::Actor as u32) {
-            let keep = per_actor.get(&m.source_id).is_none_or(|o| o.values[ac::POLICY_VERSION] <= m.values[ac::POLICY_VERSION]);
+        for m in self
+            .latest
+            .values()
+            .filter(|m| m.source == Source::Actor as u32)
+        {
+            let keep = per_actor
+                .get(&m.source_id)
+                .is_none_or(|o| o.values[ac::POLICY_VERSION] <= m.values[ac::POLICY_VERSION]);
             if keep {
                 per_actor.insert(m.source_id, m);
             }
@@ -106,7 +137,11 @@ impl Aggregator {
         let lag = if per_actor.is_empty() {
             0.0
         } else {
-            per_actor.values().map(|m| (version - m.values[ac::POLICY_VERSION]).max(0.0)).sum::<f64>() / per_actor.len() as f64
+            per_actor
+                .values()
+                .map(|m| (version - m.values[ac::POLICY_VERSION]).max(0.0))
+                .sum::<f64>()
+                / per_actor.len() as f64
         };
         let rejected = self.one(Source::Replay, rs::REJECTED)
             + self.one(Source::Learner, ls::REJECTED)
@@ -143,6 +178,7 @@ impl Aggregator {
             "sample_wait_s": self.one(Source::Replay, rs::SAMPLE_WAIT_S),
             "actor_blocked_s": self.sum(Source::Actor, ac::BLOCKED_S),
             "learner_wait_s": self.one(Source::Learner, ls::WAIT_S),
+            "policy_latency_ms": if per_actor.is_empty() { 0.0 } else { per_actor.values().map(|m| m.values[ac::POLICY_LATENCY_MS]).sum::<f64>() / per_actor.len() as f64 },
             "batch_latency_p50_ms": self.one(Source::Learner, ls::BATCH_LATENCY_P50_MS),
             "batch_latency_p99_ms": self.one(Source::Learner, ls::BATCH_LATENCY_P99_MS),
             "final": final_,
@@ -152,13 +188,19 @@ impl Aggregator {
             e.values[ev::EPOCH] as u64,
             env_steps as u64,
             test,
-            train_success.map(|t| format!("{t:.2}")).unwrap_or_else(|| "  - ".into()),
+            train_success
+                .map(|t| format!("{t:.2}"))
+                .unwrap_or_else(|| "  - ".into()),
             steps_per_s,
             updates_per_s,
             lag,
             if final_ { " | final" } else { "" }
         );
-        Line { json: j.to_string(), progress, final_ }
+        Line {
+            json: j.to_string(),
+            progress,
+            final_,
+        }
     }
 
     /// Totals over the whole run, from every process's last counters.

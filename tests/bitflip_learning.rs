@@ -21,8 +21,23 @@ fn run(strategy: &str) -> Vec<serde_json::Value> {
     let last = lines.last().expect("at least one metrics line");
     assert_eq!(last["final"], true);
     assert!(last["env_steps"].as_u64().unwrap() >= BUDGET);
-    assert!(last["env_steps"].as_u64().unwrap() < BUDGET + 1_000, "budget respected");
-    for key in ["episodes", "updates", "wall_s", "train_success", "loss", "mean_q", "policy_lag", "steps_per_s", "updates_per_s", "replay_size", "rejected"] {
+    assert!(
+        last["env_steps"].as_u64().unwrap() < BUDGET + 1_000,
+        "budget respected"
+    );
+    for key in [
+        "episodes",
+        "updates",
+        "wall_s",
+        "train_success",
+        "loss",
+        "mean_q",
+        "policy_lag",
+        "steps_per_s",
+        "updates_per_s",
+        "replay_size",
+        "rejected",
+    ] {
         assert!(last.get(key).is_some(), "metrics line lacks {key}: {last}");
     }
     assert_eq!(last["rejected"], 0, "nothing malformed in a clean run");
@@ -34,8 +49,14 @@ fn her_solves_bitflip15_and_dqn_alone_does_not() {
     // One after the other: the two cores are theirs in turn.
     let her = run("future");
     let best = best_success(&her);
-    assert!(best >= 0.9, "DQN + HER (future, k = 4) reached only {best} in {BUDGET} steps");
+    assert!(
+        best >= 0.9,
+        "DQN + HER (future, k = 4) reached only {best} in {BUDGET} steps"
+    );
     let none = run("none");
     let best_none = best_success(&none);
-    assert!(best_none <= 0.2, "DQN without HER reached {best_none}: the task is too easy to prove anything");
+    assert!(
+        best_none <= 0.2,
+        "DQN without HER reached {best_none}: the task is too easy to prove anything"
+    );
 }

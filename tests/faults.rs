@@ -23,14 +23,25 @@ fn send_until_taken(p: &transport::SlicePublisher<EpisodeHeader>, h: EpisodeHead
 
 /// The intruder's ports: kept open until the run ends, since samples of a
 /// publisher that has gone may never be read.
-type Intruder = (transport::SlicePublisher<PolicyHeader>, transport::SlicePublisher<EpisodeHeader>, Domain);
+type Intruder = (
+    transport::SlicePublisher<PolicyHeader>,
+    transport::SlicePublisher<EpisodeHeader>,
+    Domain,
+);
 
 /// Five malformed episodes and one malformed policy snapshot, from outside.
 fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
-    let d = Dims { obs: 15, goal: 15, act: 1, max_steps: 15 };
+    let d = Dims {
+        obs: 15,
+        goal: 15,
+        act: 1,
+        max_steps: 15,
+    };
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "intruder").unwrap();
     // Posing as actor 1, on its inbox.
-    let episodes = domain.episode_publisher(1, cfg.replay.inbox_episodes, 4096).unwrap();
+    let episodes = domain
+        .episode_publisher(1, cfg.replay.inbox_episodes, 4096)
+        .unwrap();
     let steps = 3;
     let len = protocol::episode_len(&d, steps);
     let good = EpisodeHeader {
@@ -46,9 +57,30 @@ fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
     let zeros = vec![0.0f32; len];
     let mut nan = zeros.clone();
     nan[7] = f32::NAN;
-    send_until_taken(&episodes, EpisodeHeader { protocol_version: 99, ..good }, &zeros);
-    send_until_taken(&episodes, EpisodeHeader { run_id: cfg.run.run_id ^ 1, ..good }, &zeros);
-    send_until_taken(&episodes, EpisodeHeader { obs_dim: 14, ..good }, &zeros);
+    send_until_taken(
+        &episodes,
+        EpisodeHeader {
+            protocol_version: 99,
+            ..good
+        },
+        &zeros,
+    );
+    send_until_taken(
+        &episodes,
+        EpisodeHeader {
+            run_id: cfg.run.run_id ^ 1,
+            ..good
+        },
+        &zeros,
+    );
+    send_until_taken(
+        &episodes,
+        EpisodeHeader {
+            obs_dim: 14,
+            ..good
+        },
+        &zeros,
+    );
     send_until_taken(&episodes, good, &zeros[..len - 2]);
     send_until_taken(&episodes, good, &nan);
     let policy = domain.policy_publisher(64).unwrap();
@@ -71,7 +103,10 @@ fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
 fn actor_killed_mid_run_is_restarted_and_garbage_is_counted() {
     let dir = TempDir::new("faults");
     let mut child = launch(&dir.0, "bitflip15", &["run.total_env_steps=60000"]);
-    assert!(wait_for_lines(&dir.0, 2, Duration::from_secs(300)), "run made no progress");
+    assert!(
+        wait_for_lines(&dir.0, 2, Duration::from_secs(300)),
+        "run made no progress"
+    );
     let cfg = config(&dir.0);
     let replay_pid = pid_of(&dir.0, "replay");
     let victim = pid_of(&dir.0, "actor-0");
@@ -80,7 +115,10 @@ fn actor_killed_mid_run_is_restarted_and_garbage_is_counted() {
     unsafe { libc::kill(victim, libc::SIGKILL) };
     let t = Instant::now();
     while pid_of(&dir.0, "actor-0") == victim {
-        assert!(t.elapsed() < Duration::from_secs(30), "actor-0 was not restarted");
+        assert!(
+            t.elapsed() < Duration::from_secs(30),
+            "actor-0 was not restarted"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
     assert!(alive(pid_of(&dir.0, "actor-0")), "restarted actor runs");
@@ -92,31 +130,58 @@ fn actor_killed_mid_run_is_restarted_and_garbage_is_counted() {
     // The launcher already removed the domain's files; quiet the port teardown about it.
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     drop(intruder);
-    assert_eq!(pid_of(&dir.0, "replay"), replay_pid, "replay was never restarted: it kept its data");
+    assert_eq!(
+        pid_of(&dir.0, "replay"),
+        replay_pid,
+        "replay was never restarted: it kept its data"
+    );
     assert_clean(&dir.0);
 
     let lines = metrics(&dir.0);
     let last = lines.last().unwrap();
     assert_eq!(last["final"], true);
     assert!(last["actor_restarts"].as_u64().unwrap() >= 1);
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.0.join("summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.0.join("summary.json")).unwrap())
+            .unwrap();
     assert_eq!(summary["outcome"], "finished");
-    assert!(summary["rejected_by"]["replay"].as_f64().unwrap() >= 5.0, "each bad episode counted: {summary}");
-    assert!(summary["rejected_by"]["actors"].as_f64().unwrap() >= 1.0, "bad snapshot counted: {summary}");
+    assert!(
+        summary["rejected_by"]["replay"].as_f64().unwrap() >= 5.0,
+        "each bad episode counted: {summary}"
+    );
+    assert!(
+        summary["rejected_by"]["actors"].as_f64().unwrap() >= 1.0,
+        "bad snapshot counted: {summary}"
+    );
     // The store only grew: nothing of what replay held was lost.
-    let inserted: Vec<u64> = lines.iter().map(|l| l["replay_inserted"].as_u64().unwrap()).collect();
+    let inserted: Vec<u64> = lines
+        .iter()
+        .map(|l| l["replay_inserted"].as_u64().unwrap())
+        .collect();
     assert!(inserted.windows(2).all(|w| w[0] <= w[1]), "{inserted:?}");
-    assert_eq!(last["evicted_episodes"], 0, "replay evicted nothing: {last}");
-    assert!(last["replay_size"].as_u64().unwrap() >= 50_000, "replay holds the run: {last}");
+    assert_eq!(
+        last["evicted_episodes"], 0,
+        "replay evicted nothing: {last}"
+    );
+    assert!(
+        last["replay_size"].as_u64().unwrap() >= 50_000,
+        "replay holds the run: {last}"
+    );
     let after = best_success(&lines[before..]);
-    assert!(after >= 0.9, "training went on after the kill: best {after}");
+    assert!(
+        after >= 0.9,
+        "training went on after the kill: best {after}"
+    );
 }
 
 #[test]
 fn ctrl_c_stops_every_process_and_cleans_shared_memory() {
     let dir = TempDir::new("sigint");
     let mut child = launch(&dir.0, "bitflip15", &["run.total_env_steps=100000000"]);
-    assert!(wait_for_lines(&dir.0, 1, Duration::from_secs(300)), "run made no progress");
+    assert!(
+        wait_for_lines(&dir.0, 1, Duration::from_secs(300)),
+        "run made no progress"
+    );
     // SAFETY: kill(2) on the launcher we started.
     unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
     let status = wait_timeout(&mut child, Duration::from_secs(20)).expect("launcher stopped");
@@ -130,10 +195,21 @@ fn pieces_start_in_any_order_replay_last() {
     let run_id = (protocol::now_ns() ^ std::process::id() as u64) & (i64::MAX as u64);
     let bin = bin_dir();
     let args = |extra: &[&str]| {
-        let mut v: Vec<String> = ["--config", "bitflip15", "--run-id", &run_id.to_string(), "--set", "env.bits=8", "--set", "run.total_env_steps=6000", "--set", "replay.min_size=500"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
+        let mut v: Vec<String> = [
+            "--config",
+            "bitflip15",
+            "--run-id",
+            &run_id.to_string(),
+            "--set",
+            "env.bits=8",
+            "--set",
+            "run.total_env_steps=6000",
+            "--set",
+            "replay.min_size=500",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
         v.extend(extra.iter().map(|s| s.to_string()));
         v
     };
@@ -144,7 +220,9 @@ fn pieces_start_in_any_order_replay_last() {
             .env("RAYON_NUM_THREADS", "1")
             .stdin(Stdio::null())
             .stdout(Stdio::null())
-            .stderr(std::fs::File::create(dir.0.join(format!("{exe}{}.log", extra.join("")))).unwrap())
+            .stderr(
+                std::fs::File::create(dir.0.join(format!("{exe}{}.log", extra.join("")))).unwrap(),
+            )
             .spawn()
             .unwrap()
     };
@@ -153,8 +231,13 @@ fn pieces_start_in_any_order_replay_last() {
     let mut evaluator = start("actor", &["--test"]);
     std::thread::sleep(Duration::from_secs(1));
     let mut replay = start("replay", &[]);
-    for (name, c) in [("learner", &mut learner), ("evaluator", &mut evaluator), ("actor", &mut actor)] {
-        let s = wait_timeout(c, Duration::from_secs(300)).unwrap_or_else(|| panic!("{name} did not finish"));
+    for (name, c) in [
+        ("learner", &mut learner),
+        ("evaluator", &mut evaluator),
+        ("actor", &mut actor),
+    ] {
+        let s = wait_timeout(c, Duration::from_secs(300))
+            .unwrap_or_else(|| panic!("{name} did not finish"));
         assert!(s.success(), "{name}: {s}");
     }
     // SAFETY: kill(2) on the replay process we started.
@@ -164,5 +247,8 @@ fn pieces_start_in_any_order_replay_last() {
     let domain = format!("hs{run_id:016x}_");
     let left = protocol::transport::domain_shm_files(&domain);
     transport::remove_domain_files(&domain);
-    assert!(left.is_empty(), "processes that exit normally leave nothing: {left:?}");
+    assert!(
+        left.is_empty(),
+        "processes that exit normally leave nothing: {left:?}"
+    );
 }

@@ -8,7 +8,11 @@ use std::time::{Duration, Instant};
 /// target/release, where `cargo build --release --workspace` put the binaries.
 pub fn bin_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("test binary path");
-    let dir = exe.parent().and_then(|d| d.parent()).expect("target/<profile>").to_path_buf();
+    let dir = exe
+        .parent()
+        .and_then(|d| d.parent())
+        .expect("target/<profile>")
+        .to_path_buf();
     for b in ["hindsight", "replay", "learner", "actor"] {
         assert!(
             dir.join(b).is_file(),
@@ -28,7 +32,11 @@ pub struct TempDir(pub PathBuf);
 
 impl TempDir {
     pub fn new(tag: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("hindsight-test-{tag}-{}-{}", std::process::id(), protocol::now_ns()));
+        let p = std::env::temp_dir().join(format!(
+            "hindsight-test-{tag}-{}-{}",
+            std::process::id(),
+            protocol::now_ns()
+        ));
         std::fs::create_dir_all(&p).unwrap();
         TempDir(p)
     }
@@ -87,18 +95,28 @@ pub fn metrics(run_dir: &Path) -> Vec<serde_json::Value> {
 }
 
 pub fn config(run_dir: &Path) -> protocol::RunConfig {
-    let text = std::fs::read_to_string(run_dir.join("config.toml")).expect("run folder has config.toml");
+    let text =
+        std::fs::read_to_string(run_dir.join("config.toml")).expect("run folder has config.toml");
     protocol::RunConfig::from_toml_str(&text, &[]).expect("resolved config is valid")
 }
 
 pub fn pid_of(run_dir: &Path, role: &str) -> i32 {
-    std::fs::read_to_string(run_dir.join("pids").join(role)).expect("pid file").trim().parse().unwrap()
+    std::fs::read_to_string(run_dir.join("pids").join(role))
+        .expect("pid file")
+        .trim()
+        .parse()
+        .unwrap()
 }
 
 pub fn alive(pid: i32) -> bool {
     // A zombie still answers kill(0); read its state instead.
     match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        Ok(s) => !s.rsplit(')').next().unwrap_or("").trim_start().starts_with('Z'),
+        Ok(s) => !s
+            .rsplit(')')
+            .next()
+            .unwrap_or("")
+            .trim_start()
+            .starts_with('Z'),
         Err(_) => false,
     }
 }
@@ -106,8 +124,16 @@ pub fn alive(pid: i32) -> bool {
 /// Every process the run started is gone, and its domain left nothing in /dev/shm.
 pub fn assert_clean(run_dir: &Path) {
     for e in std::fs::read_dir(run_dir.join("pids")).unwrap().flatten() {
-        let pid: i32 = std::fs::read_to_string(e.path()).unwrap().trim().parse().unwrap();
-        assert!(!alive(pid), "{:?} (pid {pid}) outlived the run", e.file_name());
+        let pid: i32 = std::fs::read_to_string(e.path())
+            .unwrap()
+            .trim()
+            .parse()
+            .unwrap();
+        assert!(
+            !alive(pid),
+            "{:?} (pid {pid}) outlived the run",
+            e.file_name()
+        );
     }
     let domain = config(run_dir).domain();
     let left = protocol::transport::domain_shm_files(&domain);
@@ -126,5 +152,8 @@ pub fn wait_for_lines(run_dir: &Path, n: usize, limit: Duration) -> bool {
 }
 
 pub fn best_success(lines: &[serde_json::Value]) -> f64 {
-    lines.iter().map(|l| l["test_success"].as_f64().unwrap()).fold(0.0, f64::max)
+    lines
+        .iter()
+        .map(|l| l["test_success"].as_f64().unwrap())
+        .fold(0.0, f64::max)
 }

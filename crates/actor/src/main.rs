@@ -17,7 +17,11 @@ fn main() -> std::process::ExitCode {
     protocol::init_logging();
     let args = Args::parse();
     let result = args.common.load().and_then(|cfg| {
-        if args.test { actor::service::run_evaluator(&cfg) } else { actor::service::run_actor(&cfg, args.id) }
+        if args.test {
+            actor::service::run_evaluator(&cfg)
+        } else {
+            actor::service::run_actor(&cfg, args.id)
+        }
     });
     protocol::config::exit_with(if args.test { "evaluator" } else { "actor" }, result)
 }

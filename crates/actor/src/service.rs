@@ -5,8 +5,8 @@ use anyhow::Result;
 use learner::PolicyNet;
 use protocol::transport::{self, Delivery, Domain, SliceSubscriber};
 use protocol::{
-    Dims, POLICY_FINAL, PolicyHeader, RejectCounter, RunConfig, STATS_VALUES, Source, actor_stats as st,
-    eval_stats as ev,
+    Dims, POLICY_FINAL, PolicyHeader, RejectCounter, RunConfig, STATS_VALUES, Source,
+    actor_stats as st, eval_stats as ev,
 };
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
@@ -18,24 +18,43 @@ struct Current {
     env_steps: u64,
     updates: u64,
     final_: bool,
+    /// Send-to-load time of the newest snapshot, milliseconds.
+    latency_ms: f64,
 }
 
 impl Current {
     /// Takes the newest valid snapshot waiting on the subscriber, if any.
-    fn poll(&mut self, sub: &SliceSubscriber<PolicyHeader>, d: &Dims, run_id: u64, rejects: &mut RejectCounter) -> Result<bool> {
+    fn poll(
+        &mut self,
+        sub: &SliceSubscriber<PolicyHeader>,
+        d: &Dims,
+        run_id: u64,
+        rejects: &mut RejectCounter,
+    ) -> Result<bool> {
         let mut changed = false;
-        while let Some(s) = sub.receive().map_err(|e| anyhow::anyhow!("policy receive: {e:?}"))? {
+        while let Some(s) = sub
+            .receive()
+            .map_err(|e| anyhow::anyhow!("policy receive: {e:?}"))?
+        {
             let h = *s.user_header();
             if self.version.is_some_and(|v| h.version <= v) {
                 continue;
             }
-            match protocol::validate_policy(&h, s.payload(), d, run_id, self.net.layout_hash(), self.net.n_weights()) {
+            match protocol::validate_policy(
+                &h,
+                s.payload(),
+                d,
+                run_id,
+                self.net.layout_hash(),
+                self.net.n_weights(),
+            ) {
                 Ok((norm, weights)) => {
                     self.net.load(norm, weights);
                     self.version = Some(h.version);
                     self.env_steps = h.env_steps;
                     self.updates = h.updates;
                     self.final_ = h.flags & POLICY_FINAL != 0;
+                    self.latency_ms = protocol::now_ns().saturating_sub(h.sent_ns) as f64 / 1e6;
                     changed = true;
                 }
                 Err(r) => rejects.record("policy snapshot", r),
@@ -45,32 +64,74 @@ impl Current {
     }
 }
 
-fn setup(cfg: &RunConfig, name: &str) -> Result<(Domain, Dims, Current, SliceSubscriber<PolicyHeader>)> {
+fn setup(
+    cfg: &RunConfig,
+    name: &str,
+) -> Result<(Domain, Dims, Current, SliceSubscriber<PolicyHeader>)> {
     let (dims, spec) = learner::service::dims(cfg)?;
-    let n_actions = spec.discrete_actions.ok_or_else(|| anyhow::anyhow!("DQN actors need discrete actions"))?;
-    let net = PolicyNet::new(dims.obs, dims.goal, &cfg.learner.hidden, n_actions, cfg.learner.normalize, learner::service::device()?.without_autodiff());
+    let n_actions = spec
+        .discrete_actions
+        .ok_or_else(|| anyhow::anyhow!("DQN actors need discrete actions"))?;
+    let net = PolicyNet::new(
+        dims.obs,
+        dims.goal,
+        &cfg.learner.hidden,
+        n_actions,
+        cfg.learner.normalize,
+        learner::service::device()?.without_autodiff(),
+    );
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, name)?;
     let sub = domain.policy_subscriber()?;
-    Ok((domain, dims, Current { net, version: None, env_steps: 0, updates: 0, final_: false }, sub))
+    Ok((
+        domain,
+        dims,
+        Current {
+            net,
+            version: None,
+            env_steps: 0,
+            updates: 0,
+            final_: false,
+            latency_ms: 0.0,
+        },
+        sub,
+    ))
 }
 
 fn envs(cfg: &RunConfig, n: usize) -> Result<Vec<Box<dyn sim::GoalEnv>>> {
-    (0..n).map(|_| sim::make_env(&cfg.env.kind, cfg.env.bits)).collect()
+    (0..n)
+        .map(|_| sim::make_env(&cfg.env.kind, cfg.env.bits))
+        .collect()
 }
 
 /// A training actor: explores, publishes every episode, waits when replay is full.
 pub fn run_actor(cfg: &RunConfig, id: u32) -> Result<()> {
     let (domain, dims, mut cur, policy_sub) = setup(cfg, &format!("actor-{id}"))?;
     if id as usize >= cfg.run.actors {
-        anyhow::bail!("actor id {id} is out of range: this run has run.actors = {} (ids 0..{})", cfg.run.actors, cfg.run.actors);
+        anyhow::bail!(
+            "actor id {id} is out of range: this run has run.actors = {} (ids 0..{})",
+            cfg.run.actors,
+            cfg.run.actors
+        );
     }
-    let publisher = domain.episode_publisher(id, cfg.replay.inbox_episodes, protocol::episode_len(&dims, dims.max_steps))?;
+    let publisher = domain.episode_publisher(
+        id,
+        cfg.replay.inbox_episodes,
+        protocol::episode_len(&dims, dims.max_steps),
+    )?;
     let stats = domain.stats_publisher()?;
     let wake = domain.listener(transport::ACTOR_WAKE)?;
     let wake_replay = domain.notifier(transport::REPLAY_WAKE)?;
     // A restarted actor must not replay its predecessor's episodes: mix in the pid.
-    let seed = cfg.run.seed.wrapping_mul(1_000_003) ^ ((id as u64) << 32) ^ std::process::id() as u64;
-    let mut stepper = Stepper::new(envs(cfg, cfg.run.envs_per_actor)?, dims, cfg.run.run_id, id, seed, false);
+    let seed =
+        cfg.run.seed.wrapping_mul(1_000_003) ^ ((id as u64) << 32) ^ std::process::id() as u64;
+    let mut stepper = Stepper::new(
+        envs(cfg, cfg.run.envs_per_actor)?,
+        dims,
+        cfg.run.run_id,
+        id,
+        seed,
+        false,
+    );
     let mut rejects = RejectCounter::default();
     let mut pending: VecDeque<Finished> = VecDeque::new();
     let mut finished = Vec::new();
@@ -79,7 +140,11 @@ pub fn run_actor(cfg: &RunConfig, id: u32) -> Result<()> {
     let mut last_stats = Instant::now();
     let mut seq = 0u64;
     let stats_every = Duration::from_millis(cfg.run.stats_interval_ms);
-    tracing::info!(id, envs = stepper.len(), "actor waiting for the first policy");
+    tracing::info!(
+        id,
+        envs = stepper.len(),
+        "actor waiting for the first policy"
+    );
 
     let mut running = true;
     while running {
@@ -110,7 +175,13 @@ pub fn run_actor(cfg: &RunConfig, id: u32) -> Result<()> {
                 }
             }
         } else {
-            stepper.step(&mut cur.net, version, cfg.actor.epsilon, &mut finished, true);
+            stepper.step(
+                &mut cur.net,
+                version,
+                cfg.actor.epsilon,
+                &mut finished,
+                true,
+            );
             for f in finished.drain(..) {
                 episodes += 1;
                 successes += f.success as u64;
@@ -128,8 +199,12 @@ pub fn run_actor(cfg: &RunConfig, id: u32) -> Result<()> {
             v[st::REJECTED] = rejects.total() as f64;
             v[st::BLOCKED_S] = blocked.as_secs_f64();
             v[st::PUBLISHED] = published as f64;
+            v[st::POLICY_LATENCY_MS] = cur.latency_ms;
             seq += 1;
-            let _ = transport::send_value(&stats, transport::stats_msg(cfg.run.run_id, Source::Actor, id, seq, v));
+            let _ = transport::send_value(
+                &stats,
+                transport::stats_msg(cfg.run.run_id, Source::Actor, id, seq, v),
+            );
         }
     }
     Ok(())
@@ -142,7 +217,14 @@ pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
     let (domain, dims, mut cur, policy_sub) = setup(cfg, "evaluator")?;
     let stats = domain.stats_publisher()?;
     let wake = domain.listener(transport::ACTOR_WAKE)?;
-    let mut stepper = Stepper::new(envs(cfg, 1)?, dims, cfg.run.run_id, u32::MAX, cfg.run.seed, true);
+    let mut stepper = Stepper::new(
+        envs(cfg, 1)?,
+        dims,
+        cfg.run.run_id,
+        u32::MAX,
+        cfg.run.seed,
+        true,
+    );
     let mut rejects = RejectCounter::default();
     let mut next_epoch = 1u64;
     let mut seq = 0u64;
@@ -181,8 +263,16 @@ pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
         v[ev::REJECTED] = rejects.total() as f64;
         v[ev::UPDATES] = cur.updates as f64;
         seq += 1;
-        transport::send_value(&stats, transport::stats_msg(cfg.run.run_id, Source::Evaluator, 0, seq, v))?;
-        tracing::info!(epoch, env_steps = cur.env_steps, success = rate, "evaluated");
+        transport::send_value(
+            &stats,
+            transport::stats_msg(cfg.run.run_id, Source::Evaluator, 0, seq, v),
+        )?;
+        tracing::info!(
+            epoch,
+            env_steps = cur.env_steps,
+            success = rate,
+            "evaluated"
+        );
         next_epoch = epoch + 1;
         if cur.final_ {
             // Let the launcher read the last report before this port goes.

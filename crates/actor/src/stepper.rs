@@ -51,8 +51,18 @@ pub struct Stepper {
 }
 
 impl Stepper {
-    pub fn new(envs: Vec<Box<dyn GoalEnv>>, dims: Dims, run_id: u64, actor_id: u32, seed: u64, test: bool) -> Self {
-        let n_actions = envs[0].spec().discrete_actions.expect("DQN actors need discrete actions");
+    pub fn new(
+        envs: Vec<Box<dyn GoalEnv>>,
+        dims: Dims,
+        run_id: u64,
+        actor_id: u32,
+        seed: u64,
+        test: bool,
+    ) -> Self {
+        let n_actions = envs[0]
+            .spec()
+            .discrete_actions
+            .expect("DQN actors need discrete actions");
         let mut s = Stepper {
             tracks: Vec::new(),
             envs,
@@ -85,7 +95,14 @@ impl Stepper {
 
     /// One step of every environment; finished episodes go to `done`.
     /// `epsilon`: chance of a uniformly random action.
-    pub fn step(&mut self, policy: &mut PolicyNet, policy_version: u64, epsilon: f64, done: &mut Vec<Finished>, reset_finished: bool) {
+    pub fn step(
+        &mut self,
+        policy: &mut PolicyNet,
+        policy_version: u64,
+        epsilon: f64,
+        done: &mut Vec<Finished>,
+        reset_finished: bool,
+    ) {
         let n = self.envs.len();
         self.obs_buf.clear();
         self.goal_buf.clear();
@@ -94,11 +111,11 @@ impl Stepper {
             self.goal_buf.extend_from_slice(&e.obs().desired_goal);
         }
         let greedy = policy.greedy(&self.obs_buf, &self.goal_buf, n);
-        for i in 0..n {
+        for (i, &best) in greedy.iter().enumerate() {
             let a = if epsilon > 0.0 && self.rng.random_bool(epsilon) {
                 self.rng.random_range(0..self.n_actions)
             } else {
-                greedy[i]
+                best
             };
             let info = self.envs[i].step(&[a as f32]);
             self.env_steps += 1;
@@ -142,7 +159,11 @@ impl Stepper {
             payload_len: payload.len() as u32,
         };
         self.next_episode += 1;
-        Finished { header, payload, success }
+        Finished {
+            header,
+            payload,
+            success,
+        }
     }
 
     pub fn len(&self) -> usize {

@@ -34,7 +34,14 @@ pub struct UpdateStats {
 }
 
 impl Dqn {
-    pub fn new(obs_dim: usize, goal_dim: usize, n_actions: usize, cfg: &LearnerSection, seed: u64, device: Device) -> Self {
+    pub fn new(
+        obs_dim: usize,
+        goal_dim: usize,
+        n_actions: usize,
+        cfg: &LearnerSection,
+        seed: u64,
+        device: Device,
+    ) -> Self {
         device.seed(seed);
         let sizes = dqn_sizes(obs_dim, goal_dim, &cfg.hidden, n_actions);
         let ad = device.clone().autodiff();
@@ -101,9 +108,16 @@ impl Dqn {
         let lo = -1.0 / (1.0 - self.gamma);
         let y: Vec<f32> = (0..b)
             .map(|i| {
-                let best = q_next[i * n..(i + 1) * n].iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                let best = q_next[i * n..(i + 1) * n]
+                    .iter()
+                    .copied()
+                    .fold(f32::NEG_INFINITY, f32::max);
                 let t = batch.reward[i] + self.gamma * (1.0 - batch.done[i]) * best;
-                if self.clip_target { t.clamp(lo, 0.0) } else { t }
+                if self.clip_target {
+                    t.clamp(lo, 0.0)
+                } else {
+                    t
+                }
             })
             .collect();
         let mut onehot = vec![0.0f32; b * n];
@@ -113,7 +127,9 @@ impl Dqn {
         }
 
         let dev = &self.device;
-        let q = self.online.forward(Tensor::<2>::from_data(TensorData::new(x, [b, w]), dev));
+        let q = self
+            .online
+            .forward(Tensor::<2>::from_data(TensorData::new(x, [b, w]), dev));
         let q_a = (q * Tensor::<2>::from_data(TensorData::new(onehot, [b, n]), dev)).sum_dim(1);
         let y = Tensor::<2>::from_data(TensorData::new(y, [b, 1]), dev);
         let mean_q = q_a.clone().mean().into_scalar::<f32>();
@@ -123,7 +139,10 @@ impl Dqn {
         let online = std::mem::replace(&mut self.online, Mlp::new(&[1, 1], &self.device));
         self.online = self.optim.step(self.lr, online, grads);
         self.updates += 1;
-        UpdateStats { loss: loss_value, mean_q }
+        UpdateStats {
+            loss: loss_value,
+            mean_q,
+        }
     }
 
     /// target ← polyak · target + (1 − polyak) · online.
@@ -170,7 +189,12 @@ mod tests {
     fn learns_a_one_step_bandit() {
         // Two actions, terminal transitions: action 1 pays 0, action 0 pays -1.
         let mut dqn = Dqn::new(1, 1, 2, &cfg(), 1, Device::flex());
-        let d = Dims { obs: 1, goal: 1, act: 1, max_steps: 1 };
+        let d = Dims {
+            obs: 1,
+            goal: 1,
+            act: 1,
+            max_steps: 1,
+        };
         let b = 8;
         let mut p = vec![0.0; protocol::batch_len(&d, b)];
         {

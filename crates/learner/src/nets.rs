@@ -18,7 +18,10 @@ pub struct Mlp {
 impl Mlp {
     /// `sizes`: input, hidden..., output.
     pub fn new(sizes: &[usize], device: &Device) -> Self {
-        let layers = sizes.windows(2).map(|w| LinearConfig::new(w[0], w[1]).init(device)).collect();
+        let layers = sizes
+            .windows(2)
+            .map(|w| LinearConfig::new(w[0], w[1]).init(device))
+            .collect();
         Mlp { layers }
     }
 
@@ -50,7 +53,8 @@ struct Collect<'a>(&'a mut Vec<f32>);
 impl ModuleVisitor for Collect<'_> {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
         let data = param.val().into_data();
-        self.0.extend_from_slice(data.as_slice::<f32>().expect("float parameters are f32"));
+        self.0
+            .extend_from_slice(data.as_slice::<f32>().expect("float parameters are f32"));
     }
 }
 
@@ -70,7 +74,11 @@ impl ModuleMapper for Load<'_> {
             *at += n;
             let device = t.device();
             let fresh = Tensor::<D>::from_data(data, &device);
-            if t.is_require_grad() { fresh.require_grad() } else { fresh }
+            if t.is_require_grad() {
+                fresh.require_grad()
+            } else {
+                fresh
+            }
         })
     }
 }
@@ -114,12 +122,28 @@ pub struct PolicyNet {
 }
 
 impl PolicyNet {
-    pub fn new(obs_dim: usize, goal_dim: usize, hidden: &[usize], n_out: usize, normalize: bool, device: Device) -> Self {
+    pub fn new(
+        obs_dim: usize,
+        goal_dim: usize,
+        hidden: &[usize],
+        n_out: usize,
+        normalize: bool,
+        device: Device,
+    ) -> Self {
         let sizes = dqn_sizes(obs_dim, goal_dim, hidden, n_out);
         let mut norm = vec![0.0; 2 * (obs_dim + goal_dim)];
         norm[obs_dim..2 * obs_dim].fill(1.0);
         norm[2 * obs_dim + goal_dim..].fill(1.0);
-        PolicyNet { net: Mlp::new(&sizes, &device), sizes, obs_dim, goal_dim, norm, normalize, device, input: Vec::new() }
+        PolicyNet {
+            net: Mlp::new(&sizes, &device),
+            sizes,
+            obs_dim,
+            goal_dim,
+            norm,
+            normalize,
+            device,
+            input: Vec::new(),
+        }
     }
 
     pub fn layout_hash(&self) -> u64 {
@@ -155,8 +179,15 @@ impl PolicyNet {
                 normalize_rows(rg, gm, gs);
             }
         }
-        let x = Tensor::<2>::from_data(TensorData::new(self.input.clone(), [rows, o + g]), &self.device);
-        self.net.forward(x).into_data().try_to_vec::<f32>().expect("f32 output")
+        let x = Tensor::<2>::from_data(
+            TensorData::new(self.input.clone(), [rows, o + g]),
+            &self.device,
+        );
+        self.net
+            .forward(x)
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("f32 output")
     }
 
     /// Greedy action per row.
@@ -164,7 +195,15 @@ impl PolicyNet {
         let q = self.forward(obs, goal, rows);
         let n = *self.sizes.last().expect("sizes has an output");
         q.chunks(n)
-            .map(|r| r.iter().enumerate().fold((0, f32::NEG_INFINITY), |b, (i, &v)| if v > b.1 { (i, v) } else { b }).0)
+            .map(|r| {
+                r.iter()
+                    .enumerate()
+                    .fold(
+                        (0, f32::NEG_INFINITY),
+                        |b, (i, &v)| if v > b.1 { (i, v) } else { b },
+                    )
+                    .0
+            })
             .collect()
     }
 }
@@ -191,7 +230,11 @@ mod tests {
         assert_eq!(flat.len(), n_weights(&sizes));
         let b = from_flat(Mlp::new(&sizes, &dev), &flat);
         let x = Tensor::<2>::from_data(TensorData::new(vec![0.1f32, -0.2, 0.3, 0.5], [1, 4]), &dev);
-        let ya = a.forward(x.clone()).into_data().try_to_vec::<f32>().unwrap();
+        let ya = a
+            .forward(x.clone())
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
         let yb = b.forward(x).into_data().try_to_vec::<f32>().unwrap();
         assert_eq!(ya, yb);
     }

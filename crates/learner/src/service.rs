@@ -4,12 +4,12 @@
 
 use crate::dqn::Dqn;
 use anyhow::{Result, bail};
-use iceoryx2::port::update_connections::UpdateConnections;
 use burn::tensor::Device;
+use iceoryx2::port::update_connections::UpdateConnections;
 use protocol::transport::{self, Delivery, Domain, SlicePublisher};
 use protocol::{
-    BatchRequest, Dims, PROTOCOL_VERSION, POLICY_FINAL, PolicyHeader, RejectCounter, RunConfig, STATS_VALUES, Source,
-    learner_stats as ls,
+    BatchRequest, Dims, POLICY_FINAL, PROTOCOL_VERSION, PolicyHeader, RejectCounter, RunConfig,
+    STATS_VALUES, Source, learner_stats as ls,
 };
 use std::time::{Duration, Instant};
 
@@ -18,49 +18,68 @@ use std::time::{Duration, Instant};
 pub fn device() -> Result<Device> {
     match std::env::var("HINDSIGHT_BACKEND").as_deref() {
         Err(_) | Ok("flex") | Ok("") => Ok(Device::flex()),
-        Ok(other) => bail!("HINDSIGHT_BACKEND={other:?} is not available in this build (known: flex)"),
+        Ok(other) => {
+            bail!("HINDSIGHT_BACKEND={other:?} is not available in this build (known: flex)")
+        }
     }
 }
 
 pub fn dims(cfg: &RunConfig) -> Result<(Dims, sim::EnvSpec)> {
     let env = sim::make_env(&cfg.env.kind, cfg.env.bits)?;
     let s = env.spec();
-    Ok((Dims { obs: s.obs_dim, goal: s.goal_dim, act: s.act_dim, max_steps: s.max_steps }, s))
+    Ok((
+        Dims {
+            obs: s.obs_dim,
+            goal: s.goal_dim,
+            act: s.act_dim,
+            max_steps: s.max_steps,
+        },
+        s,
+    ))
 }
 
-/// Sends one snapshot: header, normaliser statistics, weights.
-pub fn publish_policy(
-    publisher: &SlicePublisher<PolicyHeader>,
-    cfg: &RunConfig,
-    d: &Dims,
-    version: u64,
-    flags: u32,
-    layout_hash: u64,
-    env_steps: u64,
-    updates: u64,
-    norm: &[f32],
-    weights: &[f32],
-) -> Result<()> {
-    let len = protocol::policy_len(d, weights.len());
-    let header = PolicyHeader {
-        protocol_version: PROTOCOL_VERSION,
-        flags,
-        run_id: cfg.run.run_id,
-        version,
-        layout_hash,
-        env_steps,
-        updates,
-        obs_dim: d.obs as u32,
-        goal_dim: d.goal as u32,
-        n_weights: weights.len() as u32,
-        payload_len: len as u32,
-    };
-    transport::send_slice_with(publisher, header, len, |buf| {
-        let (n, w) = buf.split_at_mut(norm.len());
-        n.copy_from_slice(norm);
-        w.copy_from_slice(weights);
-    })?;
-    Ok(())
+/// Where policy snapshots go, and what every snapshot of this run shares.
+pub struct PolicyOut {
+    pub publisher: SlicePublisher<PolicyHeader>,
+    pub run_id: u64,
+    pub dims: Dims,
+    pub layout_hash: u64,
+}
+
+impl PolicyOut {
+    /// Sends one snapshot: header, normaliser statistics, weights.
+    pub fn send(
+        &self,
+        version: u64,
+        flags: u32,
+        env_steps: u64,
+        updates: u64,
+        norm: &[f32],
+        weights: &[f32],
+    ) -> Result<()> {
+        let d = &self.dims;
+        let len = protocol::policy_len(d, weights.len());
+        let header = PolicyHeader {
+            protocol_version: PROTOCOL_VERSION,
+            flags,
+            run_id: self.run_id,
+            version,
+            layout_hash: self.layout_hash,
+            env_steps,
+            updates,
+            sent_ns: protocol::now_ns(),
+            obs_dim: d.obs as u32,
+            goal_dim: d.goal as u32,
+            n_weights: weights.len() as u32,
+            payload_len: len as u32,
+        };
+        transport::send_slice_with(&self.publisher, header, len, |buf| {
+            let (n, w) = buf.split_at_mut(norm.len());
+            n.copy_from_slice(norm);
+            w.copy_from_slice(weights);
+        })?;
+        Ok(())
+    }
 }
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
@@ -73,7 +92,10 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 pub fn run(cfg: &RunConfig) -> Result<()> {
     let (dims, spec) = dims(cfg)?;
     let Some(n_actions) = spec.discrete_actions else {
-        bail!("learner.algo = \"dqn\" needs discrete actions; env {} has continuous ones", cfg.env.kind);
+        bail!(
+            "learner.algo = \"dqn\" needs discrete actions; env {} has continuous ones",
+            cfg.env.kind
+        );
     };
     let l = &cfg.learner;
     let mut dqn = Dqn::new(dims.obs, dims.goal, n_actions, l, cfg.run.seed, device()?);
@@ -81,7 +103,12 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
     let n_weights = crate::nets::n_weights(&dqn.sizes);
 
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "learner")?;
-    let policy = domain.policy_publisher(protocol::policy_len(&dims, n_weights))?;
+    let policy = PolicyOut {
+        publisher: domain.policy_publisher(protocol::policy_len(&dims, n_weights))?,
+        run_id: cfg.run.run_id,
+        dims,
+        layout_hash: layout,
+    };
     let requests = domain.request_publisher()?;
     let batches = domain.batch_subscriber()?;
     let stats = domain.stats_publisher()?;
@@ -94,9 +121,13 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
     norm[2 * dims.obs + dims.goal..].fill(1.0);
     let mut version = 0u64;
     let mut env_steps = 0u64;
-    publish_policy(&policy, cfg, &dims, version, 0, layout, 0, 0, &norm, dqn.policy_weights())?;
+    policy.send(version, 0, 0, 0, &norm, dqn.policy_weights())?;
     let _ = wake_actors.notify();
-    tracing::info!(run = cfg.run.run_id, weights = n_weights, "learner ready, policy v0 published");
+    tracing::info!(
+        run = cfg.run.run_id,
+        weights = n_weights,
+        "learner ready, policy v0 published"
+    );
 
     let mut rejects = RejectCounter::default();
     let mut in_flight = 0usize;
@@ -130,12 +161,21 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
         }
 
         let mut got = false;
-        while let Some(sample) = batches.receive().map_err(|e| anyhow::anyhow!("batch receive: {e:?}"))? {
+        while let Some(sample) = batches
+            .receive()
+            .map_err(|e| anyhow::anyhow!("batch receive: {e:?}"))?
+        {
             in_flight = in_flight.saturating_sub(1);
             got = true;
             last_batch = Instant::now();
             let h = *sample.user_header();
-            let view = match protocol::validate_batch(&h, sample.payload(), &dims, cfg.run.run_id, l.batch_size) {
+            let view = match protocol::validate_batch(
+                &h,
+                sample.payload(),
+                &dims,
+                cfg.run.run_id,
+                l.batch_size,
+            ) {
                 Ok(v) => v,
                 Err(r) => {
                     rejects.record("batch", r);
@@ -152,12 +192,19 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
             loss_sum += s.loss as f64;
             q_sum += s.mean_q as f64;
             n_sum += 1;
-            if dqn.updates % l.target_update_every == 0 {
+            if dqn.updates.is_multiple_of(l.target_update_every) {
                 dqn.update_target();
             }
-            if dqn.updates % l.publish_every == 0 {
+            if dqn.updates.is_multiple_of(l.publish_every) {
                 version += 1;
-                publish_policy(&policy, cfg, &dims, version, 0, layout, env_steps, dqn.updates, &norm, dqn.policy_weights())?;
+                policy.send(
+                    version,
+                    0,
+                    env_steps,
+                    dqn.updates,
+                    &norm,
+                    dqn.policy_weights(),
+                )?;
                 let _ = wake_actors.notify();
             }
             if env_steps >= cfg.run.total_env_steps {
@@ -173,7 +220,7 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
             last_stats = Instant::now();
             // Hands the newest snapshot (history) to actors that joined since
             // the last send; without it a late joiner waits for the next one.
-            if let Err(e) = policy.update_connections() {
+            if let Err(e) = policy.publisher.update_connections() {
                 tracing::warn!("policy connections: {e:?}");
             }
             let _ = wake_actors.notify();
@@ -195,7 +242,10 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
             v[ls::BATCH_LATENCY_P50_MS] = percentile(&sorted, 0.5);
             v[ls::BATCH_LATENCY_P99_MS] = percentile(&sorted, 0.99);
             stats_seq += 1;
-            let _ = transport::send_value(&stats, transport::stats_msg(cfg.run.run_id, Source::Learner, 0, stats_seq, v));
+            let _ = transport::send_value(
+                &stats,
+                transport::stats_msg(cfg.run.run_id, Source::Learner, 0, stats_seq, v),
+            );
         }
 
         if !got && !finished {
@@ -212,9 +262,21 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
 
     if finished {
         version += 1;
-        publish_policy(&policy, cfg, &dims, version, POLICY_FINAL, layout, env_steps, dqn.updates, &norm, dqn.policy_weights())?;
+        policy.send(
+            version,
+            POLICY_FINAL,
+            env_steps,
+            dqn.updates,
+            &norm,
+            dqn.policy_weights(),
+        )?;
         let _ = wake_actors.notify();
-        tracing::info!(env_steps, updates = dqn.updates, version, "budget spent, final policy published");
+        tracing::info!(
+            env_steps,
+            updates = dqn.updates,
+            version,
+            "budget spent, final policy published"
+        );
         // Give subscribers a moment to take the final snapshot before the publisher goes.
         domain.sleep(Duration::from_millis(500));
     }

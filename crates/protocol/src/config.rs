@@ -146,7 +146,8 @@ impl RunConfig {
         }
         // Through text again so that errors point at the offending line.
         let text = toml::to_string(&value).context("preset cannot be re-encoded")?;
-        let cfg: RunConfig = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}", e.to_string().trim()))?;
+        let cfg: RunConfig =
+            toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}", e.to_string().trim()))?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -188,7 +189,10 @@ impl RunConfig {
             bail!("run.actors must be in 1..=32, got {}", r.actors);
         }
         if r.envs_per_actor == 0 || r.envs_per_actor > 256 {
-            bail!("run.envs_per_actor must be in 1..=256, got {}", r.envs_per_actor);
+            bail!(
+                "run.envs_per_actor must be in 1..=256, got {}",
+                r.envs_per_actor
+            );
         }
         if r.eval_episodes == 0 {
             bail!("run.eval_episodes must be positive");
@@ -196,7 +200,10 @@ impl RunConfig {
         match self.env.kind.as_str() {
             "bitflip" => {
                 if !(1..=256).contains(&self.env.bits) {
-                    bail!("env.bits must be in 1..=256 for bitflip, got {}", self.env.bits);
+                    bail!(
+                        "env.bits must be in 1..=256 for bitflip, got {}",
+                        self.env.bits
+                    );
                 }
             }
             other => bail!("env.kind {other:?} is unknown (known: \"bitflip\")"),
@@ -229,7 +236,10 @@ impl RunConfig {
             bail!("replay.inbox_episodes must be in 1..=1024");
         }
         if l.hidden.is_empty() || l.hidden.iter().any(|&h| h == 0 || h > 4096) {
-            bail!("learner.hidden must list 1..=4096 units per layer, got {:?}", l.hidden);
+            bail!(
+                "learner.hidden must list 1..=4096 units per layer, got {:?}",
+                l.hidden
+            );
         }
         if !(l.lr > 0.0 && l.lr < 1.0) {
             bail!("learner.lr must be in (0, 1), got {}", l.lr);
@@ -250,7 +260,10 @@ impl RunConfig {
             bail!("learner.prefetch must be in 1..=8");
         }
         if !(0.0..=1.0).contains(&self.actor.epsilon) {
-            bail!("actor.epsilon must be in [0, 1], got {}", self.actor.epsilon);
+            bail!(
+                "actor.epsilon must be in [0, 1], got {}",
+                self.actor.epsilon
+            );
         }
         Ok(())
     }
@@ -304,7 +317,11 @@ pub fn resolve_preset(preset: &str) -> Result<PathBuf> {
     dirs.push("deploy/presets".into());
     if let Ok(exe) = std::env::current_exe() {
         // target/release/<bin> -> <checkout>/deploy/presets
-        if let Some(root) = exe.parent().and_then(|p| p.parent()).and_then(|p| p.parent()) {
+        if let Some(root) = exe
+            .parent()
+            .and_then(|p| p.parent())
+            .and_then(|p| p.parent())
+        {
             dirs.push(root.join("deploy/presets"));
         }
     }
@@ -327,7 +344,11 @@ pub fn resolve_preset(preset: &str) -> Result<PathBuf> {
     known.dedup();
     bail!(
         "no preset named {preset:?} (known presets: {})",
-        if known.is_empty() { "none found".to_string() } else { known.join(", ") }
+        if known.is_empty() {
+            "none found".to_string()
+        } else {
+            known.join(", ")
+        }
     )
 }
 
@@ -365,8 +386,9 @@ epsilon = 0.1
 
     #[test]
     fn parses_and_overrides() {
-        let c = RunConfig::from_toml_str(BASE, &["replay.strategy=none".into(), "env.bits=9".into()])
-            .unwrap();
+        let c =
+            RunConfig::from_toml_str(BASE, &["replay.strategy=none".into(), "env.bits=9".into()])
+                .unwrap();
         assert_eq!(c.replay.strategy, HerStrategy::None);
         assert_eq!(c.env.bits, 9);
         assert_eq!(c.future_p(), 0.0);

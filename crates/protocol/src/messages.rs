@@ -59,7 +59,13 @@ impl<'a> EpisodeView<'a> {
         let (obs, rest) = p.split_at((steps + 1) * d.obs);
         let (achieved, rest) = rest.split_at((steps + 1) * d.goal);
         let (desired, actions) = rest.split_at(d.goal);
-        EpisodeView { steps, obs, achieved, desired, actions }
+        EpisodeView {
+            steps,
+            obs,
+            achieved,
+            desired,
+            actions,
+        }
     }
 }
 
@@ -74,6 +80,8 @@ pub struct PolicyHeader {
     /// Environment steps in replay when this snapshot was taken.
     pub env_steps: u64,
     pub updates: u64,
+    /// `now_ns()` at the learner when sent: receivers measure delivery latency.
+    pub sent_ns: u64,
     pub obs_dim: u32,
     pub goal_dim: u32,
     pub n_weights: u32,
@@ -139,7 +147,16 @@ impl<'a> BatchView<'a> {
         let (reward, rest) = rest.split_at(b);
         let (next_obs, rest) = rest.split_at(b * d.obs);
         let (done, norm) = rest.split_at(b);
-        BatchView { batch: b, obs, goal, act, reward, next_obs, done, norm }
+        BatchView {
+            batch: b,
+            obs,
+            goal,
+            act,
+            reward,
+            next_obs,
+            done,
+            norm,
+        }
     }
 }
 
@@ -219,6 +236,8 @@ pub mod actor_stats {
     /// Seconds spent waiting for replay to accept an episode (backpressure).
     pub const BLOCKED_S: usize = 5;
     pub const PUBLISHED: usize = 6;
+    /// Learner send to actor load of the newest snapshot, milliseconds.
+    pub const POLICY_LATENCY_MS: usize = 7;
 }
 
 pub mod eval_stats {
@@ -421,7 +440,12 @@ pub fn validate_stats(s: &StatsMsg, run_id: u64) -> Result<Source, Reject> {
 mod tests {
     use super::*;
 
-    const D: Dims = Dims { obs: 3, goal: 2, act: 1, max_steps: 4 };
+    const D: Dims = Dims {
+        obs: 3,
+        goal: 2,
+        act: 1,
+        max_steps: 4,
+    };
 
     fn good(steps: u32) -> (EpisodeHeader, Vec<f32>) {
         let len = episode_len(&D, steps as usize);
@@ -488,6 +512,7 @@ mod tests {
             layout_hash: 42,
             env_steps: 0,
             updates: 0,
+            sent_ns: 0,
             obs_dim: 3,
             goal_dim: 2,
             n_weights: n as u32,
@@ -496,12 +521,24 @@ mod tests {
         let mut p = vec![0.5; len];
         let (norm, w) = validate_policy(&h, &p, &D, 7, 42, n).unwrap();
         assert_eq!((norm.len(), w.len()), (10, 10));
-        assert_eq!(validate_policy(&h, &p, &D, 7, 43, n).unwrap_err(), Reject::Layout);
-        assert_eq!(validate_policy(&h, &p, &D, 7, 42, 11).unwrap_err(), Reject::Layout);
+        assert_eq!(
+            validate_policy(&h, &p, &D, 7, 43, n).unwrap_err(),
+            Reject::Layout
+        );
+        assert_eq!(
+            validate_policy(&h, &p, &D, 7, 42, 11).unwrap_err(),
+            Reject::Layout
+        );
         p[1] = f32::NAN;
-        assert_eq!(validate_policy(&h, &p, &D, 7, 42, n).unwrap_err(), Reject::NonFinite);
+        assert_eq!(
+            validate_policy(&h, &p, &D, 7, 42, n).unwrap_err(),
+            Reject::NonFinite
+        );
         h.payload_len = 3;
-        assert_eq!(validate_policy(&h, &p, &D, 7, 42, n).unwrap_err(), Reject::Length);
+        assert_eq!(
+            validate_policy(&h, &p, &D, 7, 42, n).unwrap_err(),
+            Reject::Length
+        );
 
         let b = 4;
         let bl = batch_len(&D, b);
@@ -521,13 +558,28 @@ mod tests {
         };
         let bp = vec![0.0; bl];
         assert!(validate_batch(&bh, &bp, &D, 7, b).is_ok());
-        assert_eq!(validate_batch(&bh, &bp, &D, 7, 5).unwrap_err(), Reject::Steps);
-        assert_eq!(validate_batch(&bh, &bp[1..], &D, 7, b).unwrap_err(), Reject::Length);
+        assert_eq!(
+            validate_batch(&bh, &bp, &D, 7, 5).unwrap_err(),
+            Reject::Steps
+        );
+        assert_eq!(
+            validate_batch(&bh, &bp[1..], &D, 7, b).unwrap_err(),
+            Reject::Length
+        );
         assert_eq!(validate_batch(&bh, &bp, &D, 6, b).unwrap_err(), Reject::Run);
 
-        let r = BatchRequest { protocol_version: PROTOCOL_VERSION, batch_size: 0, run_id: 7, seq: 0, sent_ns: 0 };
+        let r = BatchRequest {
+            protocol_version: PROTOCOL_VERSION,
+            batch_size: 0,
+            run_id: 7,
+            seq: 0,
+            sent_ns: 0,
+        };
         assert_eq!(validate_request(&r, 7, 256).unwrap_err(), Reject::Steps);
-        let r = BatchRequest { batch_size: 1000, ..r };
+        let r = BatchRequest {
+            batch_size: 1000,
+            ..r
+        };
         assert_eq!(validate_request(&r, 7, 256).unwrap_err(), Reject::Steps);
 
         let mut s = StatsMsg {

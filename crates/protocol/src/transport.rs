@@ -83,11 +83,18 @@ impl Domain {
             .config(&cfg)
             .create::<Ipc>()
             .map_err(|e| anyhow!("cannot create iceoryx2 node: {e:?}"))?;
-        Ok(Domain { node: Some(node), run_id, config: cfg, prefix: domain.to_string() })
+        Ok(Domain {
+            node: Some(node),
+            run_id,
+            config: cfg,
+            prefix: domain.to_string(),
+        })
     }
 
     pub fn node(&self) -> &Node<Ipc> {
-        self.node.as_ref().expect("the node lives until the domain is dropped")
+        self.node
+            .as_ref()
+            .expect("the node lives until the domain is dropped")
     }
 
     /// False once SIGINT or SIGTERM arrived.
@@ -104,7 +111,10 @@ impl Domain {
         ServiceName::new(name).map_err(|e| anyhow!("bad service name {name}: {e:?}"))
     }
 
-    fn event(&self, name: &str) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>> {
+    fn event(
+        &self,
+        name: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>> {
         self.node()
             .service_builder(&Self::name(name)?)
             .event()
@@ -133,8 +143,9 @@ impl Domain {
         &self,
         actor: u32,
         inbox: usize,
-    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [f32], EpisodeHeader>>
-    {
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [f32], EpisodeHeader>,
+    > {
         self.node()
             .service_builder(&Self::name(&format!("{EPISODES}/{actor}"))?)
             .publish_subscribe::<[f32]>()
@@ -151,7 +162,12 @@ impl Domain {
             .map_err(|e| anyhow!("cannot open {EPISODES}/{actor}: {e:?}"))
     }
 
-    pub fn episode_publisher(&self, actor: u32, inbox: usize, max_len: usize) -> Result<SlicePublisher<EpisodeHeader>> {
+    pub fn episode_publisher(
+        &self,
+        actor: u32,
+        inbox: usize,
+        max_len: usize,
+    ) -> Result<SlicePublisher<EpisodeHeader>> {
         self.episodes(actor, inbox)?
             .publisher_builder()
             .initial_max_slice_len(max_len)
@@ -163,7 +179,11 @@ impl Domain {
             .map_err(|e| anyhow!("cannot create episode publisher: {e:?}"))
     }
 
-    pub fn episode_subscriber(&self, actor: u32, inbox: usize) -> Result<SliceSubscriber<EpisodeHeader>> {
+    pub fn episode_subscriber(
+        &self,
+        actor: u32,
+        inbox: usize,
+    ) -> Result<SliceSubscriber<EpisodeHeader>> {
         self.episodes(actor, inbox)?
             .subscriber_builder()
             .buffer_size(inbox)
@@ -173,8 +193,9 @@ impl Domain {
 
     fn policy(
         &self,
-    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [f32], PolicyHeader>>
-    {
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [f32], PolicyHeader>,
+    > {
         self.node()
             .service_builder(&Self::name(POLICY)?)
             .publish_subscribe::<[f32]>()
@@ -211,7 +232,9 @@ impl Domain {
 
     fn requests(
         &self,
-    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, BatchRequest, ()>> {
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, BatchRequest, ()>,
+    > {
         self.node()
             .service_builder(&Self::name(BATCH_REQUESTS)?)
             .publish_subscribe::<BatchRequest>()
@@ -242,8 +265,9 @@ impl Domain {
 
     fn batches(
         &self,
-    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [f32], BatchHeader>>
-    {
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [f32], BatchHeader>,
+    > {
         self.node()
             .service_builder(&Self::name(BATCHES)?)
             .publish_subscribe::<[f32]>()
@@ -276,7 +300,10 @@ impl Domain {
             .map_err(|e| anyhow!("cannot create batch subscriber: {e:?}"))
     }
 
-    fn stats(&self) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, StatsMsg, ()>> {
+    fn stats(
+        &self,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, StatsMsg, ()>>
+    {
         self.node()
             .service_builder(&Self::name(STATS)?)
             .publish_subscribe::<StatsMsg>()
@@ -336,7 +363,10 @@ pub fn send_slice_with<H: std::fmt::Debug + ZeroCopySend + Copy + Default>(
     delivery(sample.send())
 }
 
-pub fn send_value<T: std::fmt::Debug + ZeroCopySend + Copy>(publisher: &Publisher<T>, value: T) -> Result<Delivery> {
+pub fn send_value<T: std::fmt::Debug + ZeroCopySend + Copy>(
+    publisher: &Publisher<T>,
+    value: T,
+) -> Result<Delivery> {
     let sample = publisher
         .loan_uninit()
         .map_err(|e| anyhow!("cannot loan a sample: {e:?}"))?;
@@ -406,7 +436,13 @@ pub fn domain_shm_files(domain: &str) -> Vec<String> {
 }
 
 /// A stats message stamped for this process.
-pub fn stats_msg(run_id: u64, source: Source, source_id: u32, seq: u64, values: [f64; STATS_VALUES]) -> StatsMsg {
+pub fn stats_msg(
+    run_id: u64,
+    source: Source,
+    source_id: u32,
+    seq: u64,
+    values: [f64; STATS_VALUES],
+) -> StatsMsg {
     StatsMsg {
         protocol_version: crate::PROTOCOL_VERSION,
         source: source as u32,

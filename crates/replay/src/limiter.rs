@@ -50,7 +50,11 @@ impl RateLimiter {
 
     /// Sampled transitions per inserted transition so far.
     pub fn ratio(&self) -> f64 {
-        if self.inserted == 0.0 { 0.0 } else { self.sampled / self.inserted }
+        if self.inserted == 0.0 {
+            0.0
+        } else {
+            self.sampled / self.inserted
+        }
     }
 
     /// How far (in samples) the counters are from the ideal ratio.
@@ -93,13 +97,20 @@ mod tests {
                     stalls += 1;
                 }
                 if l.inserted >= min_size as f64 {
-                    assert!(l.drift().abs() <= band + spi * episode as f64, "drift {}", l.drift());
+                    assert!(
+                        l.drift().abs() <= band + spi * episode as f64,
+                        "drift {}",
+                        l.drift()
+                    );
                 }
                 // Never both blocked: that would be a deadlock.
                 assert!(l.can_insert(episode) || l.can_sample(batch));
             }
             let ratio = l.ratio();
-            assert!((ratio - spi).abs() / spi < 0.05, "ratio {ratio} vs {spi} (stalls {stalls})");
+            assert!(
+                (ratio - spi).abs() / spi < 0.05,
+                "ratio {ratio} vs {spi} (stalls {stalls})"
+            );
         }
     }
 }

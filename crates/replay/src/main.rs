@@ -11,5 +11,10 @@ struct Args {
 fn main() -> std::process::ExitCode {
     protocol::init_logging();
     let args = Args::parse();
-    protocol::config::exit_with("replay", args.common.load().and_then(|cfg| replay::service::run(&cfg)))
+    protocol::config::exit_with(
+        "replay",
+        args.common
+            .load()
+            .and_then(|cfg| replay::service::run(&cfg)),
+    )
 }

@@ -11,7 +11,11 @@ pub struct RunningStats {
 
 impl RunningStats {
     pub fn new(dim: usize) -> Self {
-        RunningStats { sum: vec![0.0; dim], sumsq: vec![0.0; dim], count: 0.0 }
+        RunningStats {
+            sum: vec![0.0; dim],
+            sumsq: vec![0.0; dim],
+            count: 0.0,
+        }
     }
 
     pub fn add(&mut self, x: &[f32], clip: f32) {
@@ -45,7 +49,12 @@ pub struct Normalizer {
 
 impl Normalizer {
     pub fn new(obs_dim: usize, goal_dim: usize) -> Self {
-        Normalizer { obs: RunningStats::new(obs_dim), goal: RunningStats::new(goal_dim), clip_obs: 200.0, eps: 0.01 }
+        Normalizer {
+            obs: RunningStats::new(obs_dim),
+            goal: RunningStats::new(goal_dim),
+            clip_obs: 200.0,
+            eps: 0.01,
+        }
     }
 
     pub fn add(&mut self, obs: &[f32], goal: &[f32]) {

@@ -5,8 +5,8 @@ use crate::{Normalizer, RateLimiter, Relabel, Store, store::BatchOut, store::Epi
 use anyhow::Result;
 use protocol::transport::{self, Delivery, Domain};
 use protocol::{
-    BatchHeader, BatchRequest, Dims, PROTOCOL_VERSION, RejectCounter, RunConfig, STATS_VALUES, Source,
-    replay_stats as rs,
+    BatchHeader, BatchRequest, Dims, PROTOCOL_VERSION, RejectCounter, RunConfig, STATS_VALUES,
+    Source, replay_stats as rs,
 };
 use rand::{SeedableRng, rngs::SmallRng};
 use std::collections::VecDeque;
@@ -15,7 +15,15 @@ use std::time::{Duration, Instant};
 pub fn dims_of(cfg: &RunConfig) -> Result<(Dims, sim::EnvSpec)> {
     let env = sim::make_env(&cfg.env.kind, cfg.env.bits)?;
     let s = env.spec();
-    Ok((Dims { obs: s.obs_dim, goal: s.goal_dim, act: s.act_dim, max_steps: s.max_steps }, s))
+    Ok((
+        Dims {
+            obs: s.obs_dim,
+            goal: s.goal_dim,
+            act: s.act_dim,
+            max_steps: s.max_steps,
+        },
+        s,
+    ))
 }
 
 struct Pending {
@@ -34,7 +42,8 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
         .map(|a| domain.episode_subscriber(a, inbox))
         .collect::<Result<Vec<_>>>()?;
     let mut next_inbox = 0usize;
-    let mut local: Vec<VecDeque<(Episode, Instant)>> = (0..cfg.run.actors).map(|_| VecDeque::new()).collect();
+    let mut local: Vec<VecDeque<(Episode, Instant)>> =
+        (0..cfg.run.actors).map(|_| VecDeque::new()).collect();
     let requests = domain.request_subscriber()?;
     let max_batch = cfg.learner.batch_size.max(1);
     let batches = domain.batch_publisher(protocol::batch_len(&dims, max_batch))?;
@@ -46,7 +55,11 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
     let mut store = Store::new(dims, rp.capacity);
     let mut limiter = RateLimiter::new(rp.samples_per_insert, rp.min_size, rp.error_band);
     let mut norm = Normalizer::new(dims.obs, dims.goal);
-    let relabel = Relabel { strategy: rp.strategy, future_p: cfg.future_p(), terminal_on_success: spec.terminate_on_success };
+    let relabel = Relabel {
+        strategy: rp.strategy,
+        future_p: cfg.future_p(),
+        terminal_on_success: spec.terminate_on_success,
+    };
     let reward = |a: &[f32], d: &[f32]| env.compute_reward(a, d);
     let mut rng = SmallRng::seed_from_u64(cfg.run.seed ^ 0x5eed_0001);
     let mut rejects = RejectCounter::default();
@@ -80,9 +93,16 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
                         Ok(Some(sample)) => {
                             took_any = true;
                             let h = sample.user_header();
-                            match protocol::validate_episode(h, sample.payload(), &dims, cfg.run.run_id) {
+                            match protocol::validate_episode(
+                                h,
+                                sample.payload(),
+                                &dims,
+                                cfg.run.run_id,
+                            ) {
                                 Ok(_) if h.flags & protocol::EPISODE_TEST != 0 => {} // scored, never stored
-                                Ok(view) => local[i].push_back((Episode::from_view(&view), Instant::now())),
+                                Ok(view) => {
+                                    local[i].push_back((Episode::from_view(&view), Instant::now()))
+                                }
                                 Err(r) => rejects.record("episode", r),
                             }
                         }
@@ -118,10 +138,15 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
         // Batch requests.
         loop {
             match requests.receive() {
-                Ok(Some(s)) => match protocol::validate_request(s.payload(), cfg.run.run_id, max_batch) {
-                    Ok(()) => pending.push_back(Pending { req: *s.payload(), since: Instant::now() }),
-                    Err(r) => rejects.record("batch request", r),
-                },
+                Ok(Some(s)) => {
+                    match protocol::validate_request(s.payload(), cfg.run.run_id, max_batch) {
+                        Ok(()) => pending.push_back(Pending {
+                            req: *s.payload(),
+                            since: Instant::now(),
+                        }),
+                        Err(r) => rejects.record("batch request", r),
+                    }
+                }
                 Ok(None) => break,
                 Err(e) => {
                     tracing::warn!("request receive failed: {e:?}");
@@ -150,11 +175,16 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
                 act_dim: dims.act as u32,
                 payload_len: protocol::batch_len(&dims, b) as u32,
             };
-            let sent = transport::send_slice_with(&batches, header, protocol::batch_len(&dims, b), |buf| {
-                let (mut out, norm_out) = BatchOut::split(&dims, b, buf);
-                store.sample_batch(&mut rng, b, &relabel, &reward, &mut out);
-                norm.write(norm_out);
-            })?;
+            let sent = transport::send_slice_with(
+                &batches,
+                header,
+                protocol::batch_len(&dims, b),
+                |buf| {
+                    let (mut out, norm_out) = BatchOut::split(&dims, b, buf);
+                    store.sample_batch(&mut rng, b, &relabel, &reward, &mut out);
+                    norm.write(norm_out);
+                },
+            )?;
             limiter.sampled(b);
             sampled += b as u64;
             served += 1;
@@ -182,7 +212,10 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
             v[rs::PENDING_REQUESTS] = pending.len() as f64;
             v[rs::DROPPED_BATCHES] = dropped_batches as f64;
             seq += 1;
-            let _ = transport::send_value(&stats, transport::stats_msg(cfg.run.run_id, Source::Replay, 0, seq, v));
+            let _ = transport::send_value(
+                &stats,
+                transport::stats_msg(cfg.run.run_id, Source::Replay, 0, seq, v),
+            );
         }
 
         if !progressed && running {

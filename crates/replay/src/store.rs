@@ -61,7 +61,17 @@ impl<'a> BatchOut<'a> {
         let (reward, rest) = rest.split_at_mut(b);
         let (next_obs, rest) = rest.split_at_mut(b * d.obs);
         let (done, norm) = rest.split_at_mut(b);
-        (BatchOut { obs, goal, act, reward, next_obs, done }, norm)
+        (
+            BatchOut {
+                obs,
+                goal,
+                act,
+                reward,
+                next_obs,
+                done,
+            },
+            norm,
+        )
     }
 }
 
@@ -146,7 +156,13 @@ impl Store {
     /// The goal transition (e, t) is trained on: the episode's own, or a
     /// replacement drawn by the strategy. Returns (episode, step) of the
     /// achieved goal to use, or None to keep the desired goal.
-    pub fn relabel_source<R: Rng>(&self, rng: &mut R, e: usize, t: usize, r: &Relabel) -> Option<(usize, usize)> {
+    pub fn relabel_source<R: Rng>(
+        &self,
+        rng: &mut R,
+        e: usize,
+        t: usize,
+        r: &Relabel,
+    ) -> Option<(usize, usize)> {
         if r.strategy == HerStrategy::None || !rng.random_bool(r.future_p) {
             return None;
         }
@@ -180,7 +196,12 @@ impl Store {
         reward: &dyn Fn(&[f32], &[f32]) -> f32,
         out: &mut BatchOut,
     ) {
-        let Dims { obs: o, goal: g, act: a, .. } = self.dims;
+        let Dims {
+            obs: o,
+            goal: g,
+            act: a,
+            ..
+        } = self.dims;
         for i in 0..b {
             let (e, t) = self.pick(rng);
             let src = self.relabel_source(rng, e, t, relabel);
@@ -209,7 +230,10 @@ impl Store {
         let o = self.dims.obs;
         for t in 0..self.episodes[e].steps {
             let src = self.relabel_source(rng, e, t, relabel);
-            f(&self.episodes[e].obs[t * o..(t + 1) * o], self.goal_of(src, e));
+            f(
+                &self.episodes[e].obs[t * o..(t + 1) * o],
+                self.goal_of(src, e),
+            );
         }
     }
 }
@@ -219,7 +243,12 @@ mod tests {
     use super::*;
     use rand::{SeedableRng, rngs::SmallRng};
 
-    const D: Dims = Dims { obs: 1, goal: 1, act: 1, max_steps: 10 };
+    const D: Dims = Dims {
+        obs: 1,
+        goal: 1,
+        act: 1,
+        max_steps: 10,
+    };
 
     /// Episode `id` with `steps` steps: observation and achieved goal at
     /// step s both read `id * 100 + s`, so a sample tells where it came from.
@@ -239,18 +268,35 @@ mod tests {
         for id in 0..5 {
             st.insert(episode(id, 4 + id));
         }
-        let relabel = Relabel { strategy, future_p: 1.0 - 1.0 / (1.0 + k), terminal_on_success: true };
+        let relabel = Relabel {
+            strategy,
+            future_p: 1.0 - 1.0 / (1.0 + k),
+            terminal_on_success: true,
+        };
         let mut rng = SmallRng::seed_from_u64(9);
         let mut buf = vec![0.0; protocol::batch_len(&D, n)];
         let (mut out, _) = BatchOut::split(&D, n, &mut buf);
-        st.sample_batch(&mut rng, n, &relabel, &|a, d| if a == d { 0.0 } else { -1.0 }, &mut out);
+        st.sample_batch(
+            &mut rng,
+            n,
+            &relabel,
+            &|a, d| if a == d { 0.0 } else { -1.0 },
+            &mut out,
+        );
         let rows = (0..n)
             .map(|i| {
                 let o = out.obs[i] as usize;
                 assert_eq!(out.next_obs[i] as usize, o + 1, "next observation follows");
                 assert_eq!(out.act[i] as usize, o % 100, "action of the same step");
-                let expect_r = if out.goal[i] == out.next_obs[i] { 0.0 } else { -1.0 };
-                assert_eq!(out.reward[i], expect_r, "reward from the next achieved goal");
+                let expect_r = if out.goal[i] == out.next_obs[i] {
+                    0.0
+                } else {
+                    -1.0
+                };
+                assert_eq!(
+                    out.reward[i], expect_r,
+                    "reward from the next achieved goal"
+                );
                 assert_eq!(out.done[i], (expect_r == 0.0) as u8 as f32);
                 (o / 100, o % 100, out.goal[i])
             })
@@ -270,26 +316,35 @@ mod tests {
             }
             relabeled += 1;
             let (ge, gs) = (g as usize / 100, g as usize % 100);
-            assert!(ok(e, t, ge, gs, st.episode(e).steps), "{strategy:?}: t={t} of ep {e} got goal {ge}/{gs}");
+            assert!(
+                ok(e, t, ge, gs, st.episode(e).steps),
+                "{strategy:?}: t={t} of ep {e} got goal {ge}/{gs}"
+            );
         }
         relabeled as f64 / n as f64
     }
 
     #[test]
     fn future_draws_from_later_steps_of_the_same_episode() {
-        let p = check(HerStrategy::Future, |e, t, ge, gs, steps| ge == e && gs > t && gs <= steps);
+        let p = check(HerStrategy::Future, |e, t, ge, gs, steps| {
+            ge == e && gs > t && gs <= steps
+        });
         assert!((p - 0.8).abs() < 0.02, "future_p for k=4 is 0.8, saw {p}");
     }
 
     #[test]
     fn final_uses_the_last_achieved_goal() {
-        let p = check(HerStrategy::Final, |e, _, ge, gs, steps| ge == e && gs == steps);
+        let p = check(HerStrategy::Final, |e, _, ge, gs, steps| {
+            ge == e && gs == steps
+        });
         assert!((p - 0.8).abs() < 0.02);
     }
 
     #[test]
     fn episode_draws_anywhere_in_the_same_episode() {
-        check(HerStrategy::Episode, |e, _, ge, gs, steps| ge == e && gs <= steps);
+        check(HerStrategy::Episode, |e, _, ge, gs, steps| {
+            ge == e && gs <= steps
+        });
     }
 
     #[test]
@@ -301,7 +356,10 @@ mod tests {
             assert!(ge < 5 && gs <= st.episode(ge).steps);
             from_other += (ge != e) as usize;
         }
-        assert!(from_other > 10_000, "most random goals come from other episodes: {from_other}");
+        assert!(
+            from_other > 10_000,
+            "most random goals come from other episodes: {from_other}"
+        );
     }
 
     #[test]
@@ -316,7 +374,11 @@ mod tests {
         // every step t in 0..4 (the last one included) is drawn.
         let mut st = Store::new(D, 100);
         st.insert(episode(0, 4));
-        let relabel = Relabel { strategy: HerStrategy::Future, future_p: 1.0, terminal_on_success: false };
+        let relabel = Relabel {
+            strategy: HerStrategy::Future,
+            future_p: 1.0,
+            terminal_on_success: false,
+        };
         let mut rng = SmallRng::seed_from_u64(3);
         let mut t_counts = [0usize; 4];
         let mut g_counts = [0usize; 5];

@@ -13,7 +13,11 @@ pub struct BitFlip {
 impl BitFlip {
     pub fn new(n: usize) -> Self {
         assert!(n >= 1, "bit flipping needs at least one bit");
-        BitFlip { n, obs: Obs::default(), t: 0 }
+        BitFlip {
+            n,
+            obs: Obs::default(),
+            t: 0,
+        }
     }
 }
 
@@ -40,7 +44,11 @@ impl GoalEnv for BitFlip {
                 break g;
             }
         };
-        self.obs = Obs { achieved_goal: state.clone(), observation: state, desired_goal: goal };
+        self.obs = Obs {
+            achieved_goal: state.clone(),
+            observation: state,
+            desired_goal: goal,
+        };
         self.t = 0;
         &self.obs
     }
@@ -54,7 +62,12 @@ impl GoalEnv for BitFlip {
         self.t += 1;
         let reward = self.compute_reward(&self.obs.achieved_goal, &self.obs.desired_goal);
         let is_success = reward == 0.0;
-        StepInfo { reward, terminated: is_success, truncated: !is_success && self.t >= self.n, is_success }
+        StepInfo {
+            reward,
+            terminated: is_success,
+            truncated: !is_success && self.t >= self.n,
+            is_success,
+        }
     }
 
     fn obs(&self) -> &Obs {
@@ -76,7 +89,9 @@ mod tests {
         for seed in 0..50 {
             let o = env.reset(seed).clone();
             assert_ne!(o.observation, o.desired_goal);
-            let diff: Vec<usize> = (0..10).filter(|&i| o.observation[i] != o.desired_goal[i]).collect();
+            let diff: Vec<usize> = (0..10)
+                .filter(|&i| o.observation[i] != o.desired_goal[i])
+                .collect();
             for (k, &i) in diff.iter().enumerate() {
                 let s = env.step(&[i as f32]);
                 assert_eq!(s.is_success, k + 1 == diff.len());

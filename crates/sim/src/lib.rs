@@ -53,7 +53,11 @@ pub trait GoalEnv: Send {
     /// Vectorised [`GoalEnv::compute_reward`] over `n` rows of `goal_dim` floats.
     fn compute_rewards(&self, achieved: &[f32], desired: &[f32], out: &mut [f32]) {
         let g = self.spec().goal_dim;
-        assert_eq!(achieved.len(), desired.len(), "achieved and desired must have the same rows");
+        assert_eq!(
+            achieved.len(),
+            desired.len(),
+            "achieved and desired must have the same rows"
+        );
         assert_eq!(achieved.len(), out.len() * g, "one reward per row");
         for (i, r) in out.iter_mut().enumerate() {
             *r = self.compute_reward(&achieved[i * g..(i + 1) * g], &desired[i * g..(i + 1) * g]);

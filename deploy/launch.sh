@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# Starts a training run: replay service, learner, actors and evaluator.
+#   deploy/launch.sh                        # default preset (bitflip15)
+#   deploy/launch.sh --preset bitflip15 --set env.bits=30 --set run.total_env_steps=300000
+# Ctrl-C stops every process; the run folder (runs/NAME-DATE-TIME) keeps
+# config.toml, metrics.jsonl, summary.json and logs/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export RAYON_NUM_THREADS="${RAYON_NUM_THREADS:-1}"
+cargo build --release --workspace --bins --quiet
+args=("$@")
+[ ${#args[@]} -gt 0 ] || args=(--preset bitflip15)
+exec target/release/hindsight launch "${args[@]}"

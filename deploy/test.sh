@@ -1,0 +1,8 @@
+#!/usr/bin/env bash
+# Builds everything once (release) and runs the whole test suite: unit tests
+# beside the code, process-level tests in tests/ that start the real binaries.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export RAYON_NUM_THREADS="${RAYON_NUM_THREADS:-1}"
+cargo build --release --workspace --all-targets
+cargo test --release --workspace

@@ -1,0 +1,319 @@
+//! Transport benchmarks against a real replay process:
+//! episodes per second into the replay service, minibatch latency (request
+//! sent to batch in hand), and policy snapshot delivery latency to N
+//! subscriber processes.
+
+use anyhow::{Context, Result, bail};
+use protocol::transport::{self, Delivery, Domain};
+use protocol::{
+    BatchRequest, Dims, EpisodeHeader, PROTOCOL_VERSION, PolicyHeader, RunConfig, Source,
+    replay_stats as rs,
+};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+pub struct BenchOptions {
+    pub seconds: f64,
+    pub subscribers: Vec<usize>,
+    pub bin_dir: std::path::PathBuf,
+}
+
+fn run_id() -> u64 {
+    (protocol::now_ns() ^ (std::process::id() as u64) << 20) & (i64::MAX as u64)
+}
+
+fn percentiles(mut v: Vec<f64>) -> (f64, f64) {
+    if v.is_empty() {
+        return (0.0, 0.0);
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    (at(0.5), at(0.99))
+}
+
+/// A replay process whose limiter never stands in the way.
+fn start_replay(bin_dir: &Path, bits: usize, id: u64) -> Result<Child> {
+    let sets = [
+        format!("env.bits={bits}"),
+        "run.actors=1".into(),
+        "replay.capacity=100000000".into(),
+        "replay.min_size=1000".into(),
+        "replay.samples_per_insert=1e9".into(),
+        "replay.error_band=1e18".into(),
+        "learner.batch_size=256".into(),
+    ];
+    let mut cmd = Command::new(bin_dir.join("replay"));
+    cmd.args(["--config", "bitflip15", "--run-id", &id.to_string()])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null());
+    for s in &sets {
+        cmd.arg("--set").arg(s);
+    }
+    cmd.spawn().context("start replay")
+}
+
+fn config(bits: usize, id: u64) -> Result<RunConfig> {
+    let mut cfg = RunConfig::load(
+        "bitflip15",
+        &[format!("env.bits={bits}"), "run.actors=1".into()],
+    )?;
+    cfg.run.run_id = id;
+    Ok(cfg)
+}
+
+fn stop(mut c: Child) {
+    // SAFETY: kill(2) on a child this process started.
+    unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+    let _ = c.wait();
+}
+
+/// Episodes/s one publisher gets into replay (validated and stored), and
+/// minibatch round trips at batch sizes 128 and 256.
+fn replay_bench(o: &BenchOptions, bits: usize) -> Result<(f64, u64, Vec<(usize, f64, f64)>)> {
+    let id = run_id();
+    let cfg = config(bits, id)?;
+    let replay = start_replay(&o.bin_dir, bits, id)?;
+    let result = (|| {
+        let domain = Domain::join(&cfg.domain(), id, "bench")?;
+        let d = Dims {
+            obs: bits,
+            goal: bits,
+            act: 1,
+            max_steps: bits,
+        };
+        let publisher = domain.episode_publisher(
+            0,
+            cfg.replay.inbox_episodes,
+            protocol::episode_len(&d, bits),
+        )?;
+        let wake = domain.listener(transport::ACTOR_WAKE)?;
+        let wake_replay = domain.notifier(transport::REPLAY_WAKE)?;
+        let stats = domain.stats_subscriber()?;
+        let len = protocol::episode_len(&d, bits);
+        let payload: Vec<f32> = (0..len).map(|i| ((i * 7919) % 2) as f32).collect();
+        let mut header = EpisodeHeader {
+            protocol_version: PROTOCOL_VERSION,
+            run_id: id,
+            steps: bits as u32,
+            obs_dim: bits as u32,
+            goal_dim: bits as u32,
+            act_dim: 1,
+            payload_len: len as u32,
+            ..Default::default()
+        };
+        // Wait until replay listens.
+        let t = Instant::now();
+        while transport::send_slice(&publisher, header, &payload)? == Delivery::NoReceiver {
+            if t.elapsed() > Duration::from_secs(10) {
+                bail!("replay did not come up");
+            }
+            domain.sleep(Duration::from_millis(10));
+        }
+        let mut sent = 1u64;
+        let start = Instant::now();
+        while start.elapsed().as_secs_f64() < o.seconds {
+            header.episode_id = sent;
+            match transport::send_slice(&publisher, header, &payload)? {
+                Delivery::Delivered(_) => {
+                    sent += 1;
+                    let _ = wake_replay.notify();
+                }
+                _ => {
+                    transport::wait_for(&wake, Duration::from_millis(10));
+                }
+            }
+        }
+        // Until replay reports every one of them stored.
+        let mut inserted = 0.0;
+        let t = Instant::now();
+        while inserted < sent as f64 && t.elapsed() < Duration::from_secs(30) {
+            while let Some(s) = stats.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+                if s.payload().source == Source::Replay as u32 {
+                    inserted = s.payload().values[rs::INSERTED_EPISODES];
+                }
+            }
+            domain.sleep(Duration::from_millis(20));
+        }
+        let elapsed = start.elapsed().as_secs_f64().max(o.seconds);
+        let rate = inserted / elapsed;
+
+        let requests = domain.request_publisher()?;
+        let batches = domain.batch_subscriber()?;
+        let learner_wake = domain.listener(transport::LEARNER_WAKE)?;
+        let mut lat = Vec::new();
+        for b in [128usize, 256] {
+            let mut ms = Vec::new();
+            for seq in 0..2000u64 {
+                let sent_ns = protocol::now_ns();
+                let req = BatchRequest {
+                    protocol_version: PROTOCOL_VERSION,
+                    batch_size: b as u32,
+                    run_id: id,
+                    seq,
+                    sent_ns,
+                };
+                if transport::send_value(&requests, req)? == Delivery::NoReceiver {
+                    domain.sleep(Duration::from_millis(10));
+                    continue;
+                }
+                let _ = wake_replay.notify();
+                loop {
+                    if let Some(s) = batches.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+                        protocol::validate_batch(s.user_header(), s.payload(), &d, id, b)
+                            .map_err(|r| anyhow::anyhow!("bad batch: {}", r.name()))?;
+                        ms.push(protocol::now_ns().saturating_sub(sent_ns) as f64 / 1e6);
+                        break;
+                    }
+                    transport::wait_for(&learner_wake, Duration::from_millis(100));
+                }
+            }
+            let (p50, p99) = percentiles(ms);
+            lat.push((b, p50, p99));
+        }
+        Ok((rate, sent, lat))
+    })();
+    stop(replay);
+    transport::remove_domain_files(&config(bits, id)?.domain());
+    result
+}
+
+/// Snapshot delivery to `n` subscriber processes: learner-side send to
+/// subscriber-side payload in hand, woken by the event, as actors are.
+fn policy_bench(o: &BenchOptions, n: usize, n_weights: usize) -> Result<(f64, f64)> {
+    let id = run_id();
+    let cfg = config(15, id)?;
+    let d = Dims {
+        obs: 15,
+        goal: 15,
+        act: 1,
+        max_steps: 15,
+    };
+    let domain = Domain::join(&cfg.domain(), id, "bench-learner")?;
+    let publisher = domain.policy_publisher(protocol::policy_len(&d, n_weights))?;
+    let wake = domain.notifier(transport::ACTOR_WAKE)?;
+    let count = 300u64;
+    let me = std::env::current_exe()?;
+    let mut kids = Vec::new();
+    for _ in 0..n {
+        kids.push(
+            Command::new(&me)
+                .args([
+                    "bench-listen",
+                    "--run-id",
+                    &id.to_string(),
+                    "--count",
+                    &count.to_string(),
+                ])
+                .stdin(Stdio::null())
+                .stdout(Stdio::piped())
+                .stderr(Stdio::null())
+                .spawn()?,
+        );
+    }
+    domain.sleep(Duration::from_millis(500));
+    let weights = vec![0.25f32; n_weights];
+    let len = protocol::policy_len(&d, n_weights);
+    for v in 1..=count + 20 {
+        let h = PolicyHeader {
+            protocol_version: PROTOCOL_VERSION,
+            run_id: id,
+            version: v,
+            sent_ns: protocol::now_ns(),
+            obs_dim: 15,
+            goal_dim: 15,
+            n_weights: n_weights as u32,
+            payload_len: len as u32,
+            ..Default::default()
+        };
+        transport::send_slice_with(&publisher, h, len, |buf| {
+            buf[2 * 30..].copy_from_slice(&weights)
+        })?;
+        let _ = wake.notify();
+        domain.sleep(Duration::from_secs_f64(
+            (o.seconds / count as f64).min(0.01),
+        ));
+    }
+    let mut all = Vec::new();
+    for k in kids {
+        let out = k.wait_with_output()?;
+        let text = String::from_utf8_lossy(&out.stdout);
+        all.extend(
+            text.split_whitespace()
+                .filter_map(|t| t.parse::<f64>().ok()),
+        );
+    }
+    drop(publisher);
+    drop(wake);
+    drop(domain);
+    transport::remove_domain_files(&cfg.domain());
+    if all.is_empty() {
+        bail!("no subscriber measured anything");
+    }
+    Ok(percentiles(all))
+}
+
+/// The subscriber side of [`policy_bench`]: prints one latency (ms) per snapshot.
+pub fn listen(run_id: u64, count: u64) -> Result<()> {
+    let cfg = config(15, run_id)?;
+    let domain = Domain::join(&cfg.domain(), run_id, "bench-actor")?;
+    let sub = domain.policy_subscriber()?;
+    let wake = domain.listener(transport::ACTOR_WAKE)?;
+    let mut last = 0u64;
+    let mut got = 0u64;
+    let t = Instant::now();
+    let mut out = String::new();
+    while got < count && t.elapsed() < Duration::from_secs(60) {
+        transport::wait_for(&wake, Duration::from_millis(100));
+        while let Some(s) = sub.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+            let h = s.user_header();
+            if h.version > last {
+                last = h.version;
+                let _ = std::hint::black_box(s.payload().iter().sum::<f32>());
+                out.push_str(&format!(
+                    "{} ",
+                    protocol::now_ns().saturating_sub(h.sent_ns) as f64 / 1e6
+                ));
+                got += 1;
+            }
+        }
+    }
+    println!("{out}");
+    Ok(())
+}
+
+pub fn run(o: &BenchOptions) -> Result<()> {
+    println!("| what | setting | figure |");
+    println!("| --- | --- | --- |");
+    for bits in [15usize, 50] {
+        let (rate, sent, lat) = replay_bench(o, bits)?;
+        println!(
+            "| episodes into replay, 1 publisher | bit flipping n = {bits} ({bits} steps, {} floats) | {rate:.0} episodes/s ({:.0} transitions/s; {sent} sent, all stored) |",
+            protocol::episode_len(
+                &Dims {
+                    obs: bits,
+                    goal: bits,
+                    act: 1,
+                    max_steps: bits
+                },
+                bits
+            ),
+            rate * bits as f64
+        );
+        for (b, p50, p99) in lat {
+            println!(
+                "| minibatch latency, request to batch in hand | n = {bits}, batch {b} | p50 {p50:.3} ms, p99 {p99:.3} ms |"
+            );
+        }
+    }
+    for &n in &o.subscribers {
+        for w in [11_791usize, 140_000] {
+            let (p50, p99) = policy_bench(o, n, w)?;
+            println!(
+                "| policy snapshot delivery | {n} subscriber processes, {w} weights | p50 {p50:.3} ms, p99 {p99:.3} ms |"
+            );
+        }
+    }
+    Ok(())
+}
