@@ -1,8 +1,10 @@
 //! Goal-conditioned environments, in the spirit of Gymnasium's `GoalEnv`.
 //! No IPC and no learning code lives here.
 
+pub mod arm;
 mod bitflip;
 
+pub use arm::{Fetch, Task};
 pub use bitflip::BitFlip;
 
 /// Sizes of an environment's vectors.
@@ -69,6 +71,7 @@ pub trait GoalEnv: Send {
 pub fn make_env(kind: &str, bits: usize) -> anyhow::Result<Box<dyn GoalEnv>> {
     match kind {
         "bitflip" => Ok(Box::new(BitFlip::new(bits))),
+        other if Task::parse(other).is_some() => Ok(Box::new(Fetch::new(Task::parse(other).expect("checked")))),
         other => anyhow::bail!("unknown environment {other:?}"),
     }
 }

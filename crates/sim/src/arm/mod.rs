@@ -1,0 +1,469 @@
+//! Fetch-like manipulation tasks on rapier3d: a 7-DoF arm with a two-finger
+//! parallel gripper over a table, driven like MuJoCo Fetch's mocap control.
+//!
+//! The arm's links are kinematic bodies placed by forward kinematics of the
+//! joint angles that IK solves for each new gripper target (so they never
+//! leave their limits, and the gripper is clamped above the table); the
+//! fingers are dynamic bodies on motorised prismatic joints, so grasps hold
+//! by friction against a squeezing force, as real fingers do.
+
+pub mod kinematics;
+pub mod scripted;
+
+use crate::{EnvSpec, GoalEnv, Obs, StepInfo};
+use kinematics::{Q, fk, ik};
+use nalgebra::{UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng, rngs::SmallRng};
+use rapier3d::glamx::glam::{EulerRot, Quat};
+use rapier3d::prelude::*;
+
+pub const TABLE_TOP: f32 = 0.4;
+/// Table: x in [0.2, 1.4], y in [-0.6, 0.6].
+const TABLE_CENTER: [f32; 2] = [0.8, 0.0];
+const TABLE_HALF: [f32; 2] = [0.6, 0.6];
+pub const CUBE_HALF: f32 = 0.025;
+pub const PUCK_RADIUS: f32 = 0.03;
+pub const PUCK_HALF_HEIGHT: f32 = 0.015;
+/// Finger pads: half extents (along tool x, opening y, height z).
+pub const PAD_HALF: [f32; 3] = [0.012, 0.006, 0.022];
+/// Most each finger opens (inner face from the centre plane).
+pub const MAX_OPEN: f32 = 0.05;
+pub const CONTROL_DT: f32 = 0.04;
+const SUBSTEPS: usize = 5;
+pub const DISTANCE_THRESHOLD: f32 = 0.05;
+pub const MAX_STEPS: usize = 50;
+/// Grip-point start, as Fetch starts its gripper over the table.
+pub const GRIP_START: [f32; 3] = [0.55, 0.0, 0.55];
+/// The grip point may not go lower: the pads then just clear the table.
+const GRIP_MIN_Z: f32 = TABLE_TOP + PAD_HALF[2] + 0.004;
+const WORKSPACE_LO: [f32; 3] = [0.25, -0.45, GRIP_MIN_Z];
+const WORKSPACE_HI: [f32; 3] = [1.0, 0.45, 0.85];
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Task {
+    Reach,
+    Push,
+    Slide,
+    PickAndPlace,
+}
+
+impl Task {
+    pub fn parse(name: &str) -> Option<Task> {
+        match name {
+            "reach" => Some(Task::Reach),
+            "push" => Some(Task::Push),
+            "slide" => Some(Task::Slide),
+            "pick_and_place" => Some(Task::PickAndPlace),
+            _ => None,
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            Task::Reach => "reach",
+            Task::Push => "push",
+            Task::Slide => "slide",
+            Task::PickAndPlace => "pick_and_place",
+        }
+    }
+    pub fn has_object(self) -> bool {
+        self != Task::Reach
+    }
+    pub fn gripper_free(self) -> bool {
+        self == Task::PickAndPlace
+    }
+    pub fn obs_dim(self) -> usize {
+        if self.has_object() { 25 } else { 10 }
+    }
+}
+
+/// Rendering and tests read the scene through this.
+#[derive(Debug, Clone, Copy)]
+pub struct Snapshot {
+    pub joints: [[f32; 3]; 8],
+    pub fingers: [[f32; 3]; 2],
+    pub object: [f32; 3],
+    pub goal: [f32; 3],
+}
+
+pub struct Fetch {
+    task: Task,
+    world: PhysicsWorld,
+    palm: RigidBodyHandle,
+    links: [RigidBodyHandle; 7],
+    fingers: [RigidBodyHandle; 2],
+    finger_joints: [ImpulseJointHandle; 2],
+    object: Option<RigidBodyHandle>,
+    q: Q,
+    grip: Vector3<f32>,
+    goal: [f32; 3],
+    obs: Obs,
+    t: usize,
+    prev_grip: Vector3<f32>,
+}
+
+/// Link `i` as a capsule: from joint i towards joint i+1, radius. The last
+/// link (flange) stops at the palm's top, clear of the fingers.
+fn link_segment(f: &kinematics::Frames, i: usize) -> (Vec3, Vec3, f32) {
+    let a = v3(&f.points[i]);
+    let b = v3(&f.points[i + 1]);
+    if i == 6 { (a, a + (b - a) * 0.45, 0.025) } else { (a, b, 0.04) }
+}
+
+fn v3(v: &Vector3<f64>) -> Vec3 {
+    Vec3::new(v.x as f32, v.y as f32, v.z as f32)
+}
+
+fn quat(q: &UnitQuaternion<f64>) -> Quat {
+    Quat::from_xyzw(q.i as f32, q.j as f32, q.k as f32, q.w as f32).normalize()
+}
+
+/// Collision groups: the arm's links only meet the object.
+const G_TABLE: Group = Group::GROUP_1;
+const G_ARM: Group = Group::GROUP_2;
+const G_HAND: Group = Group::GROUP_3;
+const G_OBJECT: Group = Group::GROUP_4;
+
+fn groups(member: Group, filter: Group) -> InteractionGroups {
+    InteractionGroups::new(member, filter, InteractionTestMode::And)
+}
+
+impl Fetch {
+    pub fn new(task: Task) -> Self {
+        let mut env = Fetch {
+            task,
+            world: PhysicsWorld::new(),
+            palm: RigidBodyHandle::invalid(),
+            links: [RigidBodyHandle::invalid(); 7],
+            fingers: [RigidBodyHandle::invalid(); 2],
+            finger_joints: [ImpulseJointHandle::invalid(); 2],
+            object: None,
+            q: Q::from(kinematics::REST),
+            grip: Vector3::from(GRIP_START),
+            goal: [0.0; 3],
+            obs: Obs::default(),
+            t: 0,
+            prev_grip: Vector3::from(GRIP_START),
+        };
+        env.reset(0);
+        env
+    }
+
+    pub fn task(&self) -> Task {
+        self.task
+    }
+
+    /// Builds the scene afresh: resets are exact because nothing survives them.
+    fn build(&mut self, object_xy: Option<[f32; 2]>) {
+        let mut w = PhysicsWorld::new();
+        w.gravity = Vec3::new(0.0, 0.0, -9.81);
+        w.integration_parameters.dt = CONTROL_DT / SUBSTEPS as f32;
+        w.integration_parameters.num_solver_iterations = 8;
+        w.integration_parameters.friction_model = FrictionModel::Coulomb;
+        let slide = self.task == Task::Slide;
+        let table = RigidBodyBuilder::fixed().translation(Vec3::new(TABLE_CENTER[0], TABLE_CENTER[1], TABLE_TOP - 0.2));
+        let table_col = ColliderBuilder::cuboid(TABLE_HALF[0], TABLE_HALF[1], 0.2)
+            .friction(if slide { 0.08 } else { 0.5 })
+            .collision_groups(groups(G_TABLE, G_HAND | G_OBJECT));
+        w.insert(table, table_col);
+
+        // Arm: solve IK for the start pose, place links by FK.
+        self.q = Q::from(kinematics::REST);
+        let start = Vector3::new(GRIP_START[0] as f64, GRIP_START[1] as f64, GRIP_START[2] as f64);
+        ik(&mut self.q, &start, 100);
+        let f = fk(&self.q);
+        for i in 0..7 {
+            let (a, b, r) = link_segment(&f, i);
+            let body = RigidBodyBuilder::kinematic_position_based().translation(a);
+            let col = ColliderBuilder::capsule_from_endpoints(Vec3::ZERO, b - a, r).collision_groups(groups(G_ARM, G_OBJECT));
+            self.links[i] = w.insert(body, col).0;
+        }
+        let grip = v3(&f.points[7]);
+        let tool = quat(&f.tool);
+        let palm_body = RigidBodyBuilder::kinematic_position_based().pose(Pose::from_parts(grip, tool));
+        // Palm box above the pads (tool z points down, so "above" is -z).
+        let palm_col = ColliderBuilder::cuboid(0.02, MAX_OPEN + 2.0 * PAD_HALF[1], 0.012)
+            .translation(Vec3::new(0.0, 0.0, -(PAD_HALF[2] + 0.014)))
+            .collision_groups(groups(G_HAND, G_OBJECT | G_TABLE));
+        self.palm = w.insert(palm_body, palm_col).0;
+        let open = if self.task.gripper_free() { MAX_OPEN } else { 0.0 };
+        for (k, side) in [1.0f32, -1.0].into_iter().enumerate() {
+            let axis = Vec3::new(0.0, side, 0.0);
+            let pose = Pose::from_parts(grip + tool * (axis * open), tool);
+            let body = RigidBodyBuilder::dynamic().pose(pose).ccd_enabled(true).can_sleep(false).gravity_scale(0.0);
+            let col = ColliderBuilder::cuboid(PAD_HALF[0], PAD_HALF[1], PAD_HALF[2])
+                .translation(axis * PAD_HALF[1])
+                .friction(1.5)
+                .density(800.0)
+                .collision_groups(groups(G_HAND, G_OBJECT | G_TABLE));
+            let h = w.insert(body, col).0;
+            let joint = PrismaticJointBuilder::new(axis)
+                .local_anchor1(Vec3::ZERO)
+                .local_anchor2(Vec3::ZERO)
+                .limits([0.0, MAX_OPEN])
+                .motor_position(open, 4000.0, 120.0)
+                .motor_model(MotorModel::ForceBased)
+                .motor_max_force(20.0)
+                .contacts_enabled(false);
+            self.finger_joints[k] = w.insert_impulse_joint(self.palm, h, joint);
+            self.fingers[k] = h;
+        }
+        self.object = object_xy.map(|[x, y]| {
+            let (col, z) = if slide {
+                (ColliderBuilder::cylinder(PUCK_HALF_HEIGHT, PUCK_RADIUS).rotation(Vec3::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0)).friction(0.08), PUCK_HALF_HEIGHT)
+            } else {
+                (ColliderBuilder::cuboid(CUBE_HALF, CUBE_HALF, CUBE_HALF).friction(1.0), CUBE_HALF)
+            };
+            let col = col.density(600.0).restitution(0.0).collision_groups(groups(G_OBJECT, G_TABLE | G_ARM | G_HAND));
+            let body = RigidBodyBuilder::dynamic().translation(Vec3::new(x, y, TABLE_TOP + z)).ccd_enabled(true).can_sleep(false);
+            w.insert(body, col).0
+        });
+        self.world = w;
+        self.grip = Vector3::new(grip.x, grip.y, grip.z);
+        self.prev_grip = self.grip;
+    }
+
+    fn object_pos(&self) -> [f32; 3] {
+        match self.object {
+            Some(h) => self.world.bodies[h].translation().to_array(),
+            None => self.grip.into(),
+        }
+    }
+
+    /// Inner-face displacement of each finger from the centre plane.
+    pub fn finger_openings(&self) -> [f32; 2] {
+        let palm = self.world.bodies[self.palm].position();
+        let inv = palm.inverse();
+        let mut out = [0.0; 2];
+        for (k, side) in [1.0f32, -1.0].into_iter().enumerate() {
+            let p = inv.transform_point(self.world.bodies[self.fingers[k]].translation());
+            out[k] = p.y * side;
+        }
+        out
+    }
+
+    fn finger_speeds(&self) -> [f32; 2] {
+        let palm = &self.world.bodies[self.palm];
+        let rot = palm.rotation().inverse();
+        let mut out = [0.0; 2];
+        for (k, side) in [1.0f32, -1.0].into_iter().enumerate() {
+            let v = rot * (self.world.bodies[self.fingers[k]].linvel() - palm.linvel());
+            out[k] = v.y * side;
+        }
+        out
+    }
+
+    fn write_obs(&mut self) {
+        let grip = self.grip;
+        let grip_vel = (grip - self.prev_grip) / CONTROL_DT;
+        let fo = self.finger_openings();
+        let fv = self.finger_speeds();
+        let o = &mut self.obs.observation;
+        o.clear();
+        o.extend_from_slice(grip.as_slice());
+        if let Some(h) = self.object {
+            let b = &self.world.bodies[h];
+            let p = b.translation();
+            let (rx, ry, rz) = b.rotation().to_euler(EulerRot::XYZ);
+            let v = b.linvel() * CONTROL_DT;
+            let w = b.angvel() * CONTROL_DT;
+            let gv = grip_vel * CONTROL_DT;
+            o.extend_from_slice(&p.to_array());
+            o.extend_from_slice(&[p.x - grip.x, p.y - grip.y, p.z - grip.z]);
+            o.extend_from_slice(&fo);
+            o.extend_from_slice(&[rx, ry, rz]);
+            o.extend_from_slice(&[v.x - gv.x, v.y - gv.y, v.z - gv.z]);
+            o.extend_from_slice(&w.to_array());
+            o.extend_from_slice(gv.as_slice());
+        } else {
+            o.extend_from_slice(&fo);
+            o.extend_from_slice((grip_vel * CONTROL_DT).as_slice());
+        }
+        o.extend_from_slice(&[fv[0] * CONTROL_DT, fv[1] * CONTROL_DT]);
+        let ag = self.object_pos();
+        self.obs.achieved_goal.clear();
+        self.obs.achieved_goal.extend_from_slice(&ag);
+        self.obs.desired_goal.clear();
+        self.obs.desired_goal.extend_from_slice(&self.goal);
+    }
+
+    pub fn snapshot(&self) -> Snapshot {
+        let f = fk(&self.q);
+        let mut joints = [[0.0; 3]; 8];
+        for (i, p) in f.points.iter().enumerate() {
+            joints[i] = [p.x as f32, p.y as f32, p.z as f32];
+        }
+        Snapshot {
+            joints,
+            fingers: [self.world.bodies[self.fingers[0]].translation().to_array(), self.world.bodies[self.fingers[1]].translation().to_array()],
+            object: self.object_pos(),
+            goal: self.goal,
+        }
+    }
+
+    /// Joint angles now (always within limits).
+    pub fn joints(&self) -> [f64; 7] {
+        self.q.into()
+    }
+
+    /// Lowest point of any arm link or pad above the table top (negative: below it).
+    pub fn arm_clearance(&self) -> f32 {
+        let f = fk(&self.q);
+        let mut lowest = f32::MAX;
+        for i in 0..7 {
+            let (a, b, r) = link_segment(&f, i);
+            lowest = lowest.min(a.z - r).min(b.z - r);
+        }
+        for k in 0..2 {
+            lowest = lowest.min(self.world.bodies[self.fingers[k]].translation().z - PAD_HALF[2]);
+        }
+        lowest - TABLE_TOP
+    }
+
+    /// Object bottom height over the table (its lowest vertex), for the tunnelling test.
+    pub fn object_bottom(&self) -> Option<f32> {
+        let h = self.object?;
+        let b = &self.world.bodies[h];
+        let p = b.translation();
+        let r = b.rotation();
+        let lowest = if self.task == Task::Slide {
+            // Disc rim: centre z minus the extent of the half height along the axis and the radius across it.
+            let axis = *r * Vec3::Z;
+            p.z - PUCK_HALF_HEIGHT * axis.z.abs() - PUCK_RADIUS * (1.0 - axis.z * axis.z).max(0.0).sqrt()
+        } else {
+            let mut m = f32::MAX;
+            for sx in [-1.0f32, 1.0] {
+                for sy in [-1.0f32, 1.0] {
+                    for sz in [-1.0f32, 1.0] {
+                        m = m.min((p + *r * (Vec3::new(sx, sy, sz) * CUBE_HALF)).z);
+                    }
+                }
+            }
+            m
+        };
+        Some(lowest - TABLE_TOP)
+    }
+
+    /// True when the object's centre lies inside a finger pad (passed through it).
+    pub fn object_inside_finger(&self) -> bool {
+        let Some(h) = self.object else { return false };
+        let p = self.world.bodies[h].translation();
+        (0..2).any(|k| {
+            let f = self.world.bodies[self.fingers[k]].position();
+            let local = f.inverse().transform_point(p);
+            let c = Vec3::new(0.0, if k == 0 { PAD_HALF[1] } else { -PAD_HALF[1] }, 0.0);
+            let d = (local - c).abs();
+            d.x < PAD_HALF[0] && d.y < PAD_HALF[1] && d.z < PAD_HALF[2]
+        })
+    }
+
+    pub fn grip(&self) -> [f32; 3] {
+        self.grip.into()
+    }
+
+    fn sample(&mut self, seed: u64) {
+        let mut rng = SmallRng::seed_from_u64(seed);
+        let [gx, gy, gz] = GRIP_START;
+        let mut u = |r: f32| rng.random_range(-r..r);
+        let (obj, goal) = match self.task {
+            Task::Reach => (None, [gx + u(0.15), gy + u(0.15), gz + u(0.15)]),
+            Task::Push | Task::PickAndPlace => {
+                let obj = loop {
+                    let (dx, dy) = (u(0.15), u(0.15));
+                    if (dx * dx + dy * dy).sqrt() >= 0.1 {
+                        break [gx + dx, gy + dy];
+                    }
+                };
+                let mut goal = [gx + u(0.15), gy + u(0.15), TABLE_TOP + CUBE_HALF];
+                if self.task == Task::PickAndPlace {
+                    let (lift, coin) = (rng.random_range(0.0..0.45f32), rng.random_bool(0.5));
+                    if coin {
+                        goal[2] += lift;
+                    }
+                }
+                (Some(obj), goal)
+            }
+            Task::Slide => {
+                let obj = [gx + u(0.1), gy + u(0.1)];
+                (Some(obj), [gx + 0.4 + u(0.3), gy + u(0.3), TABLE_TOP + PUCK_HALF_HEIGHT])
+            }
+        };
+        self.build(obj);
+        self.goal = goal;
+    }
+
+    /// Moves the kinematic arm to new joint angles over the substeps and steps physics.
+    fn advance(&mut self, target: Vector3<f32>, open: f32) {
+        let from = fk(&self.q);
+        let t = Vector3::new(target.x as f64, target.y as f64, target.z as f64);
+        ik(&mut self.q, &t, 8);
+        let to = fk(&self.q);
+        for k in 0..2 {
+            if let Some(j) = self.world.impulse_joints.get_mut(self.finger_joints[k], true) {
+                j.data.set_motor_position(JointAxis::LinX, open, 4000.0, 120.0);
+            }
+        }
+        for s in 1..=SUBSTEPS {
+            let a = s as f64 / SUBSTEPS as f64;
+            for i in 0..7 {
+                let p = from.points[i].lerp(&to.points[i], a);
+                self.world.bodies[self.links[i]].set_next_kinematic_translation(v3(&p));
+            }
+            let p = from.points[7].lerp(&to.points[7], a);
+            let r = from.tool.slerp(&to.tool, a);
+            self.world.bodies[self.palm].set_next_kinematic_position(Pose::from_parts(v3(&p), quat(&r)));
+            self.world.step();
+        }
+        self.prev_grip = self.grip;
+        let g = to.points[7];
+        self.grip = Vector3::new(g.x as f32, g.y as f32, g.z as f32);
+    }
+}
+
+fn distance(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt()
+}
+
+impl GoalEnv for Fetch {
+    fn spec(&self) -> EnvSpec {
+        EnvSpec {
+            obs_dim: self.task.obs_dim(),
+            goal_dim: 3,
+            act_dim: 4,
+            discrete_actions: None,
+            max_steps: MAX_STEPS,
+            terminate_on_success: false,
+        }
+    }
+
+    fn reset(&mut self, seed: u64) -> &Obs {
+        self.sample(seed);
+        self.t = 0;
+        self.write_obs();
+        &self.obs
+    }
+
+    fn step(&mut self, action: &[f32]) -> StepInfo {
+        let a: [f32; 4] = std::array::from_fn(|i| action.get(i).copied().unwrap_or(0.0).clamp(-1.0, 1.0));
+        let mut target = self.grip + Vector3::new(a[0], a[1], a[2]) * 0.05;
+        for i in 0..3 {
+            target[i] = target[i].clamp(WORKSPACE_LO[i], WORKSPACE_HI[i]);
+        }
+        let open = if self.task.gripper_free() { (a[3] + 1.0) * 0.5 * MAX_OPEN } else { 0.0 };
+        self.advance(target, open);
+        self.t += 1;
+        self.write_obs();
+        let reward = self.compute_reward(&self.obs.achieved_goal, &self.obs.desired_goal);
+        StepInfo { reward, terminated: false, truncated: self.t >= MAX_STEPS, is_success: reward == 0.0 }
+    }
+
+    fn obs(&self) -> &Obs {
+        &self.obs
+    }
+
+    fn compute_reward(&self, achieved: &[f32], desired: &[f32]) -> f32 {
+        -((distance(achieved, desired) > DISTANCE_THRESHOLD) as u8 as f32)
+    }
+}
+
+#[cfg(test)]
+mod tests;
