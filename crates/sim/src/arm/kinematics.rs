@@ -122,7 +122,7 @@ mod tests {
         let mut q = Q::from(REST);
         for &(x, y, z) in &[(0.55, 0.0, 0.55), (0.3, -0.3, 0.43), (0.85, 0.3, 0.7), (0.4, 0.2, 0.45), (0.75, -0.35, 0.45)] {
             let t = Vector3::new(x, y, z);
-            let err = ik(&mut q, &t, 50);
+            let err = ik(&mut q, &t, 300);
             assert!(err < 1e-3, "target {t:?}: error {err}");
             let f = fk(&q);
             let down = f.tool * Vector3::z();

@@ -159,6 +159,7 @@ impl Fetch {
         w.integration_parameters.dt = CONTROL_DT / SUBSTEPS as f32;
         w.integration_parameters.num_solver_iterations = 8;
         w.integration_parameters.friction_model = FrictionModel::Coulomb;
+        w.integration_parameters.normalized_allowed_linear_error = 0.001;
         let slide = self.task == Task::Slide;
         let table = RigidBodyBuilder::fixed().translation(Vec3::new(TABLE_CENTER[0], TABLE_CENTER[1], TABLE_TOP - 0.2));
         let table_col = ColliderBuilder::cuboid(TABLE_HALF[0], TABLE_HALF[1], 0.2)

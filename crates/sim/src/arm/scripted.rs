@@ -29,7 +29,7 @@ fn heading(a: [f32; 3], b: [f32; 3]) -> [f32; 2] {
 pub struct Scripted {
     /// Slide: the strike has started from this point, at this speed.
     strike: Option<([f32; 3], f32)>,
-    struck: bool,
+    pub struck: bool,
 }
 
 impl Scripted {
@@ -48,47 +48,62 @@ impl Scripted {
             }
             Task::PickAndPlace => pick_and_place(grip, [o[3], o[4], o[5]], [o[9], o[10]], goal),
             Task::Push => push(grip, [o[3], o[4], o[5]], goal),
-            Task::Slide => self.slide(grip, [o[3], o[4], o[5]], goal),
+            Task::Slide => {
+                // Object velocity: (relative velocity + gripper velocity), both scaled by the control period.
+                let v: [f32; 3] = std::array::from_fn(|i| (o[14 + i] + o[20 + i]) / super::CONTROL_DT);
+                self.slide(grip, [o[3], o[4], o[5]], v, goal)
+            }
         }
     }
 
-    fn slide(&mut self, grip: [f32; 3], puck: [f32; 3], goal: [f32; 3]) -> [f32; 4] {
+    fn slide(&mut self, grip: [f32; 3], puck: [f32; 3], puck_vel: [f32; 3], goal: [f32; 3]) -> [f32; 4] {
         if self.struck {
-            // Stay clear of the sliding puck.
-            let m = towards(grip, [grip[0], grip[1], TABLE_TOP + 0.15], 1.0);
+            // Stand still, then rise clear of the sliding puck.
+            let m = towards(grip, [grip[0], grip[1], TABLE_TOP + 0.15], 0.5);
             return [0.0, 0.0, m[2], -1.0];
         }
-        if let Some((start, speed)) = self.strike {
-            let dir = heading(start, goal);
-            let travelled = xy_dist(grip, start);
-            if travelled > 0.09 {
+        let dir = heading(puck, goal);
+        let left = xy_dist(puck, goal);
+        if let Some((_, speed)) = self.strike {
+            // Carry the puck, speeding up, until what it would slide on its
+            // own covers what is left; then let go.
+            let v = puck_vel[0] * dir[0] + puck_vel[1] * dir[1];
+            // The speed from which the puck slides exactly what is left.
+            let wanted = (2.0 * SLIDE_DECEL * left).sqrt();
+            if v > 0.0 && v >= 0.98 * wanted {
                 self.struck = true;
                 return [0.0, 0.0, 0.0, -1.0];
             }
+            let speed = (speed + 0.2).min(wanted).min(1.2);
+            self.strike = Some((grip, speed));
             let step = speed * super::CONTROL_DT / 0.05;
             return [dir[0] * step, dir[1] * step, 0.0, -1.0];
         }
-        let dir = heading(puck, goal);
-        let back = PUCK_RADIUS + PAD_HALF[0] + 0.035;
-        let behind = [puck[0] - dir[0] * back, puck[1] - dir[1] * back, TABLE_TOP + 0.03];
-        let low = behind[2];
-        let high = TABLE_TOP + 0.09;
-        if xy_dist(grip, behind) > 0.01 {
-            let z = if grip[2] < high - 0.01 && xy_dist(grip, behind) > 0.02 { high } else { grip[2].max(low) };
-            let m = towards(grip, [behind[0], behind[1], z.max(high * (grip[2] < high - 0.01) as u8 as f32)], 1.0);
-            return [m[0], m[1], m[2], -1.0];
-        }
-        if grip[2] > low + 0.005 {
-            let m = towards(grip, behind, 1.0);
-            return [m[0], m[1], m[2], -1.0];
-        }
-        // v^2 = 2 mu g d, with mu the table-puck friction and d the distance to the goal.
-        let d = xy_dist(puck, goal);
-        let speed = (2.0 * 0.08 * 9.81 * d).sqrt() * 1.08;
-        self.strike = Some((grip, speed.min(1.25)));
-        [0.0, 0.0, 0.0, -1.0]
+        // Closed pads form a square block; touch the puck with the block's
+        // point that makes the contact normal run along `dir` (its corner,
+        // or a face when `dir` is along an axis).
+        let half = [PAD_HALF[0], 2.0 * PAD_HALF[1]];
+        let corner = [dir[0].signum() * half[0] * (dir[0].abs() > 1e-3) as u8 as f32, dir[1].signum() * half[1] * (dir[1].abs() > 1e-3) as u8 as f32];
+        let touch = [puck[0] - dir[0] * (PUCK_RADIUS + 0.002) - corner[0], puck[1] - dir[1] * (PUCK_RADIUS + 0.002) - corner[1], TABLE_TOP + 0.03];
+        let clear = [touch[0] - dir[0] * 0.03, touch[1] - dir[1] * 0.03, touch[2]];
+        let high = TABLE_TOP + 0.1;
+        let target = if xy_dist(grip, clear) > 0.012 && xy_dist(grip, touch) > 0.012 {
+            if grip[2] < high - 0.02 { [grip[0], grip[1], high] } else { [clear[0], clear[1], high] }
+        } else if grip[2] > clear[2] + 0.005 {
+            clear
+        } else if xy_dist(grip, touch) > 0.004 {
+            touch
+        } else {
+            self.strike = Some((grip, 0.0));
+            return self.slide(grip, puck, puck_vel, goal);
+        };
+        let m = towards(grip, target, 0.8);
+        [m[0], m[1], m[2], -1.0]
     }
 }
+
+/// How fast a free puck slows on the Slide table, m/s^2.
+const SLIDE_DECEL: f32 = 0.62;
 
 fn pick_and_place(grip: [f32; 3], obj: [f32; 3], fingers: [f32; 2], goal: [f32; 3]) -> [f32; 4] {
     let held = dist(grip, obj) < 0.02 && fingers[0] + fingers[1] < 2.0 * CUBE_HALF + 0.01;

@@ -22,9 +22,12 @@ fn success_rate(task: Task, n: u64) -> f64 {
 
 #[test]
 fn scripted_controllers_solve_every_task() {
-    for (task, need) in [(Task::Reach, 0.95), (Task::Push, 0.95), (Task::PickAndPlace, 0.95), (Task::Slide, 0.5)] {
-        let rate = success_rate(task, 100);
-        eprintln!("{task:?}: scripted success {rate}");
+    let rates: Vec<(Task, f64, f64)> = [(Task::Reach, 0.95), (Task::Push, 0.95), (Task::PickAndPlace, 0.95), (Task::Slide, 0.5)]
+        .into_iter()
+        .map(|(task, need)| (task, success_rate(task, 100), need))
+        .collect();
+    eprintln!("scripted success over 100 seeded episodes: {rates:?}");
+    for (task, rate, need) in rates {
         assert!(rate >= need, "{task:?}: scripted success {rate} < {need}");
     }
 }
@@ -90,5 +93,27 @@ fn closed_gripper_lifts_and_carries_the_cube_without_slipping() {
         eprintln!("seed {seed}: worst offset {worst:.4} m, lifted {gain:.3} m");
         assert!(gain >= 0.2, "seed {seed}: cube lifted only {gain} m");
         assert!(worst < 0.01, "seed {seed}: cube {worst} m from between the fingers");
+    }
+}
+
+#[test]
+#[ignore]
+fn slide_report() {
+    for seed in 1000..1020 {
+        let mut env = Fetch::new(Task::Slide);
+        let mut obs = env.reset(seed).clone();
+        let start = env.object_pos();
+        let goal = obs.desired_goal.clone();
+        let mut ctl = Scripted::new();
+        for _ in 0..MAX_STEPS {
+            let a = ctl.act(Task::Slide, &obs);
+            env.step(&a);
+            obs = env.obs().clone();
+        }
+        let end = env.object_pos();
+        let want = ((goal[0] - start[0]).powi(2) + (goal[1] - start[1]).powi(2)).sqrt();
+        let got = ((end[0] - start[0]).powi(2) + (end[1] - start[1]).powi(2)).sqrt();
+        let err = ((goal[0] - end[0]).powi(2) + (goal[1] - end[1]).powi(2)).sqrt();
+        eprintln!("seed {seed}: want {want:.3} got {got:.3} err {err:.3} struck {} end z {:.3}", ctl.struck, end[2]);
     }
 }
