@@ -69,9 +69,17 @@ fn stop(mut c: Child) {
     let _ = c.wait();
 }
 
+/// What [`replay_bench`] measures.
+struct ReplayFigures {
+    episodes_per_s: f64,
+    sent: u64,
+    /// (batch size, p50 ms, p99 ms)
+    latency: Vec<(usize, f64, f64)>,
+}
+
 /// Episodes/s one publisher gets into replay (validated and stored), and
 /// minibatch round trips at batch sizes 128 and 256.
-fn replay_bench(o: &BenchOptions, bits: usize) -> Result<(f64, u64, Vec<(usize, f64, f64)>)> {
+fn replay_bench(o: &BenchOptions, bits: usize) -> Result<ReplayFigures> {
     let id = run_id();
     let cfg = config(bits, id)?;
     let replay = start_replay(&o.bin_dir, bits, id)?;
@@ -172,7 +180,11 @@ fn replay_bench(o: &BenchOptions, bits: usize) -> Result<(f64, u64, Vec<(usize, 
             let (p50, p99) = percentiles(ms);
             lat.push((b, p50, p99));
         }
-        Ok((rate, sent, lat))
+        Ok(ReplayFigures {
+            episodes_per_s: rate,
+            sent,
+            latency: lat,
+        })
     })();
     stop(replay);
     transport::remove_domain_files(&config(bits, id)?.domain());
@@ -287,7 +299,11 @@ pub fn run(o: &BenchOptions) -> Result<()> {
     println!("| what | setting | figure |");
     println!("| --- | --- | --- |");
     for bits in [15usize, 50] {
-        let (rate, sent, lat) = replay_bench(o, bits)?;
+        let ReplayFigures {
+            episodes_per_s: rate,
+            sent,
+            latency: lat,
+        } = replay_bench(o, bits)?;
         println!(
             "| episodes into replay, 1 publisher | bit flipping n = {bits} ({bits} steps, {} floats) | {rate:.0} episodes/s ({:.0} transitions/s; {sent} sent, all stored) |",
             protocol::episode_len(
