@@ -71,7 +71,9 @@ pub trait GoalEnv: Send {
 pub fn make_env(kind: &str, bits: usize) -> anyhow::Result<Box<dyn GoalEnv>> {
     match kind {
         "bitflip" => Ok(Box::new(BitFlip::new(bits))),
-        other if Task::parse(other).is_some() => Ok(Box::new(Fetch::new(Task::parse(other).expect("checked")))),
+        other if Task::parse(other).is_some() => {
+            Ok(Box::new(Fetch::new(Task::parse(other).expect("checked"))))
+        }
         other => anyhow::bail!("unknown environment {other:?}"),
     }
 }

@@ -31,7 +31,7 @@ const AXES: [[f64; 3]; 7] = [
     [0.0, 1.0, 0.0],
     [0.0, 0.0, 1.0],
 ];
-pub const LOWER: [f64; 7] = [-2.9, -1.8, -2.9, -0.1, -2.9, -0.5, -2.9];
+pub const LOWER: [f64; 7] = [-2.9, -1.8, -2.9, -0.1, -2.9, -2.0, -2.9];
 pub const UPPER: [f64; 7] = [2.9, 1.8, 2.9, 3.0, 2.9, 3.6, 2.9];
 /// Elbow up, gripper down over the table: the IK's start and its null-space pull.
 pub const REST: [f64; 7] = [0.0, 0.35, 0.0, 1.6, 0.0, 1.19, 0.0];
@@ -61,7 +61,11 @@ pub fn fk(q: &Q) -> Frames {
     }
     p += r * Vector3::from(OFFSETS[7]);
     points[7] = p;
-    Frames { points, tool: r, axes }
+    Frames {
+        points,
+        tool: r,
+        axes,
+    }
 }
 
 /// The tool pointing straight down, fingers opening along world y.
@@ -99,7 +103,7 @@ pub fn ik(q: &mut Q, target: &Vector3<f64>, iterations: usize) -> f64 {
         let Some(inv) = jjt.try_inverse() else { break };
         let pinv = j.transpose() * inv;
         let null = SMatrix::<f64, 7, 7>::identity() - pinv * j;
-        let dq = pinv * e + null * (rest - *q) * 0.1;
+        let dq = pinv * e + null * (rest - *q) * 0.02;
         *q += dq;
         for i in 0..7 {
             q[i] = q[i].clamp(LOWER[i], UPPER[i]);
@@ -120,13 +124,22 @@ mod tests {
     #[test]
     fn ik_reaches_the_workspace_with_the_tool_down() {
         let mut q = Q::from(REST);
-        for &(x, y, z) in &[(0.55, 0.0, 0.55), (0.3, -0.3, 0.43), (0.85, 0.3, 0.7), (0.4, 0.2, 0.45), (0.75, -0.35, 0.45)] {
+        for &(x, y, z) in &[
+            (0.55, 0.0, 0.55),
+            (0.3, -0.3, 0.43),
+            (0.85, 0.3, 0.7),
+            (0.4, 0.2, 0.45),
+            (0.75, -0.35, 0.45),
+        ] {
             let t = Vector3::new(x, y, z);
             let err = ik(&mut q, &t, 300);
-            assert!(err < 1e-3, "target {t:?}: error {err}");
+            assert!(err < 1e-3, "target {t:?}: error {err}, q {q:?}");
             let f = fk(&q);
             let down = f.tool * Vector3::z();
-            assert!((down - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-3, "tool points down: {down:?}");
+            assert!(
+                (down - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-3,
+                "tool points down: {down:?}"
+            );
             for i in 0..7 {
                 assert!(q[i] >= LOWER[i] - 1e-12 && q[i] <= UPPER[i] + 1e-12);
             }

@@ -29,8 +29,12 @@ pub const PAD_HALF: [f32; 3] = [0.012, 0.006, 0.022];
 /// Most each finger opens (inner face from the centre plane).
 pub const MAX_OPEN: f32 = 0.05;
 pub const CONTROL_DT: f32 = 0.04;
-const SUBSTEPS: usize = 5;
+const SUBSTEPS: usize = 10;
 pub const DISTANCE_THRESHOLD: f32 = 0.05;
+/// The hand's pull towards its target: N/m, N·s/m, and the most force (N).
+const HAND_STIFFNESS: f32 = 6000.0;
+const HAND_DAMPING: f32 = 150.0;
+const HAND_MAX_FORCE: f32 = 40.0;
 pub const MAX_STEPS: usize = 50;
 /// Grip-point start, as Fetch starts its gripper over the table.
 pub const GRIP_START: [f32; 3] = [0.55, 0.0, 0.55];
@@ -88,6 +92,8 @@ pub struct Snapshot {
 pub struct Fetch {
     task: Task,
     world: PhysicsWorld,
+    /// Kinematic target the hand is pulled towards (MuJoCo Fetch's mocap body).
+    mocap: RigidBodyHandle,
     palm: RigidBodyHandle,
     links: [RigidBodyHandle; 7],
     fingers: [RigidBodyHandle; 2],
@@ -106,7 +112,11 @@ pub struct Fetch {
 fn link_segment(f: &kinematics::Frames, i: usize) -> (Vec3, Vec3, f32) {
     let a = v3(&f.points[i]);
     let b = v3(&f.points[i + 1]);
-    if i == 6 { (a, a + (b - a) * 0.45, 0.025) } else { (a, b, 0.04) }
+    if i == 6 {
+        (a, a + (b - a) * 0.45, 0.025)
+    } else {
+        (a, b, 0.04)
+    }
 }
 
 fn v3(v: &Vector3<f64>) -> Vec3 {
@@ -132,6 +142,7 @@ impl Fetch {
         let mut env = Fetch {
             task,
             world: PhysicsWorld::new(),
+            mocap: RigidBodyHandle::invalid(),
             palm: RigidBodyHandle::invalid(),
             links: [RigidBodyHandle::invalid(); 7],
             fingers: [RigidBodyHandle::invalid(); 2],
@@ -157,11 +168,20 @@ impl Fetch {
         let mut w = PhysicsWorld::new();
         w.gravity = Vec3::new(0.0, 0.0, -9.81);
         w.integration_parameters.dt = CONTROL_DT / SUBSTEPS as f32;
-        w.integration_parameters.num_solver_iterations = 8;
+        w.integration_parameters.num_solver_iterations = 4;
         w.integration_parameters.friction_model = FrictionModel::Coulomb;
         w.integration_parameters.normalized_allowed_linear_error = 0.001;
+        // Stiffer contacts with the (fixed) table: a tipped cube pressed by
+        // the hand must not sink into it.
+        w.integration_parameters
+            .static_contact_softness
+            .natural_frequency = 200.0;
         let slide = self.task == Task::Slide;
-        let table = RigidBodyBuilder::fixed().translation(Vec3::new(TABLE_CENTER[0], TABLE_CENTER[1], TABLE_TOP - 0.2));
+        let table = RigidBodyBuilder::fixed().translation(Vec3::new(
+            TABLE_CENTER[0],
+            TABLE_CENTER[1],
+            TABLE_TOP - 0.2,
+        ));
         let table_col = ColliderBuilder::cuboid(TABLE_HALF[0], TABLE_HALF[1], 0.2)
             .friction(if slide { 0.08 } else { 0.5 })
             .collision_groups(groups(G_TABLE, G_HAND | G_OBJECT));
@@ -169,28 +189,60 @@ impl Fetch {
 
         // Arm: solve IK for the start pose, place links by FK.
         self.q = Q::from(kinematics::REST);
-        let start = Vector3::new(GRIP_START[0] as f64, GRIP_START[1] as f64, GRIP_START[2] as f64);
+        let start = Vector3::new(
+            GRIP_START[0] as f64,
+            GRIP_START[1] as f64,
+            GRIP_START[2] as f64,
+        );
         ik(&mut self.q, &start, 100);
         let f = fk(&self.q);
         for i in 0..7 {
             let (a, b, r) = link_segment(&f, i);
             let body = RigidBodyBuilder::kinematic_position_based().translation(a);
-            let col = ColliderBuilder::capsule_from_endpoints(Vec3::ZERO, b - a, r).collision_groups(groups(G_ARM, G_OBJECT));
+            let col = ColliderBuilder::capsule_from_endpoints(Vec3::ZERO, b - a, r)
+                .collision_groups(groups(G_ARM, G_OBJECT));
             self.links[i] = w.insert(body, col).0;
         }
         let grip = v3(&f.points[7]);
         let tool = quat(&f.tool);
-        let palm_body = RigidBodyBuilder::kinematic_position_based().pose(Pose::from_parts(grip, tool));
+        // The hand is a dynamic body pulled to the kinematic mocap target by
+        // force-limited linear motors (orientation locked): it follows the
+        // arm closely, yet pushes on what it meets with bounded force, as a
+        // real arm (and Fetch's soft mocap weld) does.
+        let start_pose = Pose::from_parts(grip, tool);
+        self.mocap = w.insert_body(RigidBodyBuilder::kinematic_position_based().pose(start_pose));
+        let palm_body = RigidBodyBuilder::dynamic()
+            .pose(start_pose)
+            .gravity_scale(0.0)
+            .can_sleep(false)
+            .ccd_enabled(true);
         // Palm box above the pads (tool z points down, so "above" is -z).
         let palm_col = ColliderBuilder::cuboid(0.02, MAX_OPEN + 2.0 * PAD_HALF[1], 0.012)
             .translation(Vec3::new(0.0, 0.0, -(PAD_HALF[2] + 0.014)))
+            .density(4000.0)
             .collision_groups(groups(G_HAND, G_OBJECT | G_TABLE));
         self.palm = w.insert(palm_body, palm_col).0;
-        let open = if self.task.gripper_free() { MAX_OPEN } else { 0.0 };
+        let mut weld = GenericJointBuilder::new(JointAxesMask::ANG_AXES).contacts_enabled(false);
+        for axis in [JointAxis::LinX, JointAxis::LinY, JointAxis::LinZ] {
+            weld = weld
+                .motor_model(axis, MotorModel::ForceBased)
+                .motor_position(axis, 0.0, HAND_STIFFNESS, HAND_DAMPING)
+                .motor_max_force(axis, HAND_MAX_FORCE);
+        }
+        w.insert_impulse_joint(self.mocap, self.palm, weld);
+        let open = if self.task.gripper_free() {
+            MAX_OPEN
+        } else {
+            0.0
+        };
         for (k, side) in [1.0f32, -1.0].into_iter().enumerate() {
             let axis = Vec3::new(0.0, side, 0.0);
             let pose = Pose::from_parts(grip + tool * (axis * open), tool);
-            let body = RigidBodyBuilder::dynamic().pose(pose).ccd_enabled(true).can_sleep(false).gravity_scale(0.0);
+            let body = RigidBodyBuilder::dynamic()
+                .pose(pose)
+                .ccd_enabled(true)
+                .can_sleep(false)
+                .gravity_scale(0.0);
             let col = ColliderBuilder::cuboid(PAD_HALF[0], PAD_HALF[1], PAD_HALF[2])
                 .translation(axis * PAD_HALF[1])
                 .friction(1.5)
@@ -210,12 +262,26 @@ impl Fetch {
         }
         self.object = object_xy.map(|[x, y]| {
             let (col, z) = if slide {
-                (ColliderBuilder::cylinder(PUCK_HALF_HEIGHT, PUCK_RADIUS).rotation(Vec3::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0)).friction(0.08), PUCK_HALF_HEIGHT)
+                (
+                    ColliderBuilder::cylinder(PUCK_HALF_HEIGHT, PUCK_RADIUS)
+                        .rotation(Vec3::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0))
+                        .friction(0.08),
+                    PUCK_HALF_HEIGHT,
+                )
             } else {
-                (ColliderBuilder::cuboid(CUBE_HALF, CUBE_HALF, CUBE_HALF).friction(1.0), CUBE_HALF)
+                (
+                    ColliderBuilder::cuboid(CUBE_HALF, CUBE_HALF, CUBE_HALF).friction(1.0),
+                    CUBE_HALF,
+                )
             };
-            let col = col.density(600.0).restitution(0.0).collision_groups(groups(G_OBJECT, G_TABLE | G_ARM | G_HAND));
-            let body = RigidBodyBuilder::dynamic().translation(Vec3::new(x, y, TABLE_TOP + z)).ccd_enabled(true).can_sleep(false);
+            let col = col
+                .density(600.0)
+                .restitution(0.0)
+                .collision_groups(groups(G_OBJECT, G_TABLE | G_ARM | G_HAND));
+            let body = RigidBodyBuilder::dynamic()
+                .translation(Vec3::new(x, y, TABLE_TOP + z))
+                .ccd_enabled(true)
+                .can_sleep(false);
             w.insert(body, col).0
         });
         self.world = w;
@@ -295,7 +361,10 @@ impl Fetch {
         }
         Snapshot {
             joints,
-            fingers: [self.world.bodies[self.fingers[0]].translation().to_array(), self.world.bodies[self.fingers[1]].translation().to_array()],
+            fingers: [
+                self.world.bodies[self.fingers[0]].translation().to_array(),
+                self.world.bodies[self.fingers[1]].translation().to_array(),
+            ],
             object: self.object_pos(),
             goal: self.goal,
         }
@@ -329,7 +398,8 @@ impl Fetch {
         let lowest = if self.task == Task::Slide {
             // Disc rim: centre z minus the extent of the half height along the axis and the radius across it.
             let axis = *r * Vec3::Z;
-            p.z - PUCK_HALF_HEIGHT * axis.z.abs() - PUCK_RADIUS * (1.0 - axis.z * axis.z).max(0.0).sqrt()
+            p.z - PUCK_HALF_HEIGHT * axis.z.abs()
+                - PUCK_RADIUS * (1.0 - axis.z * axis.z).max(0.0).sqrt()
         } else {
             let mut m = f32::MAX;
             for sx in [-1.0f32, 1.0] {
@@ -385,7 +455,10 @@ impl Fetch {
             }
             Task::Slide => {
                 let obj = [gx + u(0.1), gy + u(0.1)];
-                (Some(obj), [gx + 0.4 + u(0.3), gy + u(0.3), TABLE_TOP + PUCK_HALF_HEIGHT])
+                (
+                    Some(obj),
+                    [gx + 0.4 + u(0.3), gy + u(0.3), TABLE_TOP + PUCK_HALF_HEIGHT],
+                )
             }
         };
         self.build(obj);
@@ -399,8 +472,13 @@ impl Fetch {
         ik(&mut self.q, &t, 8);
         let to = fk(&self.q);
         for k in 0..2 {
-            if let Some(j) = self.world.impulse_joints.get_mut(self.finger_joints[k], true) {
-                j.data.set_motor_position(JointAxis::LinX, open, 4000.0, 120.0);
+            if let Some(j) = self
+                .world
+                .impulse_joints
+                .get_mut(self.finger_joints[k], true)
+            {
+                j.data
+                    .set_motor_position(JointAxis::LinX, open, 4000.0, 120.0);
             }
         }
         for s in 1..=SUBSTEPS {
@@ -411,17 +489,22 @@ impl Fetch {
             }
             let p = from.points[7].lerp(&to.points[7], a);
             let r = from.tool.slerp(&to.tool, a);
-            self.world.bodies[self.palm].set_next_kinematic_position(Pose::from_parts(v3(&p), quat(&r)));
+            self.world.bodies[self.mocap]
+                .set_next_kinematic_position(Pose::from_parts(v3(&p), quat(&r)));
             self.world.step();
         }
         self.prev_grip = self.grip;
-        let g = to.points[7];
-        self.grip = Vector3::new(g.x as f32, g.y as f32, g.z as f32);
+        let g = self.world.bodies[self.palm].translation();
+        self.grip = Vector3::new(g.x, g.y, g.z);
     }
 }
 
 fn distance(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt()
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f32>()
+        .sqrt()
 }
 
 impl GoalEnv for Fetch {
@@ -444,17 +527,27 @@ impl GoalEnv for Fetch {
     }
 
     fn step(&mut self, action: &[f32]) -> StepInfo {
-        let a: [f32; 4] = std::array::from_fn(|i| action.get(i).copied().unwrap_or(0.0).clamp(-1.0, 1.0));
+        let a: [f32; 4] =
+            std::array::from_fn(|i| action.get(i).copied().unwrap_or(0.0).clamp(-1.0, 1.0));
         let mut target = self.grip + Vector3::new(a[0], a[1], a[2]) * 0.05;
         for i in 0..3 {
             target[i] = target[i].clamp(WORKSPACE_LO[i], WORKSPACE_HI[i]);
         }
-        let open = if self.task.gripper_free() { (a[3] + 1.0) * 0.5 * MAX_OPEN } else { 0.0 };
+        let open = if self.task.gripper_free() {
+            (a[3] + 1.0) * 0.5 * MAX_OPEN
+        } else {
+            0.0
+        };
         self.advance(target, open);
         self.t += 1;
         self.write_obs();
         let reward = self.compute_reward(&self.obs.achieved_goal, &self.obs.desired_goal);
-        StepInfo { reward, terminated: false, truncated: self.t >= MAX_STEPS, is_success: reward == 0.0 }
+        StepInfo {
+            reward,
+            terminated: false,
+            truncated: self.t >= MAX_STEPS,
+            is_success: reward == 0.0,
+        }
     }
 
     fn obs(&self) -> &Obs {

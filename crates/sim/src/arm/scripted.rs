@@ -40,7 +40,11 @@ impl Scripted {
     pub fn act(&mut self, task: Task, obs: &Obs) -> [f32; 4] {
         let o = &obs.observation;
         let grip = [o[0], o[1], o[2]];
-        let goal = [obs.desired_goal[0], obs.desired_goal[1], obs.desired_goal[2]];
+        let goal = [
+            obs.desired_goal[0],
+            obs.desired_goal[1],
+            obs.desired_goal[2],
+        ];
         match task {
             Task::Reach => {
                 let m = towards(grip, goal, 1.0);
@@ -50,13 +54,20 @@ impl Scripted {
             Task::Push => push(grip, [o[3], o[4], o[5]], goal),
             Task::Slide => {
                 // Object velocity: (relative velocity + gripper velocity), both scaled by the control period.
-                let v: [f32; 3] = std::array::from_fn(|i| (o[14 + i] + o[20 + i]) / super::CONTROL_DT);
+                let v: [f32; 3] =
+                    std::array::from_fn(|i| (o[14 + i] + o[20 + i]) / super::CONTROL_DT);
                 self.slide(grip, [o[3], o[4], o[5]], v, goal)
             }
         }
     }
 
-    fn slide(&mut self, grip: [f32; 3], puck: [f32; 3], puck_vel: [f32; 3], goal: [f32; 3]) -> [f32; 4] {
+    fn slide(
+        &mut self,
+        grip: [f32; 3],
+        puck: [f32; 3],
+        puck_vel: [f32; 3],
+        goal: [f32; 3],
+    ) -> [f32; 4] {
         if self.struck {
             // Stand still, then rise clear of the sliding puck.
             let m = towards(grip, [grip[0], grip[1], TABLE_TOP + 0.15], 0.5);
@@ -83,12 +94,23 @@ impl Scripted {
         // point that makes the contact normal run along `dir` (its corner,
         // or a face when `dir` is along an axis).
         let half = [PAD_HALF[0], 2.0 * PAD_HALF[1]];
-        let corner = [dir[0].signum() * half[0] * (dir[0].abs() > 1e-3) as u8 as f32, dir[1].signum() * half[1] * (dir[1].abs() > 1e-3) as u8 as f32];
-        let touch = [puck[0] - dir[0] * (PUCK_RADIUS + 0.002) - corner[0], puck[1] - dir[1] * (PUCK_RADIUS + 0.002) - corner[1], TABLE_TOP + 0.03];
+        let corner = [
+            dir[0].signum() * half[0] * (dir[0].abs() > 1e-3) as u8 as f32,
+            dir[1].signum() * half[1] * (dir[1].abs() > 1e-3) as u8 as f32,
+        ];
+        let touch = [
+            puck[0] - dir[0] * (PUCK_RADIUS + 0.002) - corner[0],
+            puck[1] - dir[1] * (PUCK_RADIUS + 0.002) - corner[1],
+            TABLE_TOP + 0.03,
+        ];
         let clear = [touch[0] - dir[0] * 0.03, touch[1] - dir[1] * 0.03, touch[2]];
         let high = TABLE_TOP + 0.1;
         let target = if xy_dist(grip, clear) > 0.012 && xy_dist(grip, touch) > 0.012 {
-            if grip[2] < high - 0.02 { [grip[0], grip[1], high] } else { [clear[0], clear[1], high] }
+            if grip[2] < high - 0.02 {
+                [grip[0], grip[1], high]
+            } else {
+                [clear[0], clear[1], high]
+            }
         } else if grip[2] > clear[2] + 0.005 {
             clear
         } else if xy_dist(grip, touch) > 0.004 {
@@ -114,7 +136,11 @@ fn pick_and_place(grip: [f32; 3], obj: [f32; 3], fingers: [f32; 2], goal: [f32; 
     let above = [obj[0], obj[1], obj[2] + 0.07];
     if xy_dist(grip, obj) > 0.012 {
         // Over the cube first, fingers open, from above.
-        let z = if xy_dist(grip, obj) > 0.03 { above[2].max(grip[2].min(above[2] + 0.05)) } else { grip[2] };
+        let z = if xy_dist(grip, obj) > 0.03 {
+            above[2].max(grip[2].min(above[2] + 0.05))
+        } else {
+            grip[2]
+        };
         let m = towards(grip, [obj[0], obj[1], z], 1.0);
         return [m[0], m[1], m[2], 1.0];
     }
@@ -134,7 +160,11 @@ fn push(grip: [f32; 3], obj: [f32; 3], goal: [f32; 3]) -> [f32; 4] {
     }
     let dir = heading(obj, goal);
     let back = CUBE_HALF + PAD_HALF[0] + 0.012;
-    let behind = [obj[0] - dir[0] * back, obj[1] - dir[1] * back, TABLE_TOP + CUBE_HALF];
+    let behind = [
+        obj[0] - dir[0] * back,
+        obj[1] - dir[1] * back,
+        TABLE_TOP + CUBE_HALF,
+    ];
     let high = TABLE_TOP + 2.0 * CUBE_HALF + 0.08;
     let target = if xy_dist(grip, behind) > 0.02 {
         if grip[2] < high - 0.02 {
@@ -148,7 +178,11 @@ fn push(grip: [f32; 3], obj: [f32; 3], goal: [f32; 3]) -> [f32; 4] {
     } else {
         // Slower near the goal: a pushed cube slides on.
         let step = (0.3 * left + 0.005).min(0.03);
-        [behind[0] + dir[0] * step, behind[1] + dir[1] * step, behind[2]]
+        [
+            behind[0] + dir[0] * step,
+            behind[1] + dir[1] * step,
+            behind[2],
+        ]
     };
     let m = towards(grip, target, 1.0);
     [m[0], m[1], m[2], -1.0]

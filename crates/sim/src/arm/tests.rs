@@ -22,10 +22,15 @@ fn success_rate(task: Task, n: u64) -> f64 {
 
 #[test]
 fn scripted_controllers_solve_every_task() {
-    let rates: Vec<(Task, f64, f64)> = [(Task::Reach, 0.95), (Task::Push, 0.95), (Task::PickAndPlace, 0.95), (Task::Slide, 0.5)]
-        .into_iter()
-        .map(|(task, need)| (task, success_rate(task, 100), need))
-        .collect();
+    let rates: Vec<(Task, f64, f64)> = [
+        (Task::Reach, 0.95),
+        (Task::Push, 0.95),
+        (Task::PickAndPlace, 0.95),
+        (Task::Slide, 0.5),
+    ]
+    .into_iter()
+    .map(|(task, need)| (task, success_rate(task, 100), need))
+    .collect();
     eprintln!("scripted success over 100 seeded episodes: {rates:?}");
     for (task, rate, need) in rates {
         assert!(rate >= need, "{task:?}: scripted success {rate} < {need}");
@@ -36,7 +41,10 @@ fn scripted_controllers_solve_every_task() {
 #[ignore]
 fn trace() {
     let task = Task::parse(&std::env::var("TASK").unwrap_or("push".into())).unwrap();
-    let seed: u64 = std::env::var("SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(1000);
+    let seed: u64 = std::env::var("SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1000);
     let mut env = Fetch::new(task);
     let mut obs = env.reset(seed).clone();
     let mut ctl = Scripted::new();
@@ -45,9 +53,23 @@ fn trace() {
         let info = env.step(&a);
         obs = env.obs().clone();
         let o = &obs.observation;
-        eprintln!("{t:2} a=[{:+.2} {:+.2} {:+.2} {:+.2}] grip=[{:.3} {:.3} {:.3}] obj=[{:.3} {:.3} {:.3}] fingers=[{:.3} {:.3}] goal={:?} ok={}",
-            a[0], a[1], a[2], a[3], o[0], o[1], o[2], obs.achieved_goal[0], obs.achieved_goal[1], obs.achieved_goal[2],
-            if task.has_object() { o[9] } else { o[3] }, if task.has_object() { o[10] } else { o[4] }, obs.desired_goal, info.is_success);
+        eprintln!(
+            "{t:2} a=[{:+.2} {:+.2} {:+.2} {:+.2}] grip=[{:.3} {:.3} {:.3}] obj=[{:.3} {:.3} {:.3}] fingers=[{:.3} {:.3}] goal={:?} ok={}",
+            a[0],
+            a[1],
+            a[2],
+            a[3],
+            o[0],
+            o[1],
+            o[2],
+            obs.achieved_goal[0],
+            obs.achieved_goal[1],
+            obs.achieved_goal[2],
+            if task.has_object() { o[9] } else { o[3] },
+            if task.has_object() { o[10] } else { o[4] },
+            obs.desired_goal,
+            info.is_success
+        );
     }
 }
 
@@ -59,7 +81,7 @@ fn scripted_grasp(seed: u64) -> (f32, f32) {
     let mut env = Fetch::new(Task::PickAndPlace);
     env.reset(seed);
     let cube = env.object_pos();
-    let mut go = |env: &mut Fetch, target: [f32; 3], open: f32, steps: usize| {
+    let go = |env: &mut Fetch, target: [f32; 3], open: f32, steps: usize| {
         for _ in 0..steps {
             let g = env.grip();
             let a: [f32; 3] = std::array::from_fn(|i| ((target[i] - g[i]) / 0.05).clamp(-1.0, 1.0));
@@ -72,7 +94,11 @@ fn scripted_grasp(seed: u64) -> (f32, f32) {
     let start_z = env.object_pos()[2];
     let mut worst = 0.0f32;
     let lift = [cube[0], cube[1], cube[2] + 0.21];
-    let carry = [cube[0], cube[1] + if cube[1] > 0.0 { -0.2 } else { 0.2 }, cube[2] + 0.21];
+    let carry = [
+        cube[0],
+        cube[1] + if cube[1] > 0.0 { -0.2 } else { 0.2 },
+        cube[2] + 0.21,
+    ];
     for (target, steps) in [(lift, 12), (carry, 12)] {
         for _ in 0..steps {
             go(&mut env, target, -1.0, 1);
@@ -92,7 +118,10 @@ fn closed_gripper_lifts_and_carries_the_cube_without_slipping() {
         let (worst, gain) = scripted_grasp(seed);
         eprintln!("seed {seed}: worst offset {worst:.4} m, lifted {gain:.3} m");
         assert!(gain >= 0.2, "seed {seed}: cube lifted only {gain} m");
-        assert!(worst < 0.01, "seed {seed}: cube {worst} m from between the fingers");
+        assert!(
+            worst < 0.01,
+            "seed {seed}: cube {worst} m from between the fingers"
+        );
     }
 }
 
@@ -114,6 +143,198 @@ fn slide_report() {
         let want = ((goal[0] - start[0]).powi(2) + (goal[1] - start[1]).powi(2)).sqrt();
         let got = ((end[0] - start[0]).powi(2) + (end[1] - start[1]).powi(2)).sqrt();
         let err = ((goal[0] - end[0]).powi(2) + (goal[1] - end[1]).powi(2)).sqrt();
-        eprintln!("seed {seed}: want {want:.3} got {got:.3} err {err:.3} struck {} end z {:.3}", ctl.struck, end[2]);
+        eprintln!(
+            "seed {seed}: want {want:.3} got {got:.3} err {err:.3} struck {} end z {:.3}",
+            ctl.struck, end[2]
+        );
+    }
+}
+
+#[test]
+fn random_actions_never_tunnel_or_pass_through_the_table() {
+    use rand::{Rng, SeedableRng, rngs::SmallRng};
+    let mut rng = SmallRng::seed_from_u64(5);
+    let mut steps = 0;
+    let (mut lowest, mut clearance) = (f32::MAX, f32::MAX);
+    for task in [Task::Push, Task::PickAndPlace, Task::Slide] {
+        let mut env = Fetch::new(task);
+        let mut seed = 0;
+        while steps < 3_400 * (1 + task as usize) {
+            env.reset(seed);
+            seed += 1;
+            for _ in 0..MAX_STEPS {
+                let a: [f32; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+                env.step(&a);
+                steps += 1;
+                let (b, c) = (env.object_bottom().unwrap(), env.arm_clearance());
+                let o = env.object_pos();
+                // Knocked off the table's edge is falling, not tunnelling.
+                let over_table = (o[0] - TABLE_CENTER[0]).abs() < TABLE_HALF[0] - 0.04
+                    && (o[1] - TABLE_CENTER[1]).abs() < TABLE_HALF[1] - 0.04;
+                let b = if over_table { b } else { 0.0 };
+                if b < -0.002 || c < 0.0 {
+                    eprintln!(
+                        "{task:?} seed {seed}: object bottom {b:.4}, arm clearance {c:.4}, object {:?}, grip {:?}",
+                        env.object_pos(),
+                        env.grip()
+                    );
+                }
+                lowest = lowest.min(b);
+                clearance = clearance.min(c);
+                assert!(
+                    !env.object_inside_finger(),
+                    "{task:?} seed {seed}: object passed into a finger"
+                );
+                let q = env.joints();
+                for i in 0..7 {
+                    assert!(
+                        q[i] >= kinematics::LOWER[i] && q[i] <= kinematics::UPPER[i],
+                        "joint {i} out of its limits"
+                    );
+                }
+            }
+        }
+    }
+    assert!(steps >= 10_000);
+    eprintln!(
+        "{steps} random steps: object at most {:.4} m below the table top, arm {clearance:.4} m above it",
+        -lowest.min(0.0)
+    );
+    assert!(lowest > -0.002, "object went {} m into the table", -lowest);
+    assert!(
+        clearance > 0.0,
+        "the arm went {} m into the table",
+        -clearance
+    );
+}
+
+#[test]
+fn a_scripted_strike_slides_the_puck() {
+    let mut env = Fetch::new(Task::Slide);
+    env.reset(3);
+    let start = env.object_pos();
+    // Behind the puck (in -x), down, then one strike forward.
+    let behind = [start[0] - 0.06, start[1], TABLE_TOP + 0.03];
+    for _ in 0..12 {
+        let g = env.grip();
+        let a: [f32; 3] = std::array::from_fn(|i| ((behind[i] - g[i]) / 0.05).clamp(-1.0, 1.0));
+        env.step(&[a[0], a[1], a[2], -1.0]);
+    }
+    for _ in 0..2 {
+        env.step(&[0.7, 0.0, 0.0, -1.0]);
+    }
+    for _ in 0..35 {
+        env.step(&[0.0, 0.0, 0.5, -1.0]);
+    }
+    let end = env.object_pos();
+    let slid = end[0] - start[0] - 0.06;
+    eprintln!("puck slid {slid:.3} m beyond the strike");
+    assert!(slid >= 0.3, "puck slid only {slid} m");
+    assert!((end[2] - start[2]).abs() < 0.002, "puck stays on the table");
+}
+
+#[test]
+fn resets_are_exact() {
+    use rand::{Rng, SeedableRng, rngs::SmallRng};
+    for task in [Task::Reach, Task::Push, Task::Slide, Task::PickAndPlace] {
+        let run = |env: &mut Fetch| {
+            let mut rng = SmallRng::seed_from_u64(11);
+            let mut trace: Vec<u32> = env
+                .reset(42)
+                .observation
+                .iter()
+                .map(|v| v.to_bits())
+                .collect();
+            for _ in 0..MAX_STEPS {
+                let a: [f32; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+                env.step(&a);
+                trace.extend(
+                    env.obs()
+                        .observation
+                        .iter()
+                        .chain(&env.obs().achieved_goal)
+                        .map(|v| v.to_bits()),
+                );
+            }
+            trace
+        };
+        let mut env = Fetch::new(task);
+        let first = run(&mut env);
+        // The same env after other episodes, and a fresh one: bit-identical.
+        env.reset(7);
+        env.step(&[1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(first, run(&mut env), "{task:?}: reset is not exact");
+        assert_eq!(
+            first,
+            run(&mut Fetch::new(task)),
+            "{task:?}: a new env differs"
+        );
+    }
+}
+
+#[test]
+fn compute_reward_agrees_with_is_success_and_takes_achieved_then_desired() {
+    use rand::{Rng, SeedableRng, rngs::SmallRng};
+    let mut rng = SmallRng::seed_from_u64(2);
+    for task in [Task::Reach, Task::Push, Task::Slide, Task::PickAndPlace] {
+        let mut env = Fetch::new(task);
+        assert_eq!(env.spec().obs_dim, env.reset(0).observation.len());
+        assert_eq!(
+            env.spec().obs_dim,
+            if task == Task::Reach { 10 } else { 25 }
+        );
+        for _ in 0..50 {
+            let info = env.step(&[
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                0.0,
+            ]);
+            let o = env.obs();
+            assert_eq!(
+                info.reward,
+                env.compute_reward(&o.achieved_goal, &o.desired_goal)
+            );
+            assert_eq!(info.is_success, info.reward == 0.0);
+            assert!(!info.terminated, "Fetch episodes end by truncation only");
+        }
+        // Random pairs, some within the threshold.
+        let n = 1000;
+        let achieved: Vec<f32> = (0..3 * n).map(|_| rng.random_range(0.3..0.9)).collect();
+        let desired: Vec<f32> = achieved
+            .iter()
+            .map(|a| a + rng.random_range(-0.06..0.06))
+            .collect();
+        let mut out = vec![0.0; n];
+        env.compute_rewards(&achieved, &desired, &mut out);
+        for i in 0..n {
+            let (a, d) = (&achieved[3 * i..3 * i + 3], &desired[3 * i..3 * i + 3]);
+            let dist = (0..3).map(|k| (a[k] - d[k]).powi(2)).sum::<f32>().sqrt();
+            assert_eq!(out[i] == 0.0, dist <= DISTANCE_THRESHOLD);
+            assert_eq!(env.is_success(a, d), dist <= DISTANCE_THRESHOLD);
+        }
+    }
+}
+
+#[test]
+#[ignore]
+fn speed() {
+    use rand::{Rng, SeedableRng, rngs::SmallRng};
+    let mut rng = SmallRng::seed_from_u64(1);
+    for task in [Task::Reach, Task::Push, Task::Slide, Task::PickAndPlace] {
+        let mut env = Fetch::new(task);
+        let t = std::time::Instant::now();
+        let n = 5000;
+        for i in 0..n {
+            if i % MAX_STEPS == 0 {
+                env.reset(i as u64);
+            }
+            let a: [f32; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            env.step(&a);
+        }
+        eprintln!(
+            "{task:?}: {:.0} steps/s",
+            n as f64 / t.elapsed().as_secs_f64()
+        );
     }
 }
