@@ -29,7 +29,7 @@ pub const PAD_HALF: [f32; 3] = [0.012, 0.006, 0.022];
 /// Most each finger opens (inner face from the centre plane).
 pub const MAX_OPEN: f32 = 0.05;
 pub const CONTROL_DT: f32 = 0.04;
-const SUBSTEPS: usize = 10;
+const SUBSTEPS: usize = 7;
 pub const DISTANCE_THRESHOLD: f32 = 0.05;
 /// The hand's pull towards its target: N/m, N·s/m, and the most force (N).
 const HAND_STIFFNESS: f32 = 6000.0;
