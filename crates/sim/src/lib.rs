@@ -3,6 +3,8 @@
 
 pub mod arm;
 mod bitflip;
+pub mod png;
+pub mod render;
 
 pub use arm::{Fetch, Task};
 pub use bitflip::BitFlip;

@@ -119,6 +119,14 @@ fn link_segment(f: &kinematics::Frames, i: usize) -> (Vec3, Vec3, f32) {
     }
 }
 
+/// Links below this index have no collider (they stay far above the table).
+const FIRST_COLLIDING_LINK: usize = 4;
+
+/// A link body's pose: at joint `a`, its local z along the link towards `b`.
+fn link_pose(a: Vec3, b: Vec3) -> Pose {
+    Pose::from_parts(a, Quat::from_rotation_arc(Vec3::Z, (b - a).normalize()))
+}
+
 fn v3(v: &Vector3<f64>) -> Vec3 {
     Vec3::new(v.x as f32, v.y as f32, v.z as f32)
 }
@@ -196,10 +204,14 @@ impl Fetch {
         );
         ik(&mut self.q, &start, 100);
         let f = fk(&self.q);
-        for i in 0..7 {
+        // Only the forearm, wrist and flange come near the object: the rest
+        // of the arm is drawn from kinematics and needs no collider.
+        for i in FIRST_COLLIDING_LINK..7 {
             let (a, b, r) = link_segment(&f, i);
-            let body = RigidBodyBuilder::kinematic_position_based().translation(a);
-            let col = ColliderBuilder::capsule_from_endpoints(Vec3::ZERO, b - a, r)
+            let half = (b - a).length() * 0.5;
+            let body = RigidBodyBuilder::kinematic_position_based().pose(link_pose(a, b));
+            let col = ColliderBuilder::capsule_z(half, r)
+                .translation(Vec3::new(0.0, 0.0, half))
                 .collision_groups(groups(G_ARM, G_OBJECT));
             self.links[i] = w.insert(body, col).0;
         }
@@ -483,9 +495,10 @@ impl Fetch {
         }
         for s in 1..=SUBSTEPS {
             let a = s as f64 / SUBSTEPS as f64;
-            for i in 0..7 {
-                let p = from.points[i].lerp(&to.points[i], a);
-                self.world.bodies[self.links[i]].set_next_kinematic_translation(v3(&p));
+            for i in FIRST_COLLIDING_LINK..7 {
+                let p = v3(&from.points[i].lerp(&to.points[i], a));
+                let q = v3(&from.points[i + 1].lerp(&to.points[i + 1], a));
+                self.world.bodies[self.links[i]].set_next_kinematic_position(link_pose(p, q));
             }
             let p = from.points[7].lerp(&to.points[7], a);
             let r = from.tool.slerp(&to.tool, a);
@@ -561,3 +574,43 @@ impl GoalEnv for Fetch {
 
 #[cfg(test)]
 mod tests;
+
+pub struct BenchResult {
+    pub steps_per_s: f64,
+    pub allocs_per_step: f64,
+    /// Of those, made inside rapier's own pipeline step (per env step).
+    pub physics_allocs_per_step: f64,
+}
+
+/// Random actions for `seconds`, resets included in the time; `allocs`
+/// reads a heap-allocation counter (steps between resets are counted).
+pub fn bench(task: Task, seconds: f64, allocs: impl Fn() -> u64) -> BenchResult {
+    let mut env = Fetch::new(task);
+    let mut rng = SmallRng::seed_from_u64(7);
+    let t = std::time::Instant::now();
+    let (mut steps, mut step_allocs, mut seed) = (0u64, 0u64, 0u64);
+    while t.elapsed().as_secs_f64() < seconds {
+        env.reset(seed);
+        seed += 1;
+        for _ in 0..MAX_STEPS {
+            let a: [f32; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            let before = allocs();
+            env.step(&a);
+            step_allocs += allocs() - before;
+            steps += 1;
+        }
+    }
+    let steps_per_s = steps as f64 / t.elapsed().as_secs_f64();
+    // The physics step alone, as many times as one env step calls it.
+    env.reset(0);
+    let before = allocs();
+    for _ in 0..100 * SUBSTEPS {
+        env.world.step();
+    }
+    let physics = (allocs() - before) as f64 / 100.0;
+    BenchResult {
+        steps_per_s,
+        allocs_per_step: step_allocs as f64 / steps as f64,
+        physics_allocs_per_step: physics,
+    }
+}

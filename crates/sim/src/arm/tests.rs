@@ -186,9 +186,9 @@ fn random_actions_never_tunnel_or_pass_through_the_table() {
                     "{task:?} seed {seed}: object passed into a finger"
                 );
                 let q = env.joints();
-                for i in 0..7 {
+                for (i, qi) in q.iter().enumerate() {
                     assert!(
-                        q[i] >= kinematics::LOWER[i] && q[i] <= kinematics::UPPER[i],
+                        (kinematics::LOWER[i]..=kinematics::UPPER[i]).contains(qi),
                         "joint {i} out of its limits"
                     );
                 }
