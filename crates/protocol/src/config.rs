@@ -206,6 +206,10 @@ impl RunConfig {
                     );
                 }
             }
+            "reach" | "push" | "slide" | "pick_and_place" => bail!(
+                "env.kind {:?} is an arm task: it needs continuous control (DDPG), which the learner does not have yet; runs take \"bitflip\"",
+                self.env.kind
+            ),
             other => bail!("env.kind {other:?} is unknown (known: \"bitflip\")"),
         }
         if l.algo != "dqn" {

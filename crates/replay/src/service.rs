@@ -12,20 +12,6 @@ use rand::{SeedableRng, rngs::SmallRng};
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-pub fn dims_of(cfg: &RunConfig) -> Result<(Dims, sim::EnvSpec)> {
-    let env = sim::make_env(&cfg.env.kind, cfg.env.bits)?;
-    let s = env.spec();
-    Ok((
-        Dims {
-            obs: s.obs_dim,
-            goal: s.goal_dim,
-            act: s.act_dim,
-            max_steps: s.max_steps,
-        },
-        s,
-    ))
-}
-
 struct Pending {
     req: BatchRequest,
     since: Instant,
@@ -34,7 +20,12 @@ struct Pending {
 pub fn run(cfg: &RunConfig) -> Result<()> {
     let env = sim::make_env(&cfg.env.kind, cfg.env.bits)?;
     let spec = env.spec();
-    let (dims, _) = dims_of(cfg)?;
+    let dims = Dims {
+        obs: spec.obs_dim,
+        goal: spec.goal_dim,
+        act: spec.act_dim,
+        max_steps: spec.max_steps,
+    };
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "replay")?;
     let rp = &cfg.replay;
     let inbox = rp.inbox_episodes;
