@@ -580,6 +580,8 @@ pub struct BenchResult {
     pub allocs_per_step: f64,
     /// Of those, made inside rapier's own pipeline step (per env step).
     pub physics_allocs_per_step: f64,
+    /// Microseconds of rapier's pipeline steps alone per env step (scene at rest).
+    pub physics_us_per_step: f64,
 }
 
 /// Random actions for `seconds`, resets included in the time; `allocs`
@@ -604,13 +606,16 @@ pub fn bench(task: Task, seconds: f64, allocs: impl Fn() -> u64) -> BenchResult 
     // The physics step alone, as many times as one env step calls it.
     env.reset(0);
     let before = allocs();
-    for _ in 0..100 * SUBSTEPS {
+    let t = std::time::Instant::now();
+    for _ in 0..1000 * SUBSTEPS {
         env.world.step();
     }
-    let physics = (allocs() - before) as f64 / 100.0;
+    let physics_us_per_step = t.elapsed().as_secs_f64() * 1e6 / 1000.0;
+    let physics = (allocs() - before) as f64 / 1000.0;
     BenchResult {
         steps_per_s,
         allocs_per_step: step_allocs as f64 / steps as f64,
         physics_allocs_per_step: physics,
+        physics_us_per_step,
     }
 }

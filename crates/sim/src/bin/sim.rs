@@ -49,15 +49,16 @@ fn main() -> std::process::ExitCode {
     match Cli::parse().cmd {
         Cmd::Bench { seconds } => {
             println!(
-                "| task | env steps/s (1 core) | heap allocations per env step (resets excluded) | of which inside rapier's pipeline step |"
+                "| task | env steps/s (1 core) | rapier pipeline alone, µs per env step (7 substeps, scene at rest) | heap allocations per env step (resets excluded) | of which inside rapier's pipeline step |"
             );
-            println!("| --- | --- | --- | --- |");
+            println!("| --- | --- | --- | --- | --- |");
             for task in [Task::Reach, Task::Push, Task::Slide, Task::PickAndPlace] {
                 let r = sim::arm::bench(task, seconds, || ALLOCS.load(Ordering::Relaxed));
                 println!(
-                    "| {} | {:.0} | {:.1} | {:.1} |",
+                    "| {} | {:.0} | {:.0} | {:.1} | {:.1} |",
                     task.name(),
                     r.steps_per_s,
+                    r.physics_us_per_step,
                     r.allocs_per_step,
                     r.physics_allocs_per_step
                 );
