@@ -3,6 +3,7 @@
 //! everything down (processes and shared memory) when the run ends.
 
 pub mod bench;
+pub mod curve;
 pub mod metrics;
 
 use anyhow::{Context, Result, bail};
@@ -240,6 +241,7 @@ fn supervise(
     };
     let mut metrics = File::create(run_dir.join("metrics.jsonl"))?;
     let mut agg = Aggregator::new(cfg);
+    let mut curve = Vec::new();
 
     let mut roles = vec![Role::Replay, Role::Learner];
     roles.extend((0..cfg.run.actors as u32).map(Role::Actor));
@@ -286,6 +288,11 @@ fn supervise(
             if let Some(line) = agg.take(s.payload()) {
                 writeln!(metrics, "{}", line.json)?;
                 metrics.flush()?;
+                curve.push(line.point);
+                std::fs::write(
+                    run_dir.join("curve.png"),
+                    curve::draw(&curve, cfg.run.total_env_steps as f64),
+                )?;
                 if !quiet {
                     println!("{}", line.progress);
                 }

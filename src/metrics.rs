@@ -12,6 +12,8 @@ pub struct Line {
     pub json: String,
     pub progress: String,
     pub final_: bool,
+    /// (env steps, test success, train success) for the learning curve.
+    pub point: (f64, f64, Option<f64>),
 }
 
 #[derive(Default, Clone, Copy)]
@@ -200,6 +202,7 @@ impl Aggregator {
             json: j.to_string(),
             progress,
             final_,
+            point: (env_steps, test, train_success),
         }
     }
 

@@ -8,19 +8,23 @@ use crate::{GoalEnv, png};
 const W: usize = 220;
 const H: usize = 170;
 
-struct Canvas {
+/// An RGB raster with a few drawing primitives (also used for learning curves).
+pub struct Canvas {
     w: usize,
     h: usize,
     px: Vec<u8>,
 }
 
 impl Canvas {
-    fn new(w: usize, h: usize) -> Self {
+    pub fn new(w: usize, h: usize) -> Self {
         Canvas {
             w,
             h,
             px: vec![255; w * h * 3],
         }
+    }
+    pub fn png(&self) -> Vec<u8> {
+        png::encode(self.w as u32, self.h as u32, &self.px)
     }
     fn dot(&mut self, x: i64, y: i64, c: [u8; 3]) {
         if x >= 0 && y >= 0 && (x as usize) < self.w && (y as usize) < self.h {
@@ -28,7 +32,7 @@ impl Canvas {
             self.px[i..i + 3].copy_from_slice(&c);
         }
     }
-    fn disc(&mut self, x: f32, y: f32, r: f32, c: [u8; 3]) {
+    pub fn disc(&mut self, x: f32, y: f32, r: f32, c: [u8; 3]) {
         let r = r.max(1.0);
         for dy in -(r as i64)..=(r as i64) {
             for dx in -(r as i64)..=(r as i64) {
@@ -38,14 +42,14 @@ impl Canvas {
             }
         }
     }
-    fn line(&mut self, a: (f32, f32), b: (f32, f32), r: f32, c: [u8; 3]) {
+    pub fn line(&mut self, a: (f32, f32), b: (f32, f32), r: f32, c: [u8; 3]) {
         let n = ((b.0 - a.0).abs().max((b.1 - a.1).abs()) as usize).max(1);
         for i in 0..=n {
             let t = i as f32 / n as f32;
             self.disc(a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t, r, c);
         }
     }
-    fn rect(&mut self, x0: f32, y0: f32, x1: f32, y1: f32, c: [u8; 3]) {
+    pub fn rect(&mut self, x0: f32, y0: f32, x1: f32, y1: f32, c: [u8; 3]) {
         for y in y0.min(y1) as i64..=y0.max(y1) as i64 {
             for x in x0.min(x1) as i64..=x0.max(x1) as i64 {
                 self.dot(x, y, c);
@@ -171,9 +175,6 @@ pub fn render_scripted(
         );
     }
     c.rect(0.0, H as f32, (W * columns) as f32, H as f32, [0, 0, 0]);
-    std::fs::write(
-        out,
-        png::encode((W * columns) as u32, (2 * H) as u32, &c.px),
-    )?;
+    std::fs::write(out, c.png())?;
     Ok(success)
 }
