@@ -69,7 +69,13 @@ impl Spawner {
     fn spawn(&self, role: Role) -> Result<Child> {
         let (bin, extra): (&str, Vec<String>) = match role {
             Role::Replay => ("replay", vec![]),
-            Role::Learner => ("learner", vec![]),
+            Role::Learner => (
+                "learner",
+                vec![
+                    "--checkpoint-dir".into(),
+                    self.run_dir.join("checkpoints").display().to_string(),
+                ],
+            ),
             Role::Actor(i) => ("actor", vec!["--id".into(), i.to_string()]),
             Role::Evaluator => ("actor", vec!["--test".into()]),
         };

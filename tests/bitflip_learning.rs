@@ -20,6 +20,10 @@ fn run(strategy: &str) -> Vec<serde_json::Value> {
     assert!(dir.0.join("config.toml").is_file());
     let png = std::fs::read(dir.0.join("curve.png")).expect("run folder has curve.png");
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(
+        dir.0.join("checkpoints/policy-final.safetensors").is_file(),
+        "final checkpoint written"
+    );
     let last = lines.last().expect("at least one metrics line");
     assert_eq!(last["final"], true);
     assert!(last["env_steps"].as_u64().unwrap() >= BUDGET);

@@ -1,5 +1,6 @@
 //! Networks, the DQN update, policy snapshots and the learner process.
 
+pub mod checkpoint;
 pub mod dqn;
 pub mod nets;
 pub mod service;

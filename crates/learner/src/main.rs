@@ -6,6 +6,9 @@ use clap::Parser;
 struct Args {
     #[command(flatten)]
     common: protocol::config::ProcessArgs,
+    /// Folder for the final policy checkpoint (safetensors).
+    #[arg(long)]
+    checkpoint_dir: Option<std::path::PathBuf>,
 }
 
 fn main() -> std::process::ExitCode {
@@ -15,6 +18,6 @@ fn main() -> std::process::ExitCode {
         "learner",
         args.common
             .load()
-            .and_then(|cfg| learner::service::run(&cfg)),
+            .and_then(|cfg| learner::service::run(&cfg, args.checkpoint_dir.as_deref())),
     )
 }

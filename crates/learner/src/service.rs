@@ -89,7 +89,9 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
-pub fn run(cfg: &RunConfig) -> Result<()> {
+/// Trains until the budget is spent; with `checkpoints`, writes the final
+/// policy there as `policy-final.safetensors`.
+pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()> {
     let (dims, spec) = dims(cfg)?;
     let Some(n_actions) = spec.discrete_actions else {
         bail!(
@@ -277,6 +279,22 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
             version,
             "budget spent, final policy published"
         );
+        if let Some(dir) = checkpoints {
+            let path = dir.join("policy-final.safetensors");
+            let (sizes, updates) = (dqn.sizes.clone(), dqn.updates);
+            crate::checkpoint::Checkpoint {
+                sizes: &sizes,
+                layout_hash: layout,
+                version,
+                env_steps,
+                updates,
+                norm: &norm,
+                obs_dim: dims.obs,
+                weights: dqn.policy_weights(),
+            }
+            .save(&path)?;
+            tracing::info!(path = %path.display(), "checkpoint written");
+        }
         // Give subscribers a moment to take the final snapshot before the publisher goes.
         domain.sleep(Duration::from_millis(500));
     }
