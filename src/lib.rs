@@ -198,6 +198,13 @@ fn exited_cleanly(s: &ExitStatus) -> bool {
 /// Runs one training run to its end. Returns how it ended and its folder.
 pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
     let mut cfg = RunConfig::load(&opts.preset, &opts.overrides)?;
+    // A run killed outright (launcher included) could not clean up: do it now.
+    for d in transport::remove_stale_domains() {
+        eprintln!(
+            "removed the shared memory of a dead run ({})",
+            d.trim_end_matches('_')
+        );
+    }
     cfg.run.run_id = random_run_id();
     let run_dir = match &opts.run_dir {
         Some(d) => d.clone(),

@@ -252,3 +252,43 @@ fn pieces_start_in_any_order_replay_last() {
         "processes that exit normally leave nothing: {left:?}"
     );
 }
+
+#[test]
+fn killing_the_launcher_takes_its_processes_and_the_next_launch_cleans_up() {
+    let dir = TempDir::new("sigkill");
+    let mut child = launch(&dir.0, "bitflip15", &["run.total_env_steps=100000000"]);
+    assert!(
+        wait_for_lines(&dir.0, 1, Duration::from_secs(300)),
+        "run made no progress"
+    );
+    let domain = config(&dir.0).domain();
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let t = Instant::now();
+    let pids: Vec<i32> = std::fs::read_dir(dir.0.join("pids"))
+        .unwrap()
+        .flatten()
+        .map(|e| {
+            std::fs::read_to_string(e.path())
+                .unwrap()
+                .trim()
+                .parse()
+                .unwrap()
+        })
+        .collect();
+    while pids.iter().any(|&p| alive(p)) {
+        assert!(
+            t.elapsed() < Duration::from_secs(10),
+            "processes outlived their launcher"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(
+        !transport::domain_shm_files(&domain).is_empty(),
+        "a SIGKILLed run cannot clean up after itself"
+    );
+    // What the next launch does first.
+    let removed = transport::remove_stale_domains();
+    assert!(removed.contains(&domain), "{removed:?}");
+    assert_clean(&dir.0);
+}

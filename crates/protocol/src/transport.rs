@@ -423,6 +423,45 @@ pub fn remove_domain_files(domain: &str) -> usize {
     removed
 }
 
+/// Removes the files of every hindsight domain in `/dev/shm` that no live
+/// process uses any more (what a run killed with SIGKILL, launcher and all,
+/// leaves behind). Returns the domains removed.
+pub fn remove_stale_domains() -> Vec<String> {
+    let mut domains: Vec<String> = std::fs::read_dir("/dev/shm")
+        .map(|rd| {
+            rd.flatten()
+                .filter_map(|e| {
+                    let n = e.file_name().to_string_lossy().to_string();
+                    let d = n.get(..19)?;
+                    (d.starts_with("hs")
+                        && d.ends_with('_')
+                        && d[2..18].chars().all(|c| c.is_ascii_hexdigit()))
+                    .then(|| d.to_string())
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    domains.sort();
+    domains.dedup();
+    domains.retain(|d| {
+        let mut cfg = Config::default();
+        let Ok(prefix) = FileName::new(d.as_bytes()) else {
+            return false;
+        };
+        cfg.global.prefix = prefix;
+        let mut alive = 0;
+        let _ = Node::<Ipc>::list(&cfg, |state| {
+            alive += matches!(state, NodeState::Alive(_)) as usize;
+            CallbackProgression::Continue
+        });
+        alive == 0
+    });
+    for d in &domains {
+        remove_domain_files(d);
+    }
+    domains
+}
+
 /// Files of a domain still present in `/dev/shm`.
 pub fn domain_shm_files(domain: &str) -> Vec<String> {
     std::fs::read_dir("/dev/shm")
