@@ -124,7 +124,14 @@ pub struct BatchHeader {
 
 /// Batch payload: `obs[B*O] | goal[B*G] | act[B*A] | reward[B] | next_obs[B*O] | done[B] | norm stats[2O+2G]`.
 pub fn batch_len(d: &Dims, b: usize) -> usize {
-    b * (2 * d.obs + d.goal + d.act + 2) + 2 * (d.obs + d.goal)
+    batch_columns(d, b).iter().sum::<usize>() + 2 * (d.obs + d.goal)
+}
+
+/// Lengths of the batch payload's columns, in order, before the normaliser
+/// statistics: the one definition of the layout, for readers
+/// ([`BatchView::split`]) and writers alike.
+pub fn batch_columns(d: &Dims, b: usize) -> [usize; 6] {
+    [b * d.obs, b * d.goal, b * d.act, b, b * d.obs, b]
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -141,12 +148,13 @@ pub struct BatchView<'a> {
 
 impl<'a> BatchView<'a> {
     pub fn split(d: &Dims, b: usize, p: &'a [f32]) -> Self {
-        let (obs, rest) = p.split_at(b * d.obs);
-        let (goal, rest) = rest.split_at(b * d.goal);
-        let (act, rest) = rest.split_at(b * d.act);
-        let (reward, rest) = rest.split_at(b);
-        let (next_obs, rest) = rest.split_at(b * d.obs);
-        let (done, norm) = rest.split_at(b);
+        let [o, g, a, r, o2, dn] = batch_columns(d, b);
+        let (obs, rest) = p.split_at(o);
+        let (goal, rest) = rest.split_at(g);
+        let (act, rest) = rest.split_at(a);
+        let (reward, rest) = rest.split_at(r);
+        let (next_obs, rest) = rest.split_at(o2);
+        let (done, norm) = rest.split_at(dn);
         BatchView {
             batch: b,
             obs,
@@ -467,6 +475,26 @@ mod tests {
             },
             (0..len).map(|i| i as f32).collect(),
         )
+    }
+
+    #[test]
+    fn batch_layout_holds_columns_then_normaliser_statistics() {
+        let b = 4;
+        let p: Vec<f32> = (0..batch_len(&D, b)).map(|i| i as f32).collect();
+        let v = BatchView::split(&D, b, &p);
+        assert_eq!(
+            (
+                v.obs.len(),
+                v.goal.len(),
+                v.act.len(),
+                v.reward.len(),
+                v.next_obs.len(),
+                v.done.len()
+            ),
+            (12, 8, 4, 4, 12, 4)
+        );
+        assert_eq!(v.norm.len(), 2 * (D.obs + D.goal));
+        assert_eq!(*v.norm.last().unwrap() as usize, p.len() - 1);
     }
 
     #[test]

@@ -53,14 +53,15 @@ pub struct BatchOut<'a> {
 }
 
 impl<'a> BatchOut<'a> {
-    /// Splits a batch payload (layout of `protocol::batch_len`) into columns.
+    /// Splits a batch payload (layout of `protocol::batch_columns`) into columns.
     pub fn split(d: &Dims, b: usize, p: &'a mut [f32]) -> (Self, &'a mut [f32]) {
-        let (obs, rest) = p.split_at_mut(b * d.obs);
-        let (goal, rest) = rest.split_at_mut(b * d.goal);
-        let (act, rest) = rest.split_at_mut(b * d.act);
-        let (reward, rest) = rest.split_at_mut(b);
-        let (next_obs, rest) = rest.split_at_mut(b * d.obs);
-        let (done, norm) = rest.split_at_mut(b);
+        let [o, g, a, r, o2, dn] = protocol::batch_columns(d, b);
+        let (obs, rest) = p.split_at_mut(o);
+        let (goal, rest) = rest.split_at_mut(g);
+        let (act, rest) = rest.split_at_mut(a);
+        let (reward, rest) = rest.split_at_mut(r);
+        let (next_obs, rest) = rest.split_at_mut(o2);
+        let (done, norm) = rest.split_at_mut(dn);
         (
             BatchOut {
                 obs,

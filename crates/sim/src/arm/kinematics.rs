@@ -3,7 +3,7 @@
 //! least-squares IK for the gripper's position with the gripper held
 //! pointing down. nalgebra, f64.
 
-use nalgebra::{Matrix3, Matrix6, SMatrix, SVector, UnitQuaternion, Vector3};
+use nalgebra::{Matrix6, SMatrix, SVector, UnitQuaternion, Vector3};
 
 pub type Q = SVector<f64, 7>;
 
@@ -110,11 +110,6 @@ pub fn ik(q: &mut Q, target: &Vector3<f64>, iterations: usize) -> f64 {
         }
     }
     err
-}
-
-/// Rotation matrix of the tool frame, f64.
-pub fn tool_matrix(f: &Frames) -> Matrix3<f64> {
-    *f.tool.to_rotation_matrix().matrix()
 }
 
 #[cfg(test)]

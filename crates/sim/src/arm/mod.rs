@@ -167,10 +167,6 @@ impl Fetch {
         env
     }
 
-    pub fn task(&self) -> Task {
-        self.task
-    }
-
     /// Builds the scene afresh: resets are exact because nothing survives them.
     fn build(&mut self, object_xy: Option<[f32; 2]>) {
         let mut w = PhysicsWorld::new();

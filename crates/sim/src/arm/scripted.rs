@@ -27,9 +27,9 @@ fn heading(a: [f32; 3], b: [f32; 3]) -> [f32; 2] {
 
 #[derive(Debug, Clone, Default)]
 pub struct Scripted {
-    /// Slide: the strike has started from this point, at this speed.
-    strike: Option<([f32; 3], f32)>,
-    pub struck: bool,
+    /// Slide: the strike is under way, the fingers moving at this speed (m/s).
+    strike: Option<f32>,
+    struck: bool,
 }
 
 impl Scripted {
@@ -75,7 +75,7 @@ impl Scripted {
         }
         let dir = heading(puck, goal);
         let left = xy_dist(puck, goal);
-        if let Some((_, speed)) = self.strike {
+        if let Some(speed) = self.strike {
             // Carry the puck, speeding up, until what it would slide on its
             // own covers what is left; then let go.
             let v = puck_vel[0] * dir[0] + puck_vel[1] * dir[1];
@@ -86,7 +86,7 @@ impl Scripted {
                 return [0.0, 0.0, 0.0, -1.0];
             }
             let speed = (speed + 0.2).min(wanted).min(1.2);
-            self.strike = Some((grip, speed));
+            self.strike = Some(speed);
             let step = speed * super::CONTROL_DT / 0.05;
             return [dir[0] * step, dir[1] * step, 0.0, -1.0];
         }
@@ -116,7 +116,7 @@ impl Scripted {
         } else if xy_dist(grip, touch) > 0.004 {
             touch
         } else {
-            self.strike = Some((grip, 0.0));
+            self.strike = Some(0.0);
             return self.slide(grip, puck, puck_vel, goal);
         };
         let m = towards(grip, target, 0.8);

@@ -126,31 +126,6 @@ fn closed_gripper_lifts_and_carries_the_cube_without_slipping() {
 }
 
 #[test]
-#[ignore]
-fn slide_report() {
-    for seed in 1000..1020 {
-        let mut env = Fetch::new(Task::Slide);
-        let mut obs = env.reset(seed).clone();
-        let start = env.object_pos();
-        let goal = obs.desired_goal.clone();
-        let mut ctl = Scripted::new();
-        for _ in 0..MAX_STEPS {
-            let a = ctl.act(Task::Slide, &obs);
-            env.step(&a);
-            obs = env.obs().clone();
-        }
-        let end = env.object_pos();
-        let want = ((goal[0] - start[0]).powi(2) + (goal[1] - start[1]).powi(2)).sqrt();
-        let got = ((end[0] - start[0]).powi(2) + (end[1] - start[1]).powi(2)).sqrt();
-        let err = ((goal[0] - end[0]).powi(2) + (goal[1] - end[1]).powi(2)).sqrt();
-        eprintln!(
-            "seed {seed}: want {want:.3} got {got:.3} err {err:.3} struck {} end z {:.3}",
-            ctl.struck, end[2]
-        );
-    }
-}
-
-#[test]
 fn random_actions_never_tunnel_or_pass_through_the_table() {
     use rand::{Rng, SeedableRng, rngs::SmallRng};
     let mut rng = SmallRng::seed_from_u64(5);
@@ -313,28 +288,5 @@ fn compute_reward_agrees_with_is_success_and_takes_achieved_then_desired() {
             assert_eq!(out[i] == 0.0, dist <= DISTANCE_THRESHOLD);
             assert_eq!(env.is_success(a, d), dist <= DISTANCE_THRESHOLD);
         }
-    }
-}
-
-#[test]
-#[ignore]
-fn speed() {
-    use rand::{Rng, SeedableRng, rngs::SmallRng};
-    let mut rng = SmallRng::seed_from_u64(1);
-    for task in [Task::Reach, Task::Push, Task::Slide, Task::PickAndPlace] {
-        let mut env = Fetch::new(task);
-        let t = std::time::Instant::now();
-        let n = 5000;
-        for i in 0..n {
-            if i % MAX_STEPS == 0 {
-                env.reset(i as u64);
-            }
-            let a: [f32; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
-            env.step(&a);
-        }
-        eprintln!(
-            "{task:?}: {:.0} steps/s",
-            n as f64 / t.elapsed().as_secs_f64()
-        );
     }
 }
