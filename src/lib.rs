@@ -63,6 +63,7 @@ struct Spawner {
     bin_dir: PathBuf,
     run_dir: PathBuf,
     config: PathBuf,
+    learner_threads: usize,
 }
 
 impl Spawner {
@@ -85,6 +86,11 @@ impl Spawner {
                 .join("logs")
                 .join(format!("{}.log", role.name())),
         )?;
+        let threads = if role == Role::Learner {
+            self.learner_threads
+        } else {
+            1
+        };
         let mut cmd = Command::new(&exe);
         cmd.arg("--config")
             .arg(&self.config)
@@ -92,8 +98,9 @@ impl Spawner {
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)
             .stderr(log)
-            // One core's worth of threads per process: they share two cores.
-            .env("RAYON_NUM_THREADS", "1")
+            // A capped number of threads per process, so they do not fight
+            // over the cores: one each, learner.threads for the learner.
+            .env("RAYON_NUM_THREADS", threads.to_string())
             .env("MATMUL_NUM_THREADS", "1");
         // SAFETY: prctl is async-signal-safe; it makes the child die with us,
         // so no process outlives the launcher, even after a kill -9.
@@ -251,6 +258,7 @@ fn supervise(
         bin_dir: bin_dir.to_path_buf(),
         run_dir: run_dir.to_path_buf(),
         config: config.to_path_buf(),
+        learner_threads: cfg.learner.threads,
     };
     let mut metrics = File::create(run_dir.join("metrics.jsonl"))?;
     let mut agg = Aggregator::new(cfg);

@@ -66,6 +66,16 @@ impl Aggregator {
             .sum()
     }
 
+    /// The value of the one process of this kind that may be negative
+    /// (losses, Q values): no max over restarts.
+    fn signed(&self, src: Source, i: usize) -> f64 {
+        self.latest
+            .values()
+            .find(|m| m.source == src as u32)
+            .map(|m| m.values[i])
+            .unwrap_or(0.0)
+    }
+
     fn one(&self, src: Source, i: usize) -> f64 {
         self.latest
             .values()
@@ -165,7 +175,8 @@ impl Aggregator {
             "test_success": test,
             "train_success": train_success,
             "loss": self.one(Source::Learner, ls::LOSS),
-            "mean_q": self.latest.values().find(|m| m.source == Source::Learner as u32).map(|m| m.values[ls::MEAN_Q]).unwrap_or(0.0),
+            "actor_loss": self.signed(Source::Learner, ls::ACTOR_LOSS),
+            "mean_q": self.signed(Source::Learner, ls::MEAN_Q),
             "policy_version": e.values[ev::POLICY_VERSION] as u64,
             "policy_lag": lag,
             "steps_per_s": steps_per_s,

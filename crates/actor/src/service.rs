@@ -1,6 +1,6 @@
 //! The actor and evaluator processes.
 
-use crate::stepper::{Finished, Stepper};
+use crate::stepper::{Explore, Finished, Stepper};
 use anyhow::Result;
 use learner::PolicyNet;
 use protocol::transport::{self, Delivery, Domain, SliceSubscriber};
@@ -69,16 +69,14 @@ fn setup(
     name: &str,
 ) -> Result<(Domain, Dims, Current, SliceSubscriber<PolicyHeader>)> {
     let (dims, spec) = learner::service::dims(cfg)?;
-    let n_actions = spec
-        .discrete_actions
-        .ok_or_else(|| anyhow::anyhow!("DQN actors need discrete actions"))?;
+    let (head, n_out) = learner::algo::policy_shape(cfg, &spec)?;
     let net = PolicyNet::new(
-        dims.obs,
-        dims.goal,
+        (dims.obs, dims.goal),
         &cfg.learner.hidden,
-        n_actions,
+        n_out,
+        head,
         cfg.learner.normalize,
-        learner::service::device()?.without_autodiff(),
+        learner::service::device(cfg)?.without_autodiff(),
     );
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, name)?;
     let sub = domain.policy_subscriber()?;
@@ -175,13 +173,11 @@ pub fn run_actor(cfg: &RunConfig, id: u32) -> Result<()> {
                 }
             }
         } else {
-            stepper.step(
-                &mut cur.net,
-                version,
-                cfg.actor.epsilon,
-                &mut finished,
-                true,
-            );
+            let explore = Explore {
+                random_eps: cfg.actor.random_eps,
+                noise_std: cfg.actor.noise_std,
+            };
+            stepper.step(&mut cur.net, version, explore, &mut finished, true);
             for f in finished.drain(..) {
                 episodes += 1;
                 successes += f.success as u64;
@@ -247,7 +243,7 @@ pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
             stepper.reset_all(&[(1u64 << 48) ^ (cfg.run.seed << 20) ^ i as u64]);
             done.clear();
             while done.is_empty() {
-                stepper.step(&mut cur.net, version, 0.0, &mut done, false);
+                stepper.step(&mut cur.net, version, Explore::NONE, &mut done, false);
             }
             wins += done[0].success as usize;
             episodes += 1;

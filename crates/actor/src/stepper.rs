@@ -1,10 +1,29 @@
 //! Steps a set of environments with one policy, batching inference across
-//! them, and collects finished episodes in the wire layout.
+//! them, explores, and collects finished episodes in the wire layout.
 
-use learner::PolicyNet;
+use learner::{Head, PolicyNet};
 use protocol::{Dims, EPISODE_TEST, EpisodeHeader, PROTOCOL_VERSION};
 use rand::{Rng, RngCore, SeedableRng, rngs::SmallRng};
+use rand_distr::StandardNormal;
 use sim::GoalEnv;
+
+/// How an actor departs from its policy.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Explore {
+    /// Probability of a uniformly random action (DQN: epsilon-greedy).
+    pub random_eps: f64,
+    /// Continuous actions: Gaussian noise of this standard deviation on
+    /// each entry, then clipped to [-1, 1].
+    pub noise_std: f64,
+}
+
+impl Explore {
+    /// The evaluator's deterministic policy.
+    pub const NONE: Explore = Explore {
+        random_eps: 0.0,
+        noise_std: 0.0,
+    };
+}
 
 /// One episode in progress.
 struct Track {
@@ -39,7 +58,8 @@ pub struct Stepper {
     envs: Vec<Box<dyn GoalEnv>>,
     tracks: Vec<Track>,
     dims: Dims,
-    n_actions: usize,
+    /// `Some(n)`: discrete actions `0..n`; `None`: `dims.act` floats in [-1, 1].
+    discrete: Option<usize>,
     rng: SmallRng,
     run_id: u64,
     actor_id: u32,
@@ -47,6 +67,7 @@ pub struct Stepper {
     next_episode: u64,
     obs_buf: Vec<f32>,
     goal_buf: Vec<f32>,
+    action: Vec<f32>,
     pub env_steps: u64,
 }
 
@@ -59,15 +80,12 @@ impl Stepper {
         seed: u64,
         test: bool,
     ) -> Self {
-        let n_actions = envs[0]
-            .spec()
-            .discrete_actions
-            .expect("DQN actors need discrete actions");
+        let discrete = envs[0].spec().discrete_actions;
         let mut s = Stepper {
             tracks: Vec::new(),
             envs,
             dims,
-            n_actions,
+            discrete,
             rng: SmallRng::seed_from_u64(seed),
             run_id,
             actor_id,
@@ -75,6 +93,7 @@ impl Stepper {
             next_episode: 0,
             obs_buf: Vec::new(),
             goal_buf: Vec::new(),
+            action: Vec::new(),
             env_steps: 0,
         };
         for i in 0..s.envs.len() {
@@ -94,12 +113,12 @@ impl Stepper {
     }
 
     /// One step of every environment; finished episodes go to `done`.
-    /// `epsilon`: chance of a uniformly random action.
+    /// Inference runs once for all environments.
     pub fn step(
         &mut self,
         policy: &mut PolicyNet,
         policy_version: u64,
-        epsilon: f64,
+        explore: Explore,
         done: &mut Vec<Finished>,
         reset_finished: bool,
     ) {
@@ -110,20 +129,17 @@ impl Stepper {
             self.obs_buf.extend_from_slice(&e.obs().observation);
             self.goal_buf.extend_from_slice(&e.obs().desired_goal);
         }
-        let greedy = policy.greedy(&self.obs_buf, &self.goal_buf, n);
-        for (i, &best) in greedy.iter().enumerate() {
-            let a = if epsilon > 0.0 && self.rng.random_bool(epsilon) {
-                self.rng.random_range(0..self.n_actions)
-            } else {
-                best
-            };
-            let info = self.envs[i].step(&[a as f32]);
+        let out = policy.forward(&self.obs_buf, &self.goal_buf, n);
+        let width = policy.n_out();
+        for i in 0..n {
+            self.choose(policy.head, &out[i * width..(i + 1) * width], explore);
+            let info = self.envs[i].step(&self.action);
             self.env_steps += 1;
             let o = self.envs[i].obs();
             let t = &mut self.tracks[i];
             t.obs.extend_from_slice(&o.observation);
             t.achieved.extend_from_slice(&o.achieved_goal);
-            t.actions.push(a as f32);
+            t.actions.extend_from_slice(&self.action);
             t.steps += 1;
             if info.terminated || info.truncated {
                 done.push(self.finish(i, policy_version, info.is_success));
@@ -131,6 +147,43 @@ impl Stepper {
                     let seed = self.rng.next_u64();
                     self.envs[i].reset(seed);
                     self.tracks[i] = Track::start(self.envs[i].as_ref());
+                }
+            }
+        }
+    }
+
+    /// Sets `self.action` from one row of policy outputs: the greedy index
+    /// (DQN) or the actor's action with noise (DDPG), or with probability
+    /// `random_eps` a uniformly random action.
+    fn choose(&mut self, head: Head, out: &[f32], explore: Explore) {
+        let random = explore.random_eps > 0.0 && self.rng.random_bool(explore.random_eps);
+        self.action.clear();
+        match (head, self.discrete) {
+            (Head::QValues, Some(n)) => {
+                let a = if random {
+                    self.rng.random_range(0..n)
+                } else {
+                    out.iter()
+                        .enumerate()
+                        .fold(
+                            (0, f32::NEG_INFINITY),
+                            |b, (i, &v)| if v > b.1 { (i, v) } else { b },
+                        )
+                        .0
+                };
+                self.action.push(a as f32);
+            }
+            _ => {
+                for &u in out {
+                    let a = if random {
+                        self.rng.random_range(-1.0..=1.0)
+                    } else if explore.noise_std > 0.0 {
+                        let z: f64 = self.rng.sample(StandardNormal);
+                        u + (explore.noise_std * z) as f32
+                    } else {
+                        u
+                    };
+                    self.action.push(a.clamp(-1.0, 1.0));
                 }
             }
         }
@@ -172,5 +225,122 @@ impl Stepper {
 
     pub fn is_empty(&self) -> bool {
         self.envs.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Device;
+
+    fn stepper(kind: &str) -> (Stepper, PolicyNet) {
+        let env = sim::make_env(kind, 4).unwrap();
+        let s = env.spec();
+        let dims = Dims {
+            obs: s.obs_dim,
+            goal: s.goal_dim,
+            act: s.act_dim,
+            max_steps: s.max_steps,
+        };
+        let (head, n_out) = match s.discrete_actions {
+            Some(n) => (Head::QValues, n),
+            None => (Head::Tanh, s.act_dim),
+        };
+        let net = PolicyNet::new(
+            (s.obs_dim, s.goal_dim),
+            &[16],
+            n_out,
+            head,
+            false,
+            Device::flex(),
+        );
+        (Stepper::new(vec![env], dims, 1, 0, 7, false), net)
+    }
+
+    #[test]
+    fn continuous_exploration_stays_in_bounds_and_randomises() {
+        let (mut st, mut net) = stepper("reach");
+        let out = net.forward(
+            &st.envs[0].obs().observation.clone(),
+            &st.envs[0].obs().desired_goal.clone(),
+            1,
+        );
+        let greedy = out.clone();
+        // Noise only: near the policy's action, inside [-1, 1].
+        let mut dev = 0.0;
+        for _ in 0..2000 {
+            st.choose(
+                Head::Tanh,
+                &greedy,
+                Explore {
+                    random_eps: 0.0,
+                    noise_std: 0.2,
+                },
+            );
+            assert!(st.action.iter().all(|a| (-1.0..=1.0).contains(a)));
+            dev += (st.action[0] - greedy[0].clamp(-1.0, 1.0)).abs() as f64;
+        }
+        let mean_dev = dev / 2000.0;
+        assert!(
+            mean_dev > 0.05 && mean_dev < 0.25,
+            "mean |noise| {mean_dev}"
+        );
+        // Random actions only: spread over the whole box.
+        let (mut lo, mut hi) = (1.0f32, -1.0f32);
+        for _ in 0..2000 {
+            st.choose(
+                Head::Tanh,
+                &greedy,
+                Explore {
+                    random_eps: 1.0,
+                    noise_std: 0.0,
+                },
+            );
+            lo = lo.min(st.action[1]);
+            hi = hi.max(st.action[1]);
+        }
+        assert!(lo < -0.95 && hi > 0.95, "random actions span [{lo}, {hi}]");
+        // Deterministic: the policy's action itself.
+        st.choose(Head::Tanh, &greedy, Explore::NONE);
+        assert_eq!(st.action, greedy);
+    }
+
+    #[test]
+    fn a_batched_step_moves_every_env_and_finishes_episodes() {
+        let (mut st, mut net) = stepper("reach");
+        let mut done = Vec::new();
+        for _ in 0..50 {
+            st.step(
+                &mut net,
+                3,
+                Explore {
+                    random_eps: 0.3,
+                    noise_std: 0.2,
+                },
+                &mut done,
+                true,
+            );
+        }
+        assert_eq!(done.len(), 1);
+        let ep = &done[0];
+        assert_eq!(ep.header.steps, 50);
+        assert_eq!(ep.header.act_dim, 4);
+        assert_eq!(ep.payload.len(), protocol::episode_len(&st.dims, 50));
+        let (mut st, mut net) = stepper("bitflip");
+        done.clear();
+        for _ in 0..4 {
+            st.step(
+                &mut net,
+                0,
+                Explore {
+                    random_eps: 1.0,
+                    noise_std: 0.0,
+                },
+                &mut done,
+                true,
+            );
+        }
+        assert!(!done.is_empty());
+        assert!(done[0].payload.iter().all(|v| v.is_finite()));
     }
 }

@@ -1,7 +1,8 @@
 //! Policy checkpoints as safetensors: readable from numpy or PyTorch
 //! (`safetensors.numpy.load_file`). Tensors: `weights` (flat, in the order
 //! snapshots carry them), `obs_mean`, `obs_std`, `goal_mean`, `goal_std`;
-//! metadata: layer sizes, layout hash, policy version, env steps, updates.
+//! metadata: network kind (`dqn` or `ddpg-actor`), layer sizes, layout hash,
+//! policy version, env steps, updates.
 
 use anyhow::{Context, Result};
 use safetensors::tensor::{Dtype, TensorView};
@@ -9,6 +10,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 pub struct Checkpoint<'a> {
+    pub head: crate::Head,
     pub sizes: &'a [usize],
     pub layout_hash: u64,
     pub version: u64,
@@ -41,6 +43,7 @@ impl Checkpoint<'_> {
             .collect::<Result<_, safetensors::SafeTensorError>>()
             .map_err(|e| anyhow::anyhow!("{e:?}"))?;
         let meta = HashMap::from([
+            ("kind".to_string(), self.head.name().to_string()),
             ("sizes".to_string(), format!("{:?}", self.sizes)),
             ("layout_hash".to_string(), self.layout_hash.to_string()),
             ("version".to_string(), self.version.to_string()),
@@ -67,6 +70,7 @@ mod tests {
         let norm = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0];
         let weights = [0.5f32; 7];
         Checkpoint {
+            head: crate::Head::Tanh,
             sizes: &[2, 3],
             layout_hash: 9,
             version: 4,
@@ -85,6 +89,7 @@ mod tests {
         assert_eq!(gs.data(), bytes(&[4.0, 5.0]).as_slice());
         let (_, meta) = safetensors::SafeTensors::read_metadata(&data).unwrap();
         assert_eq!(meta.metadata().as_ref().unwrap()["version"], "4");
+        assert_eq!(meta.metadata().as_ref().unwrap()["kind"], "ddpg-actor");
         std::fs::remove_dir_all(dir).unwrap();
     }
 }

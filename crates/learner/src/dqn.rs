@@ -2,7 +2,8 @@
 //! flipping: Q(s‖g) for every action, targets `r + γ (1 - done) max Q'`
 //! clipped to `[-1/(1-γ), 0]`, Adam.
 
-use crate::nets::{Mlp, dqn_sizes, from_flat, normalize_rows, to_flat};
+use crate::algo::{Algorithm, UpdateStats};
+use crate::nets::{Head, Mlp, Polyak, fill_inputs, mlp_sizes, to_flat};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
@@ -24,13 +25,10 @@ pub struct Dqn {
     normalize: bool,
     device: Device,
     pub updates: u64,
+    polyak_avg: Polyak,
     online_flat: Vec<f32>,
-    target_flat: Vec<f32>,
-}
-
-pub struct UpdateStats {
-    pub loss: f32,
-    pub mean_q: f32,
+    x: Vec<f32>,
+    x2: Vec<f32>,
 }
 
 impl Dqn {
@@ -43,12 +41,11 @@ impl Dqn {
         device: Device,
     ) -> Self {
         device.seed(seed);
-        let sizes = dqn_sizes(obs_dim, goal_dim, &cfg.hidden, n_actions);
+        let sizes = mlp_sizes(obs_dim + goal_dim, &cfg.hidden, n_actions);
         let ad = device.clone().autodiff();
         let online = Mlp::new(&sizes, &ad);
         let target = online.valid();
-        let mut target_flat = Vec::new();
-        to_flat(&target, &mut target_flat);
+        let polyak_avg = Polyak::new(&target);
         Dqn {
             online,
             target,
@@ -64,38 +61,25 @@ impl Dqn {
             normalize: cfg.normalize,
             device: ad,
             updates: 0,
+            polyak_avg,
             online_flat: Vec::new(),
-            target_flat,
+            x: Vec::new(),
+            x2: Vec::new(),
         }
     }
+}
 
-    fn inputs(&self, obs: &[f32], goal: &[f32], norm: &[f32], b: usize) -> Vec<f32> {
-        let (o, g) = (self.obs_dim, self.goal_dim);
-        let mut x = Vec::with_capacity(b * (o + g));
-        for r in 0..b {
-            x.extend_from_slice(&obs[r * o..(r + 1) * o]);
-            x.extend_from_slice(&goal[r * g..(r + 1) * g]);
-        }
-        if self.normalize {
-            let (om, rest) = norm.split_at(o);
-            let (os, rest) = rest.split_at(o);
-            let (gm, gs) = rest.split_at(g);
-            for row in x.chunks_mut(o + g) {
-                let (ro, rg) = row.split_at_mut(o);
-                normalize_rows(ro, om, os);
-                normalize_rows(rg, gm, gs);
-            }
-        }
-        x
-    }
-
+impl Algorithm for Dqn {
     /// One gradient step on a batch.
-    pub fn update(&mut self, batch: &BatchView) -> UpdateStats {
+    fn update(&mut self, batch: &BatchView) -> UpdateStats {
         let b = batch.batch;
         let n = self.n_actions;
-        let w = self.obs_dim + self.goal_dim;
-        let x = self.inputs(batch.obs, batch.goal, batch.norm, b);
-        let x2 = self.inputs(batch.next_obs, batch.goal, batch.norm, b);
+        let dims = (self.obs_dim, self.goal_dim);
+        let w = dims.0 + dims.1;
+        let norm = self.normalize.then_some(batch.norm);
+        fill_inputs(&mut self.x, batch.obs, batch.goal, norm, dims, b);
+        fill_inputs(&mut self.x2, batch.next_obs, batch.goal, norm, dims, b);
+        let (x, x2) = (self.x.clone(), self.x2.clone());
 
         // Targets on the plain target network: constants for the gradient.
         let plain = self.target.devices()[0].clone();
@@ -136,30 +120,36 @@ impl Dqn {
         let loss = (q_a - y).square().mean();
         let loss_value = loss.clone().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(loss.backward(), &self.online);
-        let online = std::mem::replace(&mut self.online, Mlp::new(&[1, 1], &self.device));
+        let online = std::mem::replace(&mut self.online, Mlp::empty());
         self.online = self.optim.step(self.lr, online, grads);
         self.updates += 1;
         UpdateStats {
             loss: loss_value,
+            actor_loss: 0.0,
             mean_q,
         }
     }
 
-    /// target ← polyak · target + (1 − polyak) · online.
-    pub fn update_target(&mut self) {
-        to_flat(&self.online, &mut self.online_flat);
-        let p = self.polyak;
-        for (t, o) in self.target_flat.iter_mut().zip(&self.online_flat) {
-            *t = p * *t + (1.0 - p) * o;
-        }
-        let target = std::mem::replace(&mut self.target, self.online.valid());
-        self.target = from_flat(target, &self.target_flat);
+    fn update_target(&mut self) {
+        let target = std::mem::replace(&mut self.target, Mlp::empty());
+        self.target = self.polyak_avg.step(&self.online, target, self.polyak);
     }
 
-    /// The online network's weights, flat, for a policy snapshot.
-    pub fn policy_weights(&mut self) -> &[f32] {
+    fn policy_weights(&mut self) -> &[f32] {
         to_flat(&self.online, &mut self.online_flat);
         &self.online_flat
+    }
+
+    fn policy_sizes(&self) -> &[usize] {
+        &self.sizes
+    }
+
+    fn head(&self) -> Head {
+        Head::QValues
+    }
+
+    fn updates(&self) -> u64 {
+        self.updates
     }
 }
 
@@ -169,20 +159,16 @@ mod tests {
     use protocol::Dims;
 
     fn cfg() -> LearnerSection {
-        LearnerSection {
-            algo: "dqn".into(),
-            hidden: vec![32],
-            lr: 1e-2,
-            adam_epsilon: 1e-8,
-            gamma: 0.9,
-            batch_size: 8,
-            polyak: 0.5,
-            target_update_every: 1,
-            publish_every: 1,
-            clip_target: true,
-            normalize: false,
-            prefetch: 1,
-        }
+        let mut c = LearnerSection::defaults("dqn");
+        c.hidden = vec![32];
+        c.lr = 1e-2;
+        c.gamma = 0.9;
+        c.batch_size = 8;
+        c.polyak = 0.5;
+        c.target_update_every = 1;
+        c.normalize = false;
+        c.prefetch = 1;
+        c
     }
 
     #[test]
@@ -216,7 +202,7 @@ mod tests {
             dqn.update_target();
         }
         let w = dqn.policy_weights().to_vec();
-        let mut pol = crate::PolicyNet::new(1, 1, &[32], 2, false, Device::flex());
+        let mut pol = crate::PolicyNet::new((1, 1), &[32], 2, Head::QValues, false, Device::flex());
         pol.load(&pol.norm.clone(), &w);
         let q = pol.forward(&[0.5], &[0.0], 1);
         assert!((q[0] + 1.0).abs() < 0.1 && q[1].abs() < 0.1, "{q:?}");

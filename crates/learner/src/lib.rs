@@ -1,8 +1,12 @@
-//! Networks, the DQN update, policy snapshots and the learner process.
+//! Networks, the DQN and DDPG updates, policy snapshots and the learner process.
 
+pub mod algo;
+pub mod bench;
 pub mod checkpoint;
+pub mod ddpg;
 pub mod dqn;
 pub mod nets;
 pub mod service;
 
-pub use nets::{Mlp, PolicyNet};
+pub use algo::{Algorithm, UpdateStats};
+pub use nets::{Head, Mlp, PolicyNet};

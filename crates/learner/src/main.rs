@@ -9,6 +9,10 @@ struct Args {
     /// Folder for the final policy checkpoint (safetensors).
     #[arg(long)]
     checkpoint_dir: Option<std::path::PathBuf>,
+    /// Instead of joining a run: time SECONDS of updates on synthetic
+    /// minibatches of the preset's shapes and print updates/s.
+    #[arg(long, value_name = "SECONDS")]
+    bench: Option<f64>,
 }
 
 fn main() -> std::process::ExitCode {
@@ -16,8 +20,24 @@ fn main() -> std::process::ExitCode {
     let args = Args::parse();
     protocol::config::exit_with(
         "learner",
-        args.common
-            .load()
-            .and_then(|cfg| learner::service::run(&cfg, args.checkpoint_dir.as_deref())),
+        args.common.load().and_then(|cfg| match args.bench {
+            Some(seconds) => {
+                let r = learner::bench::run(&cfg, seconds)?;
+                println!(
+                    "{} {} backend={} batch={} hidden={:?} threads={}: {} updates in {:.1} s = {:.1} updates/s",
+                    cfg.env.kind,
+                    cfg.learner.algo,
+                    cfg.learner.backend,
+                    cfg.learner.batch_size,
+                    cfg.learner.hidden,
+                    std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into()),
+                    r.updates,
+                    r.seconds,
+                    r.updates_per_s
+                );
+                Ok(())
+            }
+            None => learner::service::run(&cfg, args.checkpoint_dir.as_deref()),
+        }),
     )
 }

@@ -1,9 +1,9 @@
-//! The networks, their flat `[f32]` form (what snapshots carry), and input
-//! normalisation shared by learner, actors and evaluator.
+//! The networks, their flat `[f32]` form (what snapshots carry), Polyak
+//! averaging, and input normalisation shared by learner, actors and evaluator.
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::relu;
+use burn::tensor::activation::{relu, tanh};
 use burn::tensor::{Device, Tensor, TensorData};
 
 /// Normalised inputs are clipped to this range.
@@ -23,6 +23,11 @@ impl Mlp {
             .map(|w| LinearConfig::new(w[0], w[1]).init(device))
             .collect();
         Mlp { layers }
+    }
+
+    /// No layers: a placeholder while a network is moved through an optimiser.
+    pub fn empty() -> Self {
+        Mlp { layers: Vec::new() }
     }
 
     pub fn forward(&self, mut x: Tensor<2>) -> Tensor<2> {
@@ -107,10 +112,98 @@ pub fn normalize_rows(x: &mut [f32], mean: &[f32], std: &[f32]) {
     }
 }
 
-/// What actors run: a Q network (DQN) on the inference device, with the
+/// Network input rows `observation ‖ goal` for `rows` pairs, normalised
+/// with `norm` (`obs_mean | obs_std | goal_mean | goal_std`) when given.
+pub fn fill_inputs(
+    out: &mut Vec<f32>,
+    obs: &[f32],
+    goal: &[f32],
+    norm: Option<&[f32]>,
+    (o, g): (usize, usize),
+    rows: usize,
+) {
+    out.clear();
+    for r in 0..rows {
+        out.extend_from_slice(&obs[r * o..(r + 1) * o]);
+        out.extend_from_slice(&goal[r * g..(r + 1) * g]);
+    }
+    if let Some(norm) = norm {
+        let (om, rest) = norm.split_at(o);
+        let (os, rest) = rest.split_at(o);
+        let (gm, gs) = rest.split_at(g);
+        for row in out.chunks_mut(o + g) {
+            let (ro, rg) = row.split_at_mut(o);
+            normalize_rows(ro, om, os);
+            normalize_rows(rg, gm, gs);
+        }
+    }
+}
+
+/// Neutral normaliser statistics (mean 0, std 1): what policy v0 carries.
+pub fn identity_norm(obs_dim: usize, goal_dim: usize) -> Vec<f32> {
+    let mut norm = vec![0.0; 2 * (obs_dim + goal_dim)];
+    norm[obs_dim..2 * obs_dim].fill(1.0);
+    norm[2 * obs_dim + goal_dim..].fill(1.0);
+    norm
+}
+
+/// Layer sizes of an MLP: `input → hidden… → output`.
+pub fn mlp_sizes(input: usize, hidden: &[usize], output: usize) -> Vec<usize> {
+    let mut s = vec![input];
+    s.extend_from_slice(hidden);
+    s.push(output);
+    s
+}
+
+/// Soft target updates, `target ← p · target + (1 − p) · online`, on the
+/// flat form (cheap next to an update; done once per cycle).
+pub struct Polyak {
+    target: Vec<f32>,
+    online: Vec<f32>,
+}
+
+impl Polyak {
+    pub fn new<M: Module>(target: &M) -> Self {
+        let mut t = Vec::new();
+        to_flat(target, &mut t);
+        Polyak {
+            target: t,
+            online: Vec::new(),
+        }
+    }
+
+    pub fn step<M: Module, T: Module>(&mut self, online: &M, target: T, p: f32) -> T {
+        to_flat(online, &mut self.online);
+        for (t, o) in self.target.iter_mut().zip(&self.online) {
+            *t = p * *t + (1.0 - p) * o;
+        }
+        from_flat(target, &self.target)
+    }
+}
+
+/// What a policy network's outputs mean.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Head {
+    /// One Q value per discrete action (DQN); the policy is the argmax.
+    QValues,
+    /// `tanh` of the outputs is the action (DDPG actor).
+    Tanh,
+}
+
+impl Head {
+    pub fn name(self) -> &'static str {
+        match self {
+            Head::QValues => "dqn",
+            Head::Tanh => "ddpg-actor",
+        }
+    }
+}
+
+/// What actors run: the policy network on the inference device, with the
 /// normaliser statistics it was trained with.
 pub struct PolicyNet {
     pub net: Mlp,
+    pub head: Head,
     pub sizes: Vec<usize>,
     pub obs_dim: usize,
     pub goal_dim: usize,
@@ -123,23 +216,21 @@ pub struct PolicyNet {
 
 impl PolicyNet {
     pub fn new(
-        obs_dim: usize,
-        goal_dim: usize,
+        (obs_dim, goal_dim): (usize, usize),
         hidden: &[usize],
         n_out: usize,
+        head: Head,
         normalize: bool,
         device: Device,
     ) -> Self {
-        let sizes = dqn_sizes(obs_dim, goal_dim, hidden, n_out);
-        let mut norm = vec![0.0; 2 * (obs_dim + goal_dim)];
-        norm[obs_dim..2 * obs_dim].fill(1.0);
-        norm[2 * obs_dim + goal_dim..].fill(1.0);
+        let sizes = mlp_sizes(obs_dim + goal_dim, hidden, n_out);
         PolicyNet {
             net: Mlp::new(&sizes, &device),
+            head,
             sizes,
             obs_dim,
             goal_dim,
-            norm,
+            norm: identity_norm(obs_dim, goal_dim),
             normalize,
             device,
             input: Vec::new(),
@@ -147,54 +238,51 @@ impl PolicyNet {
     }
 
     pub fn layout_hash(&self) -> u64 {
-        layout_hash("dqn", &self.sizes)
+        layout_hash(self.head.name(), &self.sizes)
     }
 
     pub fn n_weights(&self) -> usize {
         n_weights(&self.sizes)
     }
 
+    pub fn n_out(&self) -> usize {
+        *self.sizes.last().expect("sizes has an output")
+    }
+
     /// Loads a snapshot's normaliser statistics and weights.
     pub fn load(&mut self, norm: &[f32], weights: &[f32]) {
         self.norm.copy_from_slice(norm);
-        let net = std::mem::replace(&mut self.net, Mlp { layers: Vec::new() });
+        let net = std::mem::replace(&mut self.net, Mlp::empty());
         self.net = from_flat(net, weights);
     }
 
-    /// Network outputs for `rows` (observation, goal) pairs.
+    /// Network outputs for `rows` (observation, goal) pairs, after the
+    /// head's activation (`tanh` for a DDPG actor).
     pub fn forward(&mut self, obs: &[f32], goal: &[f32], rows: usize) -> Vec<f32> {
-        let (o, g) = (self.obs_dim, self.goal_dim);
-        self.input.clear();
-        for r in 0..rows {
-            self.input.extend_from_slice(&obs[r * o..(r + 1) * o]);
-            self.input.extend_from_slice(&goal[r * g..(r + 1) * g]);
-        }
-        if self.normalize {
-            let (om, rest) = self.norm.split_at(o);
-            let (os, rest) = rest.split_at(o);
-            let (gm, gs) = rest.split_at(g);
-            for row in self.input.chunks_mut(o + g) {
-                let (ro, rg) = row.split_at_mut(o);
-                normalize_rows(ro, om, os);
-                normalize_rows(rg, gm, gs);
-            }
-        }
+        let norm = self.normalize.then_some(self.norm.as_slice());
+        fill_inputs(
+            &mut self.input,
+            obs,
+            goal,
+            norm,
+            (self.obs_dim, self.goal_dim),
+            rows,
+        );
         let x = Tensor::<2>::from_data(
-            TensorData::new(self.input.clone(), [rows, o + g]),
+            TensorData::new(self.input.clone(), [rows, self.obs_dim + self.goal_dim]),
             &self.device,
         );
-        self.net
-            .forward(x)
-            .into_data()
-            .try_to_vec::<f32>()
-            .expect("f32 output")
+        let mut y = self.net.forward(x);
+        if self.head == Head::Tanh {
+            y = tanh(y);
+        }
+        y.into_data().try_to_vec::<f32>().expect("f32 output")
     }
 
-    /// Greedy action per row.
+    /// Greedy action index per row (Q-value head).
     pub fn greedy(&mut self, obs: &[f32], goal: &[f32], rows: usize) -> Vec<usize> {
         let q = self.forward(obs, goal, rows);
-        let n = *self.sizes.last().expect("sizes has an output");
-        q.chunks(n)
+        q.chunks(self.n_out())
             .map(|r| {
                 r.iter()
                     .enumerate()
@@ -206,14 +294,6 @@ impl PolicyNet {
             })
             .collect()
     }
-}
-
-/// Layer sizes of the DQN: (observation ‖ goal) → hidden… → one Q per action.
-pub fn dqn_sizes(obs_dim: usize, goal_dim: usize, hidden: &[usize], n_out: usize) -> Vec<usize> {
-    let mut s = vec![obs_dim + goal_dim];
-    s.extend_from_slice(hidden);
-    s.push(n_out);
-    s
 }
 
 #[cfg(test)]

@@ -2,7 +2,6 @@
 //! replay service sends, publishes policy snapshots, ends the run when the
 //! environment-step budget is spent.
 
-use crate::dqn::Dqn;
 use anyhow::{Result, bail};
 use burn::tensor::Device;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -13,15 +12,26 @@ use protocol::{
 };
 use std::time::{Duration, Instant};
 
-/// The device a process computes on: flex by default, ndarray when asked
-/// for with `HINDSIGHT_BACKEND=ndarray` (and built with that feature).
-pub fn device() -> Result<Device> {
-    match std::env::var("HINDSIGHT_BACKEND").as_deref() {
-        Err(_) | Ok("flex") | Ok("") => Ok(Device::flex()),
-        Ok(other) => {
-            bail!("HINDSIGHT_BACKEND={other:?} is not available in this build (known: flex)")
-        }
+/// The device a process computes on, by `learner.backend`: "flex" (pure
+/// Rust, the default) or "ndarray" (when built with the `ndarray` feature,
+/// which is on by default).
+pub fn device_named(name: &str) -> Result<Device> {
+    match name {
+        "flex" => Ok(Device::flex()),
+        #[cfg(feature = "ndarray")]
+        #[allow(deprecated)]
+        // burn 0.22 deprecates ndarray in favour of flex; still supported
+        "ndarray" => Ok(Device::ndarray()),
+        #[cfg(not(feature = "ndarray"))]
+        "ndarray" => bail!(
+            "learner.backend = \"ndarray\" needs a build with the ndarray feature (cargo build --features ndarray)"
+        ),
+        other => bail!("learner.backend {other:?} is unknown (known: \"flex\", \"ndarray\")"),
     }
+}
+
+pub fn device(cfg: &RunConfig) -> Result<Device> {
+    device_named(&cfg.learner.backend)
 }
 
 pub fn dims(cfg: &RunConfig) -> Result<(Dims, sim::EnvSpec)> {
@@ -93,16 +103,11 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 /// policy there as `policy-final.safetensors`.
 pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()> {
     let (dims, spec) = dims(cfg)?;
-    let Some(n_actions) = spec.discrete_actions else {
-        bail!(
-            "learner.algo = \"dqn\" needs discrete actions; env {} has continuous ones",
-            cfg.env.kind
-        );
-    };
     let l = &cfg.learner;
-    let mut dqn = Dqn::new(dims.obs, dims.goal, n_actions, l, cfg.run.seed, device()?);
-    let layout = crate::nets::layout_hash("dqn", &dqn.sizes);
-    let n_weights = crate::nets::n_weights(&dqn.sizes);
+    let mut algo = crate::algo::build(cfg, &dims, &spec, device(cfg)?)?;
+    let sizes = algo.policy_sizes().to_vec();
+    let layout = crate::nets::layout_hash(algo.head().name(), &sizes);
+    let n_weights = crate::nets::n_weights(&sizes);
 
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "learner")?;
     let policy = PolicyOut {
@@ -118,12 +123,10 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
     let wake_replay = domain.notifier(transport::REPLAY_WAKE)?;
     let wake_actors = domain.notifier(transport::ACTOR_WAKE)?;
 
-    let mut norm = vec![0.0f32; 2 * (dims.obs + dims.goal)];
-    norm[dims.obs..2 * dims.obs].fill(1.0);
-    norm[2 * dims.obs + dims.goal..].fill(1.0);
+    let mut norm = crate::nets::identity_norm(dims.obs, dims.goal);
     let mut version = 0u64;
     let mut env_steps = 0u64;
-    policy.send(version, 0, 0, 0, &norm, dqn.policy_weights())?;
+    policy.send(version, 0, 0, 0, &norm, algo.policy_weights())?;
     let _ = wake_actors.notify();
     tracing::info!(
         run = cfg.run.run_id,
@@ -137,8 +140,8 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
     let mut last_batch = Instant::now();
     let mut waited = Duration::ZERO;
     let mut latencies: Vec<f64> = Vec::with_capacity(1024);
-    let (mut loss_sum, mut q_sum, mut n_sum) = (0.0f64, 0.0f64, 0u64);
-    let (mut last_loss, mut last_q) = (0.0, 0.0);
+    let (mut loss_sum, mut actor_loss_sum, mut q_sum, mut n_sum) = (0.0f64, 0.0f64, 0.0f64, 0u64);
+    let (mut last_loss, mut last_actor_loss, mut last_q) = (0.0, 0.0, 0.0);
     let mut last_stats = Instant::now();
     let mut stats_seq = 0u64;
     let stats_every = Duration::from_millis(cfg.run.stats_interval_ms);
@@ -190,22 +193,23 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
             latencies.push(protocol::now_ns().saturating_sub(h.request_sent_ns) as f64 / 1e6);
             norm.copy_from_slice(view.norm);
             env_steps = env_steps.max(h.env_steps);
-            let s = dqn.update(&view);
+            let s = algo.update(&view);
             loss_sum += s.loss as f64;
+            actor_loss_sum += s.actor_loss as f64;
             q_sum += s.mean_q as f64;
             n_sum += 1;
-            if dqn.updates.is_multiple_of(l.target_update_every) {
-                dqn.update_target();
+            if algo.updates().is_multiple_of(l.target_update_every) {
+                algo.update_target();
             }
-            if dqn.updates.is_multiple_of(l.publish_every) {
+            if algo.updates().is_multiple_of(l.publish_every) {
                 version += 1;
                 policy.send(
                     version,
                     0,
                     env_steps,
-                    dqn.updates,
+                    algo.updates(),
                     &norm,
-                    dqn.policy_weights(),
+                    algo.policy_weights(),
                 )?;
                 let _ = wake_actors.notify();
             }
@@ -228,16 +232,18 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
             let _ = wake_actors.notify();
             if n_sum > 0 {
                 last_loss = loss_sum / n_sum as f64;
+                last_actor_loss = actor_loss_sum / n_sum as f64;
                 last_q = q_sum / n_sum as f64;
-                (loss_sum, q_sum, n_sum) = (0.0, 0.0, 0);
+                (loss_sum, actor_loss_sum, q_sum, n_sum) = (0.0, 0.0, 0.0, 0);
             }
             let mut sorted = latencies.clone();
             sorted.sort_by(|a, b| a.total_cmp(b));
             let mut v = [0.0; STATS_VALUES];
-            v[ls::UPDATES] = dqn.updates as f64;
+            v[ls::UPDATES] = algo.updates() as f64;
             v[ls::POLICY_VERSION] = version as f64;
             v[ls::LOSS] = last_loss;
             v[ls::MEAN_Q] = last_q;
+            v[ls::ACTOR_LOSS] = last_actor_loss;
             v[ls::ENV_STEPS] = env_steps as f64;
             v[ls::REJECTED] = rejects.total() as f64;
             v[ls::WAIT_S] = waited.as_secs_f64();
@@ -268,21 +274,22 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
             version,
             POLICY_FINAL,
             env_steps,
-            dqn.updates,
+            algo.updates(),
             &norm,
-            dqn.policy_weights(),
+            algo.policy_weights(),
         )?;
         let _ = wake_actors.notify();
         tracing::info!(
             env_steps,
-            updates = dqn.updates,
+            updates = algo.updates(),
             version,
             "budget spent, final policy published"
         );
         if let Some(dir) = checkpoints {
             let path = dir.join("policy-final.safetensors");
-            let (sizes, updates) = (dqn.sizes.clone(), dqn.updates);
+            let updates = algo.updates();
             crate::checkpoint::Checkpoint {
+                head: algo.head(),
                 sizes: &sizes,
                 layout_hash: layout,
                 version,
@@ -290,7 +297,7 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
                 updates,
                 norm: &norm,
                 obs_dim: dims.obs,
-                weights: dqn.policy_weights(),
+                weights: algo.policy_weights(),
             }
             .save(&path)?;
             tracing::info!(path = %path.display(), "checkpoint written");

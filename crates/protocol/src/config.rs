@@ -99,14 +99,51 @@ pub struct LearnerSection {
     /// Batch requests kept in flight to hide the replay round trip.
     #[serde(default = "default_prefetch")]
     pub prefetch: usize,
+    /// DDPG: weight of the actor's action penalty `mean(pi^2)`.
+    #[serde(default = "one_f32")]
+    pub action_l2: f32,
+    /// Tensor backend of learner, actors and evaluator: "flex" or "ndarray".
+    #[serde(default = "default_backend")]
+    pub backend: String,
+    /// Worker threads of the learner process (DDPG runs its actor and
+    /// critic halves side by side on two).
+    #[serde(default = "one")]
+    pub threads: usize,
+}
+
+impl LearnerSection {
+    /// The reference implementation's values (DESIGN.md §6), for tests and tools.
+    pub fn defaults(algo: &str) -> Self {
+        LearnerSection {
+            algo: algo.to_string(),
+            hidden: vec![256, 256, 256],
+            lr: 1e-3,
+            adam_epsilon: default_adam_eps(),
+            gamma: 0.98,
+            batch_size: 256,
+            polyak: 0.95,
+            target_update_every: 40,
+            publish_every: 40,
+            clip_target: true,
+            normalize: true,
+            prefetch: default_prefetch(),
+            action_l2: 1.0,
+            backend: default_backend(),
+            threads: 1,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct ActorSection {
-    /// DQN: probability of a uniformly random action.
-    #[serde(default)]
-    pub epsilon: f64,
+    /// Probability of a uniformly random action (DQN: epsilon-greedy).
+    #[serde(default = "default_random_eps")]
+    pub random_eps: f64,
+    /// DDPG: standard deviation of the Gaussian noise added to each action
+    /// entry (actions lie in [-1, 1]) before clipping.
+    #[serde(default = "default_noise_std")]
+    pub noise_std: f64,
 }
 
 fn default_seed() -> u64 {
@@ -136,6 +173,21 @@ fn default_adam_eps() -> f32 {
 fn default_prefetch() -> usize {
     2
 }
+fn one_f32() -> f32 {
+    1.0
+}
+fn default_backend() -> String {
+    "flex".to_string()
+}
+fn default_random_eps() -> f64 {
+    0.3
+}
+fn default_noise_std() -> f64 {
+    0.2
+}
+
+/// The arm tasks' `env.kind` names.
+pub const ARM_TASKS: [&str; 4] = ["reach", "push", "slide", "pick_and_place"];
 
 impl RunConfig {
     /// Parses TOML text, applies `section.key=value` overrides, validates.
@@ -206,14 +258,35 @@ impl RunConfig {
                     );
                 }
             }
-            "reach" | "push" | "slide" | "pick_and_place" => bail!(
-                "env.kind {:?} is an arm task: it needs continuous control (DDPG), which the learner does not have yet; runs take \"bitflip\"",
+            kind if ARM_TASKS.contains(&kind) => {}
+            other => bail!(
+                "env.kind {other:?} is unknown (known: \"bitflip\", {})",
+                ARM_TASKS.map(|t| format!("{t:?}")).join(", ")
+            ),
+        }
+        let discrete = self.env.kind == "bitflip";
+        match (l.algo.as_str(), discrete) {
+            ("dqn", true) | ("ddpg", false) => {}
+            ("dqn", false) => bail!(
+                "learner.algo \"dqn\" needs discrete actions; env.kind {:?} has continuous ones: use learner.algo = \"ddpg\"",
                 self.env.kind
             ),
-            other => bail!("env.kind {other:?} is unknown (known: \"bitflip\")"),
+            ("ddpg", true) => bail!(
+                "learner.algo \"ddpg\" needs continuous actions; env.kind \"bitflip\" has discrete ones: use learner.algo = \"dqn\""
+            ),
+            (other, _) => bail!("learner.algo {other:?} is unknown (known: \"dqn\", \"ddpg\")"),
         }
-        if l.algo != "dqn" {
-            bail!("learner.algo {:?} is unknown (known: \"dqn\")", l.algo);
+        if !["flex", "ndarray"].contains(&l.backend.as_str()) {
+            bail!(
+                "learner.backend {:?} is unknown (known: \"flex\", \"ndarray\")",
+                l.backend
+            );
+        }
+        if !(l.action_l2 >= 0.0 && l.action_l2.is_finite()) {
+            bail!(
+                "learner.action_l2 must be a non-negative number, got {}",
+                l.action_l2
+            );
         }
         if !(rp.k >= 0.0 && rp.k.is_finite()) {
             bail!("replay.k must be a non-negative number, got {}", rp.k);
@@ -260,13 +333,22 @@ impl RunConfig {
         if l.target_update_every == 0 || l.publish_every == 0 {
             bail!("learner.target_update_every and learner.publish_every must be positive");
         }
+        if l.threads == 0 || l.threads > 64 {
+            bail!("learner.threads must be in 1..=64, got {}", l.threads);
+        }
         if l.prefetch == 0 || l.prefetch > 8 {
             bail!("learner.prefetch must be in 1..=8");
         }
-        if !(0.0..=1.0).contains(&self.actor.epsilon) {
+        if !(0.0..=1.0).contains(&self.actor.random_eps) {
             bail!(
-                "actor.epsilon must be in [0, 1], got {}",
-                self.actor.epsilon
+                "actor.random_eps must be in [0, 1], got {}",
+                self.actor.random_eps
+            );
+        }
+        if !(self.actor.noise_std >= 0.0 && self.actor.noise_std.is_finite()) {
+            bail!(
+                "actor.noise_std must be a non-negative number, got {}",
+                self.actor.noise_std
             );
         }
         Ok(())
@@ -385,7 +467,7 @@ polyak = 0.95
 target_update_every = 10
 publish_every = 10
 [actor]
-epsilon = 0.1
+random_eps = 0.1
 "#;
 
     #[test]
@@ -410,6 +492,41 @@ epsilon = 0.1
         assert!(format!("{e:#}").contains("typo"), "{e:#}");
         let e = RunConfig::from_toml_str(BASE, &["nokey".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("section.key"));
+        let e = RunConfig::from_toml_str(BASE, &["learner.backend=tpu".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("backend"), "{e:#}");
+    }
+
+    #[test]
+    fn algorithm_must_fit_the_action_space() {
+        let e = RunConfig::from_toml_str(BASE, &["env.kind=push".into()]).unwrap_err();
+        assert!(
+            format!("{e:#}").contains("use learner.algo = \"ddpg\""),
+            "{e:#}"
+        );
+        let e = RunConfig::from_toml_str(BASE, &["learner.algo=ddpg".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("discrete"), "{e:#}");
+        let c =
+            RunConfig::from_toml_str(BASE, &["env.kind=push".into(), "learner.algo=ddpg".into()])
+                .unwrap();
+        assert_eq!(c.max_episode_steps(), 50);
+    }
+
+    #[test]
+    fn every_shipped_preset_loads() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/presets");
+        let mut n = 0;
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let path = e.unwrap().path();
+            if path.extension().is_some_and(|x| x == "toml") {
+                RunConfig::load(path.to_str().unwrap(), &[])
+                    .unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+                n += 1;
+            }
+        }
+        assert!(
+            n >= 5,
+            "expected the bit-flipping and the four arm presets, found {n}"
+        );
     }
 }
 

@@ -233,6 +233,8 @@ pub mod learner_stats {
     pub const WAIT_S: usize = 6;
     pub const BATCH_LATENCY_P50_MS: usize = 7;
     pub const BATCH_LATENCY_P99_MS: usize = 8;
+    /// DDPG actor loss (0 for DQN).
+    pub const ACTOR_LOSS: usize = 9;
 }
 
 pub mod actor_stats {

@@ -1,0 +1,60 @@
+//! What the learner process needs of a learning algorithm, and the choice
+//! of algorithm a run configuration makes.
+
+use crate::nets::Head;
+use crate::{ddpg::Ddpg, dqn::Dqn};
+use anyhow::{Result, bail};
+use burn::tensor::Device;
+use protocol::{BatchView, Dims, RunConfig};
+
+pub struct UpdateStats {
+    /// The Q (critic) loss.
+    pub loss: f32,
+    /// DDPG's actor loss; 0 for DQN.
+    pub actor_loss: f32,
+    pub mean_q: f32,
+}
+
+pub trait Algorithm {
+    /// One gradient step on a batch.
+    fn update(&mut self, batch: &BatchView) -> UpdateStats;
+    /// One Polyak step of the target networks.
+    fn update_target(&mut self);
+    /// The policy network's weights, flat, for a snapshot.
+    fn policy_weights(&mut self) -> &[f32];
+    /// Layer sizes of the policy network.
+    fn policy_sizes(&self) -> &[usize];
+    fn head(&self) -> Head;
+    fn updates(&self) -> u64;
+}
+
+/// Policy head and output width for a run: DQN's Q values per discrete
+/// action, or DDPG's actions.
+pub fn policy_shape(cfg: &RunConfig, spec: &sim::EnvSpec) -> Result<(Head, usize)> {
+    match (cfg.learner.algo.as_str(), spec.discrete_actions) {
+        ("dqn", Some(n)) => Ok((Head::QValues, n)),
+        ("ddpg", None) => Ok((Head::Tanh, spec.act_dim)),
+        ("dqn", None) => bail!(
+            "learner.algo = \"dqn\" needs discrete actions; env {} has continuous ones (use \"ddpg\")",
+            cfg.env.kind
+        ),
+        ("ddpg", Some(_)) => bail!(
+            "learner.algo = \"ddpg\" needs continuous actions; env {} has discrete ones (use \"dqn\")",
+            cfg.env.kind
+        ),
+        (other, _) => bail!("learner.algo {other:?} is unknown (known: \"dqn\", \"ddpg\")"),
+    }
+}
+
+pub fn build(
+    cfg: &RunConfig,
+    dims: &Dims,
+    spec: &sim::EnvSpec,
+    device: Device,
+) -> Result<Box<dyn Algorithm>> {
+    let l = &cfg.learner;
+    Ok(match policy_shape(cfg, spec)? {
+        (Head::QValues, n) => Box::new(Dqn::new(dims.obs, dims.goal, n, l, cfg.run.seed, device)),
+        (Head::Tanh, a) => Box::new(Ddpg::new((dims.obs, dims.goal, a), l, cfg.run.seed, device)),
+    })
+}

@@ -1,0 +1,62 @@
+//! Learner speed alone: updates per second of the run's algorithm on
+//! synthetic minibatches of the run's shapes (no IPC), Polyak steps
+//! included at the run's rate.
+
+use anyhow::Result;
+use protocol::{BatchView, RunConfig};
+use rand::{Rng, SeedableRng, rngs::SmallRng};
+use std::time::Instant;
+
+pub struct LearnerBench {
+    pub updates: u64,
+    pub seconds: f64,
+    pub updates_per_s: f64,
+}
+
+pub fn run(cfg: &RunConfig, seconds: f64) -> Result<LearnerBench> {
+    let (dims, spec) = crate::service::dims(cfg)?;
+    let mut algo = crate::algo::build(cfg, &dims, &spec, crate::service::device(cfg)?)?;
+    let b = cfg.learner.batch_size;
+    let mut rng = SmallRng::seed_from_u64(7);
+    let mut p: Vec<f32> = (0..protocol::batch_len(&dims, b))
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let [o, g, a, r, o2, dn] = protocol::batch_columns(&dims, b);
+    let discrete = spec.discrete_actions;
+    for (i, v) in p.iter_mut().enumerate() {
+        if (o + g..o + g + a).contains(&i) {
+            if let Some(n) = discrete {
+                *v = ((*v + 1.0) * 0.5 * (n - 1) as f32).round();
+            }
+        } else if (o + g + a..o + g + a + r).contains(&i) {
+            *v = -((*v > 0.0) as u8 as f32);
+        } else if (o + g + a + r + o2..o + g + a + r + o2 + dn).contains(&i) {
+            *v = 0.0;
+        } else if i >= o + g + a + r + o2 + dn {
+            *v = 1.0; // normaliser: means and stds of 1, harmless
+        }
+    }
+    let view = BatchView::split(&dims, b, &p);
+    let every = cfg.learner.target_update_every;
+    let step = |algo: &mut Box<dyn crate::Algorithm>| {
+        algo.update(&view);
+        if algo.updates().is_multiple_of(every) {
+            algo.update_target();
+        }
+    };
+    for _ in 0..20 {
+        step(&mut algo);
+    }
+    let t = Instant::now();
+    let mut n = 0u64;
+    while t.elapsed().as_secs_f64() < seconds {
+        step(&mut algo);
+        n += 1;
+    }
+    let s = t.elapsed().as_secs_f64();
+    Ok(LearnerBench {
+        updates: n,
+        seconds: s,
+        updates_per_s: n as f64 / s,
+    })
+}
