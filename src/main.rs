@@ -14,7 +14,7 @@ enum Cmd {
     /// Start a run: replay, learner, actors and evaluator, until the budget is spent.
     Launch {
         /// Preset name (deploy/presets/NAME.toml) or path.
-        #[arg(long, default_value = "bitflip15")]
+        #[arg(long, default_value = "reach")]
         preset: String,
         /// `section.key=value` overrides, e.g. `--set replay.strategy=none`.
         #[arg(long = "set")]
@@ -47,6 +47,22 @@ enum Cmd {
         run_id: u64,
         #[arg(long)]
         count: u64,
+    },
+    /// Draw an episode of a trained arm policy as a PNG sheet (side view over
+    /// top view, left to right in time).
+    Render {
+        /// A run folder: its config.toml and checkpoints/policy-final.safetensors.
+        #[arg(long)]
+        run_dir: PathBuf,
+        /// Another checkpoint of that run instead of the final one.
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 6)]
+        columns: usize,
+        #[arg(long, default_value = "episode.png")]
+        out: PathBuf,
     },
     /// Check a preset (with overrides) and print it resolved.
     Check {
@@ -102,6 +118,31 @@ fn main() -> std::process::ExitCode {
             report(hindsight::bench::run(&o))
         }
         Cmd::BenchListen { run_id, count } => report(hindsight::bench::listen(run_id, count)),
+        Cmd::Render {
+            run_dir,
+            checkpoint,
+            seed,
+            columns,
+            out,
+        } => {
+            let ck =
+                checkpoint.unwrap_or_else(|| run_dir.join("checkpoints/policy-final.safetensors"));
+            let r = actor::render::render_policy(
+                &run_dir.join("config.toml"),
+                &ck,
+                seed,
+                columns,
+                &out,
+            )
+            .map(|ok| {
+                println!(
+                    "{}: {}",
+                    out.display(),
+                    if ok { "success" } else { "no success" }
+                )
+            });
+            report(r)
+        }
         Cmd::Check { preset, set } => match protocol::RunConfig::load(&preset, &set) {
             Ok(cfg) => {
                 print!("{}", cfg.to_toml());

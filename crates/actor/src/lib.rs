@@ -2,5 +2,6 @@
 //! episodes; in test mode (the evaluator) they score deterministic episodes
 //! at every epoch and never store them.
 
+pub mod render;
 pub mod service;
 pub mod stepper;

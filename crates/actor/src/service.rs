@@ -75,7 +75,7 @@ fn setup(
         &cfg.learner.hidden,
         n_out,
         head,
-        cfg.learner.normalize,
+        cfg.learner.normalize.then_some(cfg.learner.norm_clip),
         learner::service::device(cfg)?.without_autodiff(),
     );
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, name)?;

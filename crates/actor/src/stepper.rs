@@ -251,7 +251,7 @@ mod tests {
             &[16],
             n_out,
             head,
-            false,
+            None,
             Device::flex(),
         );
         (Stepper::new(vec![env], dims, 1, 0, 7, false), net)

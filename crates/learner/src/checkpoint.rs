@@ -59,6 +59,89 @@ impl Checkpoint<'_> {
     }
 }
 
+/// A checkpoint read back: enough to rebuild the policy it holds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Loaded {
+    pub head: crate::Head,
+    pub sizes: Vec<usize>,
+    pub layout_hash: u64,
+    pub version: u64,
+    pub env_steps: u64,
+    /// `obs_mean | obs_std | goal_mean | goal_std`.
+    pub norm: Vec<f32>,
+    pub obs_dim: usize,
+    pub goal_dim: usize,
+    pub weights: Vec<f32>,
+}
+
+fn floats(st: &safetensors::SafeTensors, name: &str) -> Result<Vec<f32>> {
+    let t = st
+        .tensor(name)
+        .map_err(|e| anyhow::anyhow!("checkpoint has no tensor {name:?}: {e:?}"))?;
+    if t.dtype() != Dtype::F32 {
+        anyhow::bail!("checkpoint tensor {name:?} is {:?}, not F32", t.dtype());
+    }
+    Ok(t.data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect())
+}
+
+/// Reads a checkpoint written by [`Checkpoint::save`], checking that its
+/// parts agree with each other.
+pub fn load(path: &Path) -> Result<Loaded> {
+    let data = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let st = safetensors::SafeTensors::deserialize(&data)
+        .map_err(|e| anyhow::anyhow!("{} is not a safetensors file: {e:?}", path.display()))?;
+    let (_, meta) =
+        safetensors::SafeTensors::read_metadata(&data).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let meta = meta.metadata().clone().unwrap_or_default();
+    let get = |k: &str| {
+        meta.get(k)
+            .cloned()
+            .ok_or_else(|| anyhow::anyhow!("checkpoint metadata lacks {k:?}"))
+    };
+    let head = match get("kind")?.as_str() {
+        "dqn" => crate::Head::QValues,
+        "ddpg-actor" => crate::Head::Tanh,
+        other => anyhow::bail!("checkpoint kind {other:?} is unknown"),
+    };
+    let sizes: Vec<usize> = get("sizes")?
+        .trim_matches(|c| c == '[' || c == ']')
+        .split(',')
+        .map(|v| v.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .context("checkpoint sizes are not a list of integers")?;
+    let weights = floats(&st, "weights")?;
+    let (om, os) = (floats(&st, "obs_mean")?, floats(&st, "obs_std")?);
+    let (gm, gs) = (floats(&st, "goal_mean")?, floats(&st, "goal_std")?);
+    let (obs_dim, goal_dim) = (om.len(), gm.len());
+    if sizes.len() < 2
+        || sizes[0] != obs_dim + goal_dim
+        || os.len() != obs_dim
+        || gs.len() != goal_dim
+        || weights.len() != crate::nets::n_weights(&sizes)
+    {
+        anyhow::bail!(
+            "checkpoint {} is inconsistent: sizes {sizes:?}, {} weights, {obs_dim} + {goal_dim} inputs",
+            path.display(),
+            weights.len()
+        );
+    }
+    let num = |k: &str| -> Result<u64> { get(k)?.parse().with_context(|| format!("metadata {k}")) };
+    Ok(Loaded {
+        head,
+        layout_hash: num("layout_hash")?,
+        version: num("version")?,
+        env_steps: num("env_steps")?,
+        sizes,
+        norm: [om, os, gm, gs].concat(),
+        obs_dim,
+        goal_dim,
+        weights,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -68,10 +151,10 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("hs-ckpt-{}", std::process::id()));
         let path = dir.join("policy.safetensors");
         let norm = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0];
-        let weights = [0.5f32; 7];
+        let weights = [0.5f32; 4];
         Checkpoint {
             head: crate::Head::Tanh,
-            sizes: &[2, 3],
+            sizes: &[3, 1],
             layout_hash: 9,
             version: 4,
             env_steps: 100,
@@ -84,12 +167,19 @@ mod tests {
         .unwrap();
         let data = std::fs::read(&path).unwrap();
         let st = safetensors::SafeTensors::deserialize(&data).unwrap();
-        assert_eq!(st.tensor("weights").unwrap().shape(), &[7]);
+        assert_eq!(st.tensor("weights").unwrap().shape(), &[4]);
         let gs = st.tensor("goal_std").unwrap();
         assert_eq!(gs.data(), bytes(&[4.0, 5.0]).as_slice());
         let (_, meta) = safetensors::SafeTensors::read_metadata(&data).unwrap();
         assert_eq!(meta.metadata().as_ref().unwrap()["version"], "4");
         assert_eq!(meta.metadata().as_ref().unwrap()["kind"], "ddpg-actor");
+        let back = load(&path).unwrap();
+        assert_eq!(back.head, crate::Head::Tanh);
+        assert_eq!((back.obs_dim, back.goal_dim), (1, 2));
+        assert_eq!(back.norm, norm);
+        assert_eq!(back.weights, weights);
+        std::fs::write(&path, b"not a checkpoint").unwrap();
+        assert!(load(&path).is_err());
         std::fs::remove_dir_all(dir).unwrap();
     }
 }

@@ -6,7 +6,7 @@
 //! Adam for both, Polyak-averaged target networks once per cycle.
 
 use crate::algo::{Algorithm, UpdateStats};
-use crate::nets::{Head, Mlp, Polyak, fill_inputs, mlp_sizes, to_flat};
+use crate::nets::{Head, Mlp, Norm, Polyak, fill_inputs, mlp_sizes, to_flat};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::tanh;
@@ -33,7 +33,8 @@ pub struct Ddpg {
     polyak: f32,
     action_l2: f32,
     clip_target: bool,
-    normalize: bool,
+    /// `Some(clip)`: inputs normalised, then clipped to ±clip.
+    norm_clip: Option<f32>,
     device: Device,
     plain: Device,
     pub updates: u64,
@@ -78,7 +79,7 @@ impl Ddpg {
             polyak: cfg.polyak,
             action_l2: cfg.action_l2,
             clip_target: cfg.clip_target,
-            normalize: cfg.normalize,
+            norm_clip: cfg.normalize.then_some(cfg.norm_clip),
             device: ad,
             updates: 0,
             x: Vec::new(),
@@ -163,7 +164,10 @@ impl Algorithm for Ddpg {
         let b = batch.batch;
         let dims = (self.obs_dim, self.goal_dim);
         let w = dims.0 + dims.1;
-        let norm = self.normalize.then_some(batch.norm);
+        let norm = self.norm_clip.map(|clip| Norm {
+            stats: batch.norm,
+            clip,
+        });
         fill_inputs(&mut self.x, batch.obs, batch.goal, norm, dims, b);
         fill_inputs(&mut self.x2, batch.next_obs, batch.goal, norm, dims, b);
         let inp = Inputs {
@@ -272,7 +276,7 @@ mod tests {
             }
         }
         let w = ddpg.policy_weights().to_vec();
-        let mut pol = PolicyNet::new((1, 1), &[32, 32], 1, Head::Tanh, false, device);
+        let mut pol = PolicyNet::new((1, 1), &[32, 32], 1, Head::Tanh, None, device);
         let norm = pol.norm.clone();
         pol.load(&norm, &w);
         (pol.forward(&[0.3], &[0.0], 1), critic_first)

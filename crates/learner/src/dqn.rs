@@ -3,7 +3,7 @@
 //! clipped to `[-1/(1-γ), 0]`, Adam.
 
 use crate::algo::{Algorithm, UpdateStats};
-use crate::nets::{Head, Mlp, Polyak, fill_inputs, mlp_sizes, to_flat};
+use crate::nets::{Head, Mlp, Norm, Polyak, fill_inputs, mlp_sizes, to_flat};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
@@ -22,7 +22,8 @@ pub struct Dqn {
     lr: f64,
     polyak: f32,
     clip_target: bool,
-    normalize: bool,
+    /// `Some(clip)`: inputs normalised, then clipped to ±clip.
+    norm_clip: Option<f32>,
     device: Device,
     pub updates: u64,
     polyak_avg: Polyak,
@@ -58,7 +59,7 @@ impl Dqn {
             lr: cfg.lr,
             polyak: cfg.polyak,
             clip_target: cfg.clip_target,
-            normalize: cfg.normalize,
+            norm_clip: cfg.normalize.then_some(cfg.norm_clip),
             device: ad,
             updates: 0,
             polyak_avg,
@@ -76,7 +77,10 @@ impl Algorithm for Dqn {
         let n = self.n_actions;
         let dims = (self.obs_dim, self.goal_dim);
         let w = dims.0 + dims.1;
-        let norm = self.normalize.then_some(batch.norm);
+        let norm = self.norm_clip.map(|clip| Norm {
+            stats: batch.norm,
+            clip,
+        });
         fill_inputs(&mut self.x, batch.obs, batch.goal, norm, dims, b);
         fill_inputs(&mut self.x2, batch.next_obs, batch.goal, norm, dims, b);
         let (x, x2) = (self.x.clone(), self.x2.clone());
@@ -202,7 +206,7 @@ mod tests {
             dqn.update_target();
         }
         let w = dqn.policy_weights().to_vec();
-        let mut pol = crate::PolicyNet::new((1, 1), &[32], 2, Head::QValues, false, Device::flex());
+        let mut pol = crate::PolicyNet::new((1, 1), &[32], 2, Head::QValues, None, Device::flex());
         pol.load(&pol.norm.clone(), &w);
         let q = pol.forward(&[0.5], &[0.0], 1);
         assert!((q[0] + 1.0).abs() < 0.1 && q[1].abs() < 0.1, "{q:?}");

@@ -6,9 +6,6 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::{relu, tanh};
 use burn::tensor::{Device, Tensor, TensorData};
 
-/// Normalised inputs are clipped to this range.
-pub const NORM_CLIP: f32 = 5.0;
-
 /// A ReLU multilayer perceptron with a linear output layer.
 #[derive(Module, Debug)]
 pub struct Mlp {
@@ -102,23 +99,31 @@ pub fn from_flat<M: Module>(m: M, flat: &[f32]) -> M {
     m
 }
 
-/// Normalises one or more rows in place: `clip((x - mean) / std, ±5)`.
-pub fn normalize_rows(x: &mut [f32], mean: &[f32], std: &[f32]) {
+/// Normalises one or more rows in place: `clip((x - mean) / std, ±clip)`.
+pub fn normalize_rows(x: &mut [f32], mean: &[f32], std: &[f32], clip: f32) {
     let d = mean.len();
     for row in x.chunks_mut(d) {
         for i in 0..d {
-            row[i] = ((row[i] - mean[i]) / std[i]).clamp(-NORM_CLIP, NORM_CLIP);
+            row[i] = ((row[i] - mean[i]) / std[i]).clamp(-clip, clip);
         }
     }
 }
 
+/// How network inputs are normalised: the statistics
+/// (`obs_mean | obs_std | goal_mean | goal_std`) and the clip of the result.
+#[derive(Debug, Clone, Copy)]
+pub struct Norm<'a> {
+    pub stats: &'a [f32],
+    pub clip: f32,
+}
+
 /// Network input rows `observation ‖ goal` for `rows` pairs, normalised
-/// with `norm` (`obs_mean | obs_std | goal_mean | goal_std`) when given.
+/// with `norm` when given.
 pub fn fill_inputs(
     out: &mut Vec<f32>,
     obs: &[f32],
     goal: &[f32],
-    norm: Option<&[f32]>,
+    norm: Option<Norm>,
     (o, g): (usize, usize),
     rows: usize,
 ) {
@@ -127,14 +132,14 @@ pub fn fill_inputs(
         out.extend_from_slice(&obs[r * o..(r + 1) * o]);
         out.extend_from_slice(&goal[r * g..(r + 1) * g]);
     }
-    if let Some(norm) = norm {
-        let (om, rest) = norm.split_at(o);
+    if let Some(Norm { stats, clip }) = norm {
+        let (om, rest) = stats.split_at(o);
         let (os, rest) = rest.split_at(o);
         let (gm, gs) = rest.split_at(g);
         for row in out.chunks_mut(o + g) {
             let (ro, rg) = row.split_at_mut(o);
-            normalize_rows(ro, om, os);
-            normalize_rows(rg, gm, gs);
+            normalize_rows(ro, om, os, clip);
+            normalize_rows(rg, gm, gs, clip);
         }
     }
 }
@@ -209,7 +214,8 @@ pub struct PolicyNet {
     pub goal_dim: usize,
     /// `obs_mean | obs_std | goal_mean | goal_std`.
     pub norm: Vec<f32>,
-    pub normalize: bool,
+    /// `Some(clip)`: inputs are normalised, then clipped to ±clip.
+    pub norm_clip: Option<f32>,
     device: Device,
     input: Vec<f32>,
 }
@@ -220,7 +226,7 @@ impl PolicyNet {
         hidden: &[usize],
         n_out: usize,
         head: Head,
-        normalize: bool,
+        norm_clip: Option<f32>,
         device: Device,
     ) -> Self {
         let sizes = mlp_sizes(obs_dim + goal_dim, hidden, n_out);
@@ -231,7 +237,7 @@ impl PolicyNet {
             obs_dim,
             goal_dim,
             norm: identity_norm(obs_dim, goal_dim),
-            normalize,
+            norm_clip,
             device,
             input: Vec::new(),
         }
@@ -259,7 +265,10 @@ impl PolicyNet {
     /// Network outputs for `rows` (observation, goal) pairs, after the
     /// head's activation (`tanh` for a DDPG actor).
     pub fn forward(&mut self, obs: &[f32], goal: &[f32], rows: usize) -> Vec<f32> {
-        let norm = self.normalize.then_some(self.norm.as_slice());
+        let norm = self.norm_clip.map(|clip| Norm {
+            stats: &self.norm,
+            clip,
+        });
         fill_inputs(
             &mut self.input,
             obs,
@@ -322,7 +331,7 @@ mod tests {
     #[test]
     fn normalisation_clips() {
         let mut x = [10.0, 1.0];
-        normalize_rows(&mut x, &[0.0, 1.0], &[1.0, 2.0]);
+        normalize_rows(&mut x, &[0.0, 1.0], &[1.0, 2.0], 5.0);
         assert_eq!(x, [5.0, 0.0]);
     }
 }

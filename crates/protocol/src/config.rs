@@ -74,6 +74,12 @@ pub struct ReplaySection {
     /// Episodes an actor may queue in the replay service's inbox.
     #[serde(default = "default_inbox")]
     pub inbox_episodes: usize,
+    /// Normaliser: values are clipped to ±norm_clip_obs before they are counted.
+    #[serde(default = "default_norm_clip_obs")]
+    pub norm_clip_obs: f32,
+    /// Normaliser: the floor of every standard deviation.
+    #[serde(default = "default_norm_eps")]
+    pub norm_eps: f64,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -94,8 +100,12 @@ pub struct LearnerSection {
     pub publish_every: u64,
     #[serde(default = "yes")]
     pub clip_target: bool,
+    /// Normalise network inputs with the replay's running statistics.
     #[serde(default)]
     pub normalize: bool,
+    /// Normalised inputs are clipped to ±norm_clip.
+    #[serde(default = "default_norm_clip")]
+    pub norm_clip: f32,
     /// Batch requests kept in flight to hide the replay round trip.
     #[serde(default = "default_prefetch")]
     pub prefetch: usize,
@@ -126,6 +136,7 @@ impl LearnerSection {
             publish_every: 40,
             clip_target: true,
             normalize: true,
+            norm_clip: default_norm_clip(),
             prefetch: default_prefetch(),
             action_l2: 1.0,
             backend: default_backend(),
@@ -172,6 +183,15 @@ fn default_adam_eps() -> f32 {
 }
 fn default_prefetch() -> usize {
     2
+}
+fn default_norm_clip() -> f32 {
+    5.0
+}
+fn default_norm_clip_obs() -> f32 {
+    200.0
+}
+fn default_norm_eps() -> f64 {
+    0.01
 }
 fn one_f32() -> f32 {
     1.0
@@ -332,6 +352,9 @@ impl RunConfig {
         }
         if l.target_update_every == 0 || l.publish_every == 0 {
             bail!("learner.target_update_every and learner.publish_every must be positive");
+        }
+        if !(l.norm_clip > 0.0 && rp.norm_clip_obs > 0.0 && rp.norm_eps > 0.0) {
+            bail!("learner.norm_clip, replay.norm_clip_obs and replay.norm_eps must be positive");
         }
         if l.threads == 0 || l.threads > 64 {
             bail!("learner.threads must be in 1..=64, got {}", l.threads);

@@ -48,12 +48,14 @@ pub struct Normalizer {
 }
 
 impl Normalizer {
-    pub fn new(obs_dim: usize, goal_dim: usize) -> Self {
+    /// `clip_obs`: values are clipped to ±clip_obs before they are counted;
+    /// `eps`: the floor of every standard deviation.
+    pub fn new(obs_dim: usize, goal_dim: usize, clip_obs: f32, eps: f64) -> Self {
         Normalizer {
             obs: RunningStats::new(obs_dim),
             goal: RunningStats::new(goal_dim),
-            clip_obs: 200.0,
-            eps: 0.01,
+            clip_obs,
+            eps,
         }
     }
 
@@ -80,7 +82,7 @@ mod tests {
 
     #[test]
     fn mean_std_clip_and_floor() {
-        let mut n = Normalizer::new(2, 1);
+        let mut n = Normalizer::new(2, 1, 200.0, 0.01);
         n.add(&[1.0, 5.0], &[1000.0]);
         n.add(&[3.0, 5.0], &[1000.0]);
         let mut out = [0.0; 6];

@@ -45,7 +45,7 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
 
     let mut store = Store::new(dims, rp.capacity);
     let mut limiter = RateLimiter::new(rp.samples_per_insert, rp.min_size, rp.error_band);
-    let mut norm = Normalizer::new(dims.obs, dims.goal);
+    let mut norm = Normalizer::new(dims.obs, dims.goal, rp.norm_clip_obs, rp.norm_eps);
     let relabel = Relabel {
         strategy: rp.strategy,
         future_p: cfg.future_p(),

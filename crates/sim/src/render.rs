@@ -3,7 +3,7 @@
 //! blue, object red, goal green, table light grey.
 
 use crate::arm::{Fetch, Snapshot, TABLE_TOP, Task, scripted::Scripted};
-use crate::{GoalEnv, png};
+use crate::{GoalEnv, Obs, png};
 
 const W: usize = 220;
 const H: usize = 170;
@@ -125,13 +125,26 @@ pub fn render_scripted(
     columns: usize,
     out: &std::path::Path,
 ) -> std::io::Result<bool> {
+    let mut ctl = Scripted::new();
+    render_episode(task, seed, columns, out, |obs| ctl.act(task, obs))
+}
+
+/// Plays one episode of `task` from `seed` with actions from `policy`
+/// (a trained network, a script); writes the sheet to `out` and returns
+/// whether the episode ended in success.
+pub fn render_episode(
+    task: Task,
+    seed: u64,
+    columns: usize,
+    out: &std::path::Path,
+    mut policy: impl FnMut(&Obs) -> [f32; 4],
+) -> std::io::Result<bool> {
     let mut env = Fetch::new(task);
     let mut obs = env.reset(seed).clone();
-    let mut ctl = Scripted::new();
     let mut frames = vec![env.snapshot()];
     let mut success = false;
     for _ in 0..crate::arm::MAX_STEPS {
-        let a = ctl.act(task, &obs);
+        let a = policy(&obs);
         success = env.step(&a).is_success;
         obs = env.obs().clone();
         frames.push(env.snapshot());

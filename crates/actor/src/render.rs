@@ -1,0 +1,56 @@
+//! A trained policy's episode as a PNG sheet: what the agent does.
+
+use anyhow::{Context, Result, bail};
+use learner::PolicyNet;
+use protocol::RunConfig;
+use std::path::Path;
+
+/// Plays one deterministic episode from `seed` with the policy in
+/// `checkpoint` (trained by the run whose `config.toml` is given) and
+/// writes the sheet to `out`; returns whether the episode ended in success.
+pub fn render_policy(
+    config: &Path,
+    checkpoint: &Path,
+    seed: u64,
+    columns: usize,
+    out: &Path,
+) -> Result<bool> {
+    if !config.is_file() {
+        bail!(
+            "{} does not exist: give the folder of a finished run",
+            config.display()
+        );
+    }
+    let cfg = RunConfig::load(&config.display().to_string(), &[])?;
+    let Some(task) = sim::Task::parse(&cfg.env.kind) else {
+        bail!(
+            "render draws the arm tasks; this run's env.kind is {:?}",
+            cfg.env.kind
+        );
+    };
+    let ck = learner::checkpoint::load(checkpoint)?;
+    let hidden = &ck.sizes[1..ck.sizes.len() - 1];
+    let n_out = *ck.sizes.last().expect("checked by load");
+    let mut net = PolicyNet::new(
+        (ck.obs_dim, ck.goal_dim),
+        hidden,
+        n_out,
+        ck.head,
+        cfg.learner.normalize.then_some(cfg.learner.norm_clip),
+        learner::service::device(&cfg)?.without_autodiff(),
+    );
+    if net.layout_hash() != ck.layout_hash || n_out != 4 {
+        bail!(
+            "checkpoint {} does not hold a policy for {} (sizes {:?})",
+            checkpoint.display(),
+            task.name(),
+            ck.sizes
+        );
+    }
+    net.load(&ck.norm, &ck.weights);
+    sim::render::render_episode(task, seed, columns, out, |obs| {
+        let a = net.forward(&obs.observation, &obs.desired_goal, 1);
+        [a[0], a[1], a[2], a[3]]
+    })
+    .with_context(|| format!("cannot write {}", out.display()))
+}

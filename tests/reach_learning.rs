@@ -1,0 +1,46 @@
+//! FetchReach with DDPG + HER, end to end on real processes: test success
+//! ≥ 0.9 within 10,000 environment steps (the reference implementation's
+//! README: under 5,000).
+
+mod common;
+use common::*;
+use std::time::Duration;
+
+const BUDGET: u64 = 10_000;
+
+#[test]
+fn ddpg_her_solves_reach_within_10k_steps() {
+    let dir = TempDir::new("reach");
+    let budget = format!("run.total_env_steps={BUDGET}");
+    let mut child = launch(&dir.0, "reach", &[&budget, "run.epoch_env_steps=1000"]);
+    let status = wait_timeout(&mut child, Duration::from_secs(900)).expect("run finished in time");
+    assert!(status.success(), "launcher exit: {status}");
+    assert_clean(&dir.0);
+
+    let lines = metrics(&dir.0);
+    let first = lines
+        .iter()
+        .find(|l| l["test_success"].as_f64().unwrap() >= 0.9)
+        .unwrap_or_else(|| {
+            panic!(
+                "test success never reached 0.9 within {BUDGET} steps (best {})",
+                best_success(&lines)
+            )
+        });
+    assert!(first["env_steps"].as_u64().unwrap() <= BUDGET + 100);
+    let last = lines.last().unwrap();
+    assert_eq!(last["final"], true);
+    assert_eq!(last["rejected"], 0, "nothing malformed in a clean run");
+    // It was DDPG that learned: the actor loss is reported, the critic's Q
+    // values sit inside the clipped target range [-1/(1-gamma), 0].
+    assert!(last["actor_loss"].as_f64().unwrap() != 0.0, "{last}");
+    let q = last["mean_q"].as_f64().unwrap();
+    assert!((-50.0..=0.0).contains(&q), "mean Q {q}");
+
+    let ckpt = std::fs::read(dir.0.join("checkpoints/policy-final.safetensors"))
+        .expect("final checkpoint written");
+    let n = u64::from_le_bytes(ckpt[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&ckpt[8..8 + n]).unwrap();
+    assert_eq!(header["__metadata__"]["kind"], "ddpg-actor");
+    assert_eq!(header["__metadata__"]["sizes"], "[13, 256, 256, 256, 4]");
+}
