@@ -228,6 +228,14 @@ mod tests {
     use crate::PolicyNet;
     use protocol::Dims;
 
+    /// One-float observations, goals and actions; one-step episodes.
+    const DIMS: Dims = Dims {
+        obs: 1,
+        goal: 1,
+        act: 1,
+        max_steps: 1,
+    };
+
     fn cfg() -> LearnerSection {
         let mut c = LearnerSection::defaults("ddpg");
         c.hidden = vec![32, 32];
@@ -243,12 +251,7 @@ mod tests {
     /// the critic must learn the reward and the actor must move to 0.5.
     fn bandit(device: Device) -> (Vec<f32>, f32) {
         let mut ddpg = Ddpg::new((1, 1, 1), &cfg(), 3, device.clone());
-        let d = Dims {
-            obs: 1,
-            goal: 1,
-            act: 1,
-            max_steps: 1,
-        };
+        let d = DIMS;
         let b = 64;
         let mut p = vec![0.0; protocol::batch_len(&d, b)];
         let mut critic_first = 0.0;
@@ -302,12 +305,7 @@ mod tests {
         let mut c = cfg();
         c.lr = 1e-2;
         let mut ddpg = Ddpg::new((1, 1, 1), &c, 5, Device::flex());
-        let d = Dims {
-            obs: 1,
-            goal: 1,
-            act: 1,
-            max_steps: 1,
-        };
+        let d = DIMS;
         let b = 16;
         let mut p = vec![0.0; protocol::batch_len(&d, b)];
         p[3 * b..4 * b].fill(5.0);

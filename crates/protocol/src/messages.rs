@@ -272,10 +272,11 @@ pub enum Reject {
     NonFinite,
     Layout,
     Flags,
+    Action,
 }
 
 impl Reject {
-    pub const ALL: [Reject; 8] = [
+    pub const ALL: [Reject; 9] = [
         Reject::Version,
         Reject::Run,
         Reject::Dims,
@@ -284,6 +285,7 @@ impl Reject {
         Reject::NonFinite,
         Reject::Layout,
         Reject::Flags,
+        Reject::Action,
     ];
     pub fn name(self) -> &'static str {
         match self {
@@ -295,6 +297,7 @@ impl Reject {
             Reject::NonFinite => "payload holds NaN or infinity",
             Reject::Layout => "network layout differs",
             Reject::Flags => "unknown flags",
+            Reject::Action => "action outside the action space",
         }
     }
 }
@@ -302,7 +305,7 @@ impl Reject {
 /// Counts rejects per reason and logs the first few of each.
 #[derive(Debug, Default, Clone)]
 pub struct RejectCounter {
-    counts: [u64; 8],
+    counts: [u64; Reject::ALL.len()],
 }
 
 impl RejectCounter {
@@ -319,6 +322,19 @@ impl RejectCounter {
     pub fn count(&self, r: Reject) -> u64 {
         self.counts[Reject::ALL.iter().position(|x| *x == r).unwrap_or(0)]
     }
+}
+
+/// Actions must lie in the action space: continuous entries in [-1, 1],
+/// discrete ones an index in `0..n`. A finite but wild action would train
+/// the critic on what no actor can do.
+pub fn validate_actions(actions: &[f32], discrete: Option<usize>) -> Result<(), Reject> {
+    let ok = match discrete {
+        Some(n) => actions
+            .iter()
+            .all(|&a| a >= 0.0 && a < n as f32 && a.fract() == 0.0),
+        None => actions.iter().all(|a| (-1.0..=1.0).contains(a)),
+    };
+    if ok { Ok(()) } else { Err(Reject::Action) }
 }
 
 fn all_finite(p: &[f32]) -> bool {
@@ -507,6 +523,16 @@ mod tests {
         assert_eq!(v.achieved.len(), 10);
         assert_eq!(v.desired, &[25.0, 26.0]);
         assert_eq!(v.actions.len(), 4);
+    }
+
+    #[test]
+    fn actions_must_lie_in_the_action_space() {
+        assert_eq!(validate_actions(&[-1.0, 0.3, 1.0], None), Ok(()));
+        assert_eq!(validate_actions(&[0.2, 1.01], None), Err(Reject::Action));
+        assert_eq!(validate_actions(&[0.0, 14.0], Some(15)), Ok(()));
+        for bad in [15.0, -1.0, 2.5] {
+            assert_eq!(validate_actions(&[bad], Some(15)), Err(Reject::Action));
+        }
     }
 
     #[test]

@@ -91,9 +91,14 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
                                 cfg.run.run_id,
                             ) {
                                 Ok(_) if h.flags & protocol::EPISODE_TEST != 0 => {} // scored, never stored
-                                Ok(view) => {
-                                    local[i].push_back((Episode::from_view(&view), Instant::now()))
-                                }
+                                Ok(view) => match protocol::validate_actions(
+                                    view.actions,
+                                    spec.discrete_actions,
+                                ) {
+                                    Ok(()) => local[i]
+                                        .push_back((Episode::from_view(&view), Instant::now())),
+                                    Err(r) => rejects.record("episode", r),
+                                },
                                 Err(r) => rejects.record("episode", r),
                             }
                         }
