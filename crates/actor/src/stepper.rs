@@ -163,13 +163,7 @@ impl Stepper {
                 let a = if random {
                     self.rng.random_range(0..n)
                 } else {
-                    out.iter()
-                        .enumerate()
-                        .fold(
-                            (0, f32::NEG_INFINITY),
-                            |b, (i, &v)| if v > b.1 { (i, v) } else { b },
-                        )
-                        .0
+                    learner::nets::argmax(out)
                 };
                 self.action.push(a as f32);
             }

@@ -29,20 +29,17 @@ pub trait Algorithm {
 }
 
 /// Policy head and output width for a run: DQN's Q values per discrete
-/// action, or DDPG's actions.
+/// action, or DDPG's actions. `RunConfig::validate` has already refused an
+/// algorithm that does not fit the action space, with the fix; this is the
+/// guard for a config that skipped it.
 pub fn policy_shape(cfg: &RunConfig, spec: &sim::EnvSpec) -> Result<(Head, usize)> {
     match (cfg.learner.algo.as_str(), spec.discrete_actions) {
         ("dqn", Some(n)) => Ok((Head::QValues, n)),
         ("ddpg", None) => Ok((Head::Tanh, spec.act_dim)),
-        ("dqn", None) => bail!(
-            "learner.algo = \"dqn\" needs discrete actions; env {} has continuous ones (use \"ddpg\")",
+        (algo, _) => bail!(
+            "learner.algo {algo:?} does not fit the action space of env {}",
             cfg.env.kind
         ),
-        ("ddpg", Some(_)) => bail!(
-            "learner.algo = \"ddpg\" needs continuous actions; env {} has discrete ones (use \"dqn\")",
-            cfg.env.kind
-        ),
-        (other, _) => bail!("learner.algo {other:?} is unknown (known: \"dqn\", \"ddpg\")"),
     }
 }
 

@@ -291,18 +291,19 @@ impl PolicyNet {
     /// Greedy action index per row (Q-value head).
     pub fn greedy(&mut self, obs: &[f32], goal: &[f32], rows: usize) -> Vec<usize> {
         let q = self.forward(obs, goal, rows);
-        q.chunks(self.n_out())
-            .map(|r| {
-                r.iter()
-                    .enumerate()
-                    .fold(
-                        (0, f32::NEG_INFINITY),
-                        |b, (i, &v)| if v > b.1 { (i, v) } else { b },
-                    )
-                    .0
-            })
-            .collect()
+        q.chunks(self.n_out()).map(argmax).collect()
     }
+}
+
+/// Index of the largest value (the first of equals): a greedy DQN action.
+pub fn argmax(row: &[f32]) -> usize {
+    row.iter()
+        .enumerate()
+        .fold(
+            (0, f32::NEG_INFINITY),
+            |b, (i, &v)| if v > b.1 { (i, v) } else { b },
+        )
+        .0
 }
 
 #[cfg(test)]
