@@ -1,4 +1,4 @@
-//! The launcher: starts a run's processes, restarts actors that die,
+//! The launcher: starts a run's processes, restarts those that die,
 //! aggregates their stats into one metrics line per epoch, and tears
 //! everything down (processes and shared memory) when the run ends.
 
@@ -336,13 +336,6 @@ fn supervise(
                         outcome = Some(Outcome::Finished);
                     }
                 }
-                Role::Learner => {
-                    eprintln!(
-                        "learner failed ({status}); see {}",
-                        run_dir.join("logs/learner.log").display()
-                    );
-                    outcome = Some(Outcome::Failed);
-                }
                 Role::Evaluator | Role::Actor(_) if exited_cleanly(&status) => {}
                 _ if learner_done.is_some() => {}
                 _ => {
@@ -352,11 +345,20 @@ fn supervise(
                         continue;
                     }
                     p.restarts += 1;
-                    agg.restarts += 1;
+                    if r == Role::Learner {
+                        // It goes on from the training state in checkpoints/.
+                        agg.learner_restarts += 1;
+                    } else {
+                        agg.restarts += 1;
+                    }
                     eprintln!(
-                        "{} exited ({status}); restarting it (restart {})",
+                        "{} exited ({status}); restarting it (restart {}; see {})",
                         r.name(),
-                        p.restarts
+                        p.restarts,
+                        run_dir
+                            .join("logs")
+                            .join(format!("{}.log", r.name()))
+                            .display()
                     );
                     p.child = Some(spawner.spawn(r)?);
                 }

@@ -34,6 +34,8 @@ pub struct Aggregator {
     last: Mark,
     final_seen: bool,
     pub restarts: u64,
+    /// Restarts of the learner, which resumes from its saved training state.
+    pub learner_restarts: u64,
     rejects: RejectCounter,
     best: f64,
     lines: u64,
@@ -48,6 +50,7 @@ impl Aggregator {
             last: Mark::default(),
             final_seen: false,
             restarts: 0,
+            learner_restarts: 0,
             rejects: RejectCounter::default(),
             best: 0.0,
             lines: 0,
@@ -66,12 +69,13 @@ impl Aggregator {
             .sum()
     }
 
-    /// The value of the one process of this kind that may be negative
-    /// (losses, Q values): no max over restarts.
-    fn signed(&self, src: Source, i: usize) -> f64 {
+    /// A learner value that may be negative (losses, Q values), from the
+    /// learner furthest on: a restarted learner's predecessor is behind it.
+    fn learner_signed(&self, i: usize) -> f64 {
         self.latest
             .values()
-            .find(|m| m.source == src as u32)
+            .filter(|m| m.source == Source::Learner as u32)
+            .max_by(|a, b| a.values[ls::UPDATES].total_cmp(&b.values[ls::UPDATES]))
             .map(|m| m.values[i])
             .unwrap_or(0.0)
     }
@@ -111,7 +115,9 @@ impl Aggregator {
         let successes = self.sum(Source::Actor, ac::SUCCESSES);
         let dt = (wall - self.last.wall).max(1e-9);
         let steps_per_s = (inserted - self.last.inserted) / dt;
-        let updates_per_s = (updates - self.last.updates) / dt;
+        // A restarted learner resumes a little behind where its predecessor
+        // stopped (at its last saved state): no negative rate for that.
+        let updates_per_s = ((updates - self.last.updates) / dt).max(0.0);
         let d_eps = episodes - self.last.episodes;
         // None when no actor reported a finished episode since the last line.
         let train_success = (d_eps > 0.0).then(|| (successes - self.last.successes) / d_eps);
@@ -175,8 +181,8 @@ impl Aggregator {
             "test_success": test,
             "train_success": train_success,
             "loss": self.one(Source::Learner, ls::LOSS),
-            "actor_loss": self.signed(Source::Learner, ls::ACTOR_LOSS),
-            "mean_q": self.signed(Source::Learner, ls::MEAN_Q),
+            "actor_loss": self.learner_signed(ls::ACTOR_LOSS),
+            "mean_q": self.learner_signed(ls::MEAN_Q),
             "policy_version": e.values[ev::POLICY_VERSION] as u64,
             "policy_lag": lag,
             "steps_per_s": steps_per_s,
@@ -187,6 +193,7 @@ impl Aggregator {
             "evicted_episodes": self.one(Source::Replay, rs::EVICTED_EPISODES) as u64,
             "rejected": rejected as u64,
             "actor_restarts": self.restarts,
+            "learner_restarts": self.learner_restarts,
             "insert_wait_s": self.one(Source::Replay, rs::INSERT_WAIT_S),
             "sample_wait_s": self.one(Source::Replay, rs::SAMPLE_WAIT_S),
             "actor_blocked_s": self.sum(Source::Actor, ac::BLOCKED_S),
@@ -238,6 +245,7 @@ impl Aggregator {
             "rejected": rejected_by.as_object().map(|o| o.values().filter_map(|v| v.as_f64()).sum::<f64>()).unwrap_or(0.0) as u64,
             "rejected_by": rejected_by,
             "actor_restarts": self.restarts,
+            "learner_restarts": self.learner_restarts,
             "epochs": self.lines,
             "best_test_success": self.best,
         })
@@ -245,10 +253,11 @@ impl Aggregator {
 
     pub fn summary(&self) -> String {
         format!(
-            "{} epochs, best test success {:.2}, {} actor restarts, {:.1} s",
+            "{} epochs, best test success {:.2}, {} actor restarts, {} learner restarts, {:.1} s",
             self.lines,
             self.best,
             self.restarts,
+            self.learner_restarts,
             self.start.elapsed().as_secs_f64()
         )
     }

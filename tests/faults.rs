@@ -1,5 +1,6 @@
-//! Faults and bad input at process level: an actor killed with SIGKILL is
-//! restarted while training goes on; malformed messages from a foreign
+//! Faults and bad input at process level: an actor and then the learner
+//! killed with SIGKILL are restarted while training goes on (the learner
+//! from its saved training state); malformed messages from a foreign
 //! process are rejected and counted; Ctrl-C stops everything; the pieces
 //! start in any order.
 
@@ -99,31 +100,61 @@ fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
     (policy, episodes, domain)
 }
 
+/// SIGKILLs the run's process `role` and waits for the launcher to start
+/// its successor; returns the successor's pid.
+fn kill_and_await_restart(run_dir: &std::path::Path, role: &str) -> i32 {
+    let victim = pid_of(run_dir, role);
+    // SAFETY: kill(2) on a process of this test's run.
+    unsafe { libc::kill(victim, libc::SIGKILL) };
+    let t = Instant::now();
+    while pid_of(run_dir, role) == victim {
+        assert!(
+            t.elapsed() < Duration::from_secs(30),
+            "{role} was not restarted"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let pid = pid_of(run_dir, role);
+    assert!(alive(pid), "restarted {role} runs");
+    pid
+}
+
 #[test]
-fn actor_killed_mid_run_is_restarted_and_garbage_is_counted() {
+fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
     let dir = TempDir::new("faults");
-    let mut child = launch(&dir.0, "bitflip15", &["run.total_env_steps=60000"]);
+    let mut child = launch(&dir.0, "bitflip15", &["run.total_env_steps=100000"]);
     assert!(
         wait_for_lines(&dir.0, 2, Duration::from_secs(300)),
         "run made no progress"
     );
     let cfg = config(&dir.0);
     let replay_pid = pid_of(&dir.0, "replay");
-    let victim = pid_of(&dir.0, "actor-0");
     let before = metrics(&dir.0).len();
-    // SAFETY: kill(2) on a process of this test's run.
-    unsafe { libc::kill(victim, libc::SIGKILL) };
-    let t = Instant::now();
-    while pid_of(&dir.0, "actor-0") == victim {
-        assert!(
-            t.elapsed() < Duration::from_secs(30),
-            "actor-0 was not restarted"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    assert!(alive(pid_of(&dir.0, "actor-0")), "restarted actor runs");
+    kill_and_await_restart(&dir.0, "actor-0");
     let intruder = inject_garbage(&cfg);
     assert!(alive(replay_pid), "replay survived the garbage");
+
+    // Once the policy is good and a training state is saved, kill the
+    // learner: its successor must go on from that state, not from scratch.
+    let state = dir
+        .0
+        .join("checkpoints")
+        .join(learner::checkpoint::STATE_FILE);
+    let t = Instant::now();
+    let good_at = loop {
+        let lines = metrics(&dir.0);
+        if state.exists() && best_success(&lines[before..]) >= 0.9 {
+            break lines.len();
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(300),
+            "no good policy and saved state before the learner kill"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let saved = learner::checkpoint::LearnerState::load(&state).unwrap();
+    assert_eq!(saved.run_id, cfg.run.run_id);
+    kill_and_await_restart(&dir.0, "learner");
 
     let status = wait_timeout(&mut child, Duration::from_secs(900)).expect("run finished in time");
     assert!(status.success(), "launcher exit: {status}");
@@ -141,6 +172,52 @@ fn actor_killed_mid_run_is_restarted_and_garbage_is_counted() {
     let last = lines.last().unwrap();
     assert_eq!(last["final"], true);
     assert!(last["actor_restarts"].as_u64().unwrap() >= 1);
+    assert_eq!(last["learner_restarts"], 1, "{last}");
+    let log = std::fs::read_to_string(dir.0.join("logs").join("learner.log")).unwrap();
+    assert!(
+        log.contains("learner state restored"),
+        "learner log:\n{log}"
+    );
+    // The successor's policy was as good as the one it replaced: every
+    // evaluation after the kill (a fresh learner scores 0 for thousands of
+    // steps), and the update count went on from the saved state.
+    let after_kill = &lines[good_at..];
+    assert!(!after_kill.is_empty());
+    for l in after_kill {
+        assert!(
+            l["test_success"].as_f64().unwrap() >= 0.5,
+            "restored learner's policy scored {l}"
+        );
+    }
+    // A newer policy evaluated every epoch, across the kill too: a learner
+    // started afresh publishes versions the evaluator ignores as older, and
+    // no line comes until they pass the old ones (tens of epochs later).
+    let evals: Vec<(u64, u64)> = lines[good_at - 1..]
+        .iter()
+        .map(|l| {
+            (
+                l["env_steps"].as_u64().unwrap(),
+                l["policy_version"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    assert!(
+        evals
+            .windows(2)
+            .all(|w| w[0].1 < w[1].1 && w[1].0 - w[0].0 <= 2 * cfg.run.epoch_env_steps),
+        "(env steps, policy version) after the kill: {evals:?}"
+    );
+    let updates: Vec<u64> = lines
+        .iter()
+        .map(|l| l["updates"].as_u64().unwrap())
+        .collect();
+    assert!(
+        updates
+            .windows(2)
+            .all(|w| w[1] + cfg.learner.checkpoint_every >= w[0]),
+        "updates lost at most one checkpoint interval: {updates:?}"
+    );
+    assert!(*updates.last().unwrap() > saved.updates, "{updates:?}");
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.0.join("summary.json")).unwrap())
             .unwrap();

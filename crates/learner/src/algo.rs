@@ -1,7 +1,7 @@
 //! What the learner process needs of a learning algorithm, and the choice
 //! of algorithm a run configuration makes.
 
-use crate::nets::Head;
+use crate::nets::{Head, NetState};
 use crate::{ddpg::Ddpg, dqn::Dqn};
 use anyhow::{Result, bail};
 use burn::tensor::Device;
@@ -26,6 +26,11 @@ pub trait Algorithm {
     fn policy_sizes(&self) -> &[usize];
     fn head(&self) -> Head;
     fn updates(&self) -> u64;
+    /// Everything training needs to go on from here: networks, target
+    /// networks and optimiser states.
+    fn state(&self) -> Vec<NetState>;
+    /// Puts a saved [`state`](Algorithm::state) back; counting goes on from `updates`.
+    fn restore(&mut self, nets: &[NetState], updates: u64) -> Result<()>;
 }
 
 /// Policy head and output width for a run: DQN's Q values per discrete

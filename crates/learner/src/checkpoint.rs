@@ -3,6 +3,11 @@
 //! snapshots carry them), `obs_mean`, `obs_std`, `goal_mean`, `goal_std`;
 //! metadata: network kind (`dqn` or `ddpg-actor`), layer sizes, layout hash,
 //! policy version, env steps, updates.
+//!
+//! The learner's training state (every network, the target networks, the
+//! optimiser states) goes to a second file, [`STATE_FILE`], written every
+//! `learner.checkpoint_every` updates, so that a restarted learner goes on
+//! where the last one left off.
 
 use anyhow::{Context, Result};
 use safetensors::tensor::{Dtype, TensorView};
@@ -87,20 +92,42 @@ fn floats(st: &safetensors::SafeTensors, name: &str) -> Result<Vec<f32>> {
         .collect())
 }
 
+/// A safetensors file's metadata, for errors that name the file.
+struct Meta<'a> {
+    map: HashMap<String, String>,
+    path: &'a Path,
+}
+
+impl Meta<'_> {
+    fn get(&self, k: &str) -> Result<String> {
+        self.map
+            .get(k)
+            .cloned()
+            .ok_or_else(|| anyhow::anyhow!("{} lacks metadata {k:?}", self.path.display()))
+    }
+
+    fn num(&self, k: &str) -> Result<u64> {
+        self.get(k)?
+            .parse()
+            .with_context(|| format!("metadata {k} of {}", self.path.display()))
+    }
+}
+
+/// A safetensors file's bytes and metadata.
+fn read(path: &Path) -> Result<(Vec<u8>, Meta<'_>)> {
+    let data = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&data)
+        .map_err(|e| anyhow::anyhow!("{} is not a safetensors file: {e:?}", path.display()))?;
+    let map = meta.metadata().clone().unwrap_or_default();
+    Ok((data, Meta { map, path }))
+}
+
 /// Reads a checkpoint written by [`Checkpoint::save`], checking that its
 /// parts agree with each other.
 pub fn load(path: &Path) -> Result<Loaded> {
-    let data = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let st = safetensors::SafeTensors::deserialize(&data)
-        .map_err(|e| anyhow::anyhow!("{} is not a safetensors file: {e:?}", path.display()))?;
-    let (_, meta) =
-        safetensors::SafeTensors::read_metadata(&data).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let meta = meta.metadata().clone().unwrap_or_default();
-    let get = |k: &str| {
-        meta.get(k)
-            .cloned()
-            .ok_or_else(|| anyhow::anyhow!("checkpoint metadata lacks {k:?}"))
-    };
+    let (data, meta) = read(path)?;
+    let st = safetensors::SafeTensors::deserialize(&data).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let get = |k: &str| meta.get(k);
     let head = match get("kind")?.as_str() {
         "dqn" => crate::Head::QValues,
         "ddpg-actor" => crate::Head::Tanh,
@@ -128,7 +155,7 @@ pub fn load(path: &Path) -> Result<Loaded> {
             weights.len()
         );
     }
-    let num = |k: &str| -> Result<u64> { get(k)?.parse().with_context(|| format!("metadata {k}")) };
+    let num = |k: &str| meta.num(k);
     Ok(Loaded {
         head,
         layout_hash: num("layout_hash")?,
@@ -140,6 +167,116 @@ pub fn load(path: &Path) -> Result<Loaded> {
         goal_dim,
         weights,
     })
+}
+
+/// The learner's training state file in a checkpoint folder.
+pub const STATE_FILE: &str = "learner-state.safetensors";
+const STATE_FORMAT: &str = "hindsight-learner-state-1";
+
+/// What a restarted learner needs to go on training.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnerState {
+    pub algo: String,
+    pub run_id: u64,
+    pub layout_hash: u64,
+    /// The last policy version published before this state was written.
+    pub version: u64,
+    pub env_steps: u64,
+    pub updates: u64,
+    /// `obs_mean | obs_std | goal_mean | goal_std` the networks were trained with.
+    pub norm: Vec<f32>,
+    pub nets: Vec<crate::nets::NetState>,
+}
+
+impl LearnerState {
+    /// Writes to a temporary file, then renames it into place: a learner
+    /// killed while writing leaves the previous state whole.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let mut parts: Vec<(String, Dtype, Vec<u8>, usize)> = vec![(
+            "norm".into(),
+            Dtype::F32,
+            bytes(&self.norm),
+            self.norm.len(),
+        )];
+        let mut meta = HashMap::from([
+            ("format".to_string(), STATE_FORMAT.to_string()),
+            ("algo".to_string(), self.algo.clone()),
+            ("run_id".to_string(), self.run_id.to_string()),
+            ("layout_hash".to_string(), self.layout_hash.to_string()),
+            ("version".to_string(), self.version.to_string()),
+            ("env_steps".to_string(), self.env_steps.to_string()),
+            ("updates".to_string(), self.updates.to_string()),
+        ]);
+        let names: Vec<&str> = self.nets.iter().map(|n| n.name.as_str()).collect();
+        meta.insert("nets".into(), names.join(","));
+        for n in &self.nets {
+            let w = (format!("{}.weights", n.name), Dtype::F32);
+            parts.push((w.0, w.1, bytes(&n.weights), n.weights.len()));
+            if let Some(o) = &n.optim {
+                parts.push((format!("{}.optim", n.name), Dtype::U8, o.clone(), o.len()));
+            }
+            let ids: Vec<String> = n.ids.iter().map(u64::to_string).collect();
+            meta.insert(format!("{}.ids", n.name), ids.join(","));
+        }
+        let views: Vec<(&str, TensorView)> = parts
+            .iter()
+            .map(|(n, dt, b, len)| Ok((n.as_str(), TensorView::new(*dt, vec![*len], b)?)))
+            .collect::<Result<_, safetensors::SafeTensorError>>()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let data =
+            safetensors::serialize(views, Some(meta)).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir)?;
+        }
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, data).with_context(|| format!("cannot write {}", tmp.display()))?;
+        std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+    }
+
+    /// Reads a state written by [`LearnerState::save`].
+    pub fn load(path: &Path) -> Result<LearnerState> {
+        let (data, meta) = read(path)?;
+        let st =
+            safetensors::SafeTensors::deserialize(&data).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let get = |k: &str| meta.get(k);
+        if get("format")? != STATE_FORMAT {
+            anyhow::bail!(
+                "{} is not a learner state of this version ({STATE_FORMAT})",
+                path.display()
+            );
+        }
+        let num =
+            |k: &str| -> Result<u64> { get(k)?.parse().with_context(|| format!("metadata {k}")) };
+        let mut nets = Vec::new();
+        for name in get("nets")?.split(',').filter(|n| !n.is_empty()) {
+            let ids = get(&format!("{name}.ids"))?
+                .split(',')
+                .map(|v| v.parse::<u64>())
+                .collect::<Result<Vec<_>, _>>()
+                .with_context(|| format!("parameter ids of {name}"))?;
+            let optim = match st.tensor(&format!("{name}.optim")) {
+                Ok(t) if t.dtype() == Dtype::U8 => Some(t.data().to_vec()),
+                Ok(t) => anyhow::bail!("optimiser state of {name} is {:?}, not U8", t.dtype()),
+                Err(_) => None,
+            };
+            nets.push(crate::nets::NetState {
+                name: name.to_string(),
+                weights: floats(&st, &format!("{name}.weights"))?,
+                ids,
+                optim,
+            });
+        }
+        Ok(LearnerState {
+            algo: get("algo")?,
+            run_id: num("run_id")?,
+            layout_hash: num("layout_hash")?,
+            version: num("version")?,
+            env_steps: num("env_steps")?,
+            updates: num("updates")?,
+            norm: floats(&st, "norm")?,
+            nets,
+        })
+    }
 }
 
 #[cfg(test)]

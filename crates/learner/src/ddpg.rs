@@ -6,7 +6,10 @@
 //! Adam for both, Polyak-averaged target networks once per cycle.
 
 use crate::algo::{Algorithm, UpdateStats};
-use crate::nets::{Head, Mlp, Norm, Polyak, fill_inputs, mlp_sizes, to_flat};
+use crate::nets::{
+    Head, Mlp, NetState, Norm, Polyak, fill_inputs, mlp_sizes, optim_from, restore_flat,
+    take_state, to_flat,
+};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::tanh;
@@ -220,6 +223,36 @@ impl Algorithm for Ddpg {
     fn updates(&self) -> u64 {
         self.updates
     }
+
+    fn state(&self) -> Vec<NetState> {
+        vec![
+            NetState::of("actor", &self.actor, Some(&self.actor_optim)),
+            NetState::of("critic", &self.critic, Some(&self.critic_optim)),
+            NetState::of("actor_target", &self.actor_target, None),
+            NetState::of("critic_target", &self.critic_target, None),
+        ]
+    }
+
+    fn restore(&mut self, nets: &[NetState], updates: u64) -> anyhow::Result<()> {
+        // Every part is checked before anything changes.
+        let a = take_state(nets, "actor", &self.actor)?;
+        let c = take_state(nets, "critic", &self.critic)?;
+        let at = take_state(nets, "actor_target", &self.actor_target)?;
+        let ct = take_state(nets, "critic_target", &self.critic_target)?;
+        let placeholder = || AdamConfig::new().init();
+        let actor_optim = optim_from(std::mem::replace(&mut self.actor_optim, placeholder()), a)?;
+        let critic_optim = optim_from(std::mem::replace(&mut self.critic_optim, placeholder()), c)?;
+        (self.actor_optim, self.critic_optim) = (actor_optim, critic_optim);
+        let take = |m: &mut Mlp| std::mem::replace(m, Mlp::empty());
+        self.actor = restore_flat(take(&mut self.actor), &a.weights, &a.ids);
+        self.critic = restore_flat(take(&mut self.critic), &c.weights, &c.ids);
+        self.actor_target = restore_flat(take(&mut self.actor_target), &at.weights, &at.ids);
+        self.critic_target = restore_flat(take(&mut self.critic_target), &ct.weights, &ct.ids);
+        self.actor_avg = Polyak::new(&self.actor_target);
+        self.critic_avg = Polyak::new(&self.critic_target);
+        self.updates = updates;
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -297,6 +330,89 @@ mod tests {
         let dev = crate::service::device_named("ndarray").unwrap();
         let (a, _) = bandit(dev);
         assert!((a[0] - 0.5).abs() < 0.1, "action {a:?}, expected about 0.5");
+    }
+
+    #[test]
+    fn a_restored_learner_goes_on_exactly_where_the_saved_one_was() {
+        let d = DIMS;
+        let b = 32;
+        let mut p = vec![0.0; protocol::batch_len(&d, b)];
+        for (i, v) in p.iter_mut().enumerate() {
+            *v = ((i * 7919) % 101) as f32 / 101.0 - 0.5;
+        }
+        let view = BatchView::split(&d, b, &p);
+        let mut first = Ddpg::new((1, 1, 1), &cfg(), 3, Device::flex());
+        for _ in 0..5 {
+            first.update(&view);
+        }
+        first.update_target();
+        let path = std::env::temp_dir()
+            .join(format!("hs-state-{}", std::process::id()))
+            .join(crate::checkpoint::STATE_FILE);
+        crate::checkpoint::LearnerState {
+            algo: "ddpg".into(),
+            run_id: 1,
+            layout_hash: 2,
+            version: 3,
+            env_steps: 4,
+            updates: first.updates(),
+            norm: vec![0.0, 1.0, 0.0, 1.0],
+            nets: first.state(),
+        }
+        .save(&path)
+        .unwrap();
+        let back = crate::checkpoint::LearnerState::load(&path).unwrap();
+        std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
+        assert!(back.nets == first.state(), "state reads back as written");
+        assert_eq!((back.version, back.updates), (3, 5));
+
+        // Another seed: only the restore can make it equal.
+        let mut second = Ddpg::new((1, 1, 1), &cfg(), 99, Device::flex());
+        second.restore(&back.nets, back.updates).unwrap();
+        assert_eq!(second.policy_weights(), first.policy_weights());
+        for _ in 0..3 {
+            let (s1, s2) = (first.update(&view), second.update(&view));
+            assert_eq!((s1.loss, s1.actor_loss), (s2.loss, s2.actor_loss));
+        }
+        first.update_target();
+        second.update_target();
+        // Equal after further steps only if Adam's moments came back too.
+        assert_eq!(second.policy_weights(), first.policy_weights());
+        // Every network (targets included) alike; the optimiser bytes may
+        // list parameters in another order, their effect is checked above.
+        for (a, b) in second.state().iter().zip(first.state()) {
+            assert!(
+                a.weights == b.weights && a.ids == b.ids,
+                "{} differs",
+                a.name
+            );
+        }
+        assert_eq!(second.updates(), 8);
+
+        // With the networks alone (a fresh optimiser) the steps differ:
+        // the check above is one on the optimiser state.
+        let untrained = Ddpg::new((1, 1, 1), &cfg(), 7, Device::flex()).state();
+        let mut nets_only = back.nets.clone();
+        for (n, u) in nets_only.iter_mut().zip(&untrained) {
+            n.optim = u.optim.clone();
+        }
+        let mut third = Ddpg::new((1, 1, 1), &cfg(), 99, Device::flex());
+        third.restore(&nets_only, 5).unwrap();
+        for _ in 0..3 {
+            third.update(&view);
+        }
+        third.update_target();
+        assert!(third.policy_weights() != first.policy_weights());
+        for n in &mut nets_only {
+            n.optim = None;
+        }
+        let e = third.restore(&nets_only, 5).unwrap_err().to_string();
+        assert!(e.contains("no optimiser state"), "{e}");
+        let mut wrong = cfg();
+        wrong.hidden = vec![16, 16];
+        let mut other = Ddpg::new((1, 1, 1), &wrong, 1, Device::flex());
+        let e = other.restore(&back.nets, 5).unwrap_err().to_string();
+        assert!(e.contains("weights"), "{e}");
     }
 
     #[test]

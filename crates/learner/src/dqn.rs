@@ -3,7 +3,10 @@
 //! clipped to `[-1/(1-γ), 0]`, Adam.
 
 use crate::algo::{Algorithm, UpdateStats};
-use crate::nets::{Head, Mlp, Norm, Polyak, fill_inputs, mlp_sizes, to_flat};
+use crate::nets::{
+    Head, Mlp, NetState, Norm, Polyak, fill_inputs, mlp_sizes, optim_from, restore_flat,
+    take_state, to_flat,
+};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
@@ -154,6 +157,29 @@ impl Algorithm for Dqn {
 
     fn updates(&self) -> u64 {
         self.updates
+    }
+
+    fn state(&self) -> Vec<NetState> {
+        vec![
+            NetState::of("q", &self.online, Some(&self.optim)),
+            NetState::of("q_target", &self.target, None),
+        ]
+    }
+
+    fn restore(&mut self, nets: &[NetState], updates: u64) -> anyhow::Result<()> {
+        let q = take_state(nets, "q", &self.online)?;
+        let t = take_state(nets, "q_target", &self.target)?;
+        self.optim = optim_from(
+            std::mem::replace(&mut self.optim, AdamConfig::new().init()),
+            q,
+        )?;
+        let online = std::mem::replace(&mut self.online, Mlp::empty());
+        self.online = restore_flat(online, &q.weights, &q.ids);
+        let target = std::mem::replace(&mut self.target, Mlp::empty());
+        self.target = restore_flat(target, &t.weights, &t.ids);
+        self.polyak_avg = Polyak::new(&self.target);
+        self.updates = updates;
+        Ok(())
     }
 }
 

@@ -6,7 +6,8 @@ use clap::Parser;
 struct Args {
     #[command(flatten)]
     common: protocol::config::ProcessArgs,
-    /// Folder for the final policy checkpoint (safetensors).
+    /// Folder for checkpoints (safetensors): the final policy, and the
+    /// training state, which a learner started again on the same run goes on from.
     #[arg(long)]
     checkpoint_dir: Option<std::path::PathBuf>,
     /// Instead of joining a run: time SECONDS of updates on synthetic

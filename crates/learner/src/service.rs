@@ -92,6 +92,37 @@ impl PolicyOut {
     }
 }
 
+/// The training state at `path`, when there is one of this run that fits
+/// this configuration; a state of another run is left alone (and will be
+/// overwritten), one that does not fit is an error.
+fn restorable(
+    cfg: &RunConfig,
+    layout: u64,
+    path: &std::path::Path,
+) -> Result<Option<crate::checkpoint::LearnerState>> {
+    if !path.exists() {
+        return Ok(None);
+    }
+    let st = crate::checkpoint::LearnerState::load(path)?;
+    if st.run_id != cfg.run.run_id {
+        tracing::warn!(
+            path = %path.display(),
+            "learner state of another run (id {}): starting afresh",
+            st.run_id
+        );
+        return Ok(None);
+    }
+    if st.algo != cfg.learner.algo || st.layout_hash != layout {
+        bail!(
+            "{} holds a {} learner of another network layout than this run's {}",
+            path.display(),
+            st.algo,
+            cfg.learner.algo
+        );
+    }
+    Ok(Some(st))
+}
+
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
         return 0.0;
@@ -100,7 +131,9 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 }
 
 /// Trains until the budget is spent; with `checkpoints`, writes the final
-/// policy there as `policy-final.safetensors`.
+/// policy there as `policy-final.safetensors`, keeps the training state
+/// there (every `learner.checkpoint_every` updates and at the end), and
+/// goes on from that state when it finds one of this run at start.
 pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()> {
     let (dims, spec) = dims(cfg)?;
     let l = &cfg.learner;
@@ -126,13 +159,57 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
     let mut norm = crate::nets::identity_norm(dims.obs, dims.goal);
     let mut version = 0u64;
     let mut env_steps = 0u64;
-    policy.send(version, 0, 0, 0, &norm, algo.policy_weights())?;
+    let state_path = checkpoints.map(|d| d.join(crate::checkpoint::STATE_FILE));
+    if let Some(path) = &state_path
+        && let Some(st) = restorable(cfg, layout, path)?
+    {
+        algo.restore(&st.nets, st.updates)?;
+        norm.copy_from_slice(&st.norm);
+        env_steps = st.env_steps;
+        // The learner that wrote this state may have published up to one
+        // interval's snapshots after it (and one more): start above them,
+        // or actors would ignore the restored policy as old.
+        version = st.version + l.checkpoint_every.div_ceil(l.publish_every) + 2;
+        tracing::info!(
+            path = %path.display(),
+            updates = st.updates,
+            env_steps,
+            version,
+            "learner state restored"
+        );
+    }
+    policy.send(
+        version,
+        0,
+        env_steps,
+        algo.updates(),
+        &norm,
+        algo.policy_weights(),
+    )?;
     let _ = wake_actors.notify();
     tracing::info!(
         run = cfg.run.run_id,
         weights = n_weights,
-        "learner ready, policy v0 published"
+        version,
+        "learner ready, policy published"
     );
+    let save_state =
+        |algo: &dyn crate::Algorithm, version, env_steps, norm: &[f32]| -> Result<()> {
+            let Some(path) = &state_path else {
+                return Ok(());
+            };
+            crate::checkpoint::LearnerState {
+                algo: l.algo.clone(),
+                run_id: cfg.run.run_id,
+                layout_hash: layout,
+                version,
+                env_steps,
+                updates: algo.updates(),
+                norm: norm.to_vec(),
+                nets: algo.state(),
+            }
+            .save(path)
+        };
 
     let mut rejects = RejectCounter::default();
     let mut in_flight = 0usize;
@@ -200,6 +277,11 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
             n_sum += 1;
             if algo.updates().is_multiple_of(l.target_update_every) {
                 algo.update_target();
+            }
+            // Before this update's snapshot, so a restored learner's
+            // versions start above every one sent after the state.
+            if l.checkpoint_every > 0 && algo.updates().is_multiple_of(l.checkpoint_every) {
+                save_state(algo.as_ref(), version, env_steps, &norm)?;
             }
             if algo.updates().is_multiple_of(l.publish_every) {
                 version += 1;
@@ -285,6 +367,7 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
             version,
             "budget spent, final policy published"
         );
+        save_state(algo.as_ref(), version, env_steps, &norm)?;
         if let Some(dir) = checkpoints {
             let path = dir.join("policy-final.safetensors");
             let updates = algo.updates();

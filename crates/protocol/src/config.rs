@@ -119,6 +119,10 @@ pub struct LearnerSection {
     /// critic halves side by side on two).
     #[serde(default = "one")]
     pub threads: usize,
+    /// Updates between two writes of the learner's training state (networks,
+    /// targets, optimiser), from which a restarted learner goes on; 0: never.
+    #[serde(default = "default_checkpoint_every")]
+    pub checkpoint_every: u64,
 }
 
 impl LearnerSection {
@@ -141,6 +145,7 @@ impl LearnerSection {
             action_l2: 1.0,
             backend: default_backend(),
             threads: 1,
+            checkpoint_every: default_checkpoint_every(),
         }
     }
 }
@@ -157,6 +162,9 @@ pub struct ActorSection {
     pub noise_std: f64,
 }
 
+fn default_checkpoint_every() -> u64 {
+    2000
+}
 fn default_seed() -> u64 {
     1
 }
