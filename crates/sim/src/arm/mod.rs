@@ -1,11 +1,13 @@
 //! Fetch-like manipulation tasks on rapier3d: a 7-DoF arm with a two-finger
 //! parallel gripper over a table, driven like MuJoCo Fetch's mocap control.
 //!
-//! The arm's links are kinematic bodies placed by forward kinematics of the
+//! The arm's links are kinematic bodies moved by forward kinematics of the
 //! joint angles that IK solves for each new gripper target (so they never
-//! leave their limits, and the gripper is clamped above the table); the
-//! fingers are dynamic bodies on motorised prismatic joints, so grasps hold
-//! by friction against a squeezing force, as real fingers do.
+//! leave their limits, and the gripper is clamped above the table). For
+//! PickAndPlace the fingers are dynamic bodies on motorised prismatic
+//! joints, so grasps hold by friction against a squeezing force, as real
+//! fingers do; the other tasks block the gripper closed, as Fetch does, and
+//! their pads are part of the hand.
 
 pub mod kinematics;
 pub mod scripted;
@@ -173,6 +175,10 @@ impl Fetch {
         w.gravity = Vec3::new(0.0, 0.0, -9.81);
         w.integration_parameters.dt = CONTROL_DT / SUBSTEPS as f32;
         w.integration_parameters.num_solver_iterations = 4;
+        // No CCD: nothing here moves more than a pad's thickness in one
+        // substep (the physics tests pass with the same figures without it),
+        // and rapier's CCD pass allocates three buffers every substep.
+        w.integration_parameters.max_ccd_substeps = 0;
         w.integration_parameters.friction_model = FrictionModel::Coulomb;
         w.integration_parameters.normalized_allowed_linear_error = 0.001;
         // Stiffer contacts with the (fixed) table: a tipped cube pressed by
@@ -205,7 +211,7 @@ impl Fetch {
         for i in FIRST_COLLIDING_LINK..7 {
             let (a, b, r) = link_segment(&f, i);
             let half = (b - a).length() * 0.5;
-            let body = RigidBodyBuilder::kinematic_position_based().pose(link_pose(a, b));
+            let body = RigidBodyBuilder::kinematic_velocity_based().pose(link_pose(a, b));
             let col = ColliderBuilder::capsule_z(half, r)
                 .translation(Vec3::new(0.0, 0.0, half))
                 .collision_groups(groups(G_ARM, G_OBJECT));
@@ -218,12 +224,11 @@ impl Fetch {
         // arm closely, yet pushes on what it meets with bounded force, as a
         // real arm (and Fetch's soft mocap weld) does.
         let start_pose = Pose::from_parts(grip, tool);
-        self.mocap = w.insert_body(RigidBodyBuilder::kinematic_position_based().pose(start_pose));
+        self.mocap = w.insert_body(RigidBodyBuilder::kinematic_velocity_based().pose(start_pose));
         let palm_body = RigidBodyBuilder::dynamic()
             .pose(start_pose)
             .gravity_scale(0.0)
-            .can_sleep(false)
-            .ccd_enabled(true);
+            .can_sleep(false);
         // Palm box above the pads (tool z points down, so "above" is -z).
         let palm_col = ColliderBuilder::cuboid(0.02, MAX_OPEN + 2.0 * PAD_HALF[1], 0.012)
             .translation(Vec3::new(0.0, 0.0, -(PAD_HALF[2] + 0.014)))
@@ -245,17 +250,24 @@ impl Fetch {
         };
         for (k, side) in [1.0f32, -1.0].into_iter().enumerate() {
             let axis = Vec3::new(0.0, side, 0.0);
-            let pose = Pose::from_parts(grip + tool * (axis * open), tool);
-            let body = RigidBodyBuilder::dynamic()
-                .pose(pose)
-                .ccd_enabled(true)
-                .can_sleep(false)
-                .gravity_scale(0.0);
             let col = ColliderBuilder::cuboid(PAD_HALF[0], PAD_HALF[1], PAD_HALF[2])
                 .translation(axis * PAD_HALF[1])
                 .friction(1.5)
                 .density(800.0)
                 .collision_groups(groups(G_HAND, G_OBJECT | G_TABLE));
+            if !self.task.gripper_free() {
+                // Blocked closed, as Fetch blocks them for these tasks: the
+                // pads are part of the hand, and no finger joints need solving.
+                w.insert_collider(col, Some(self.palm));
+                self.finger_joints[k] = ImpulseJointHandle::invalid();
+                self.fingers[k] = self.palm;
+                continue;
+            }
+            let pose = Pose::from_parts(grip + tool * (axis * open), tool);
+            let body = RigidBodyBuilder::dynamic()
+                .pose(pose)
+                .can_sleep(false)
+                .gravity_scale(0.0);
             let h = w.insert(body, col).0;
             let joint = PrismaticJointBuilder::new(axis)
                 .local_anchor1(Vec3::ZERO)
@@ -288,7 +300,6 @@ impl Fetch {
                 .collision_groups(groups(G_OBJECT, G_TABLE | G_ARM | G_HAND));
             let body = RigidBodyBuilder::dynamic()
                 .translation(Vec3::new(x, y, TABLE_TOP + z))
-                .ccd_enabled(true)
                 .can_sleep(false);
             w.insert(body, col).0
         });
@@ -473,6 +484,22 @@ impl Fetch {
         self.goal = goal;
     }
 
+    /// Sets a kinematic body moving from pose `a` to pose `b` at constant
+    /// velocity over one control period. Velocities set once per env step,
+    /// rather than a new pose every substep, spare rapier a round of change
+    /// tracking (and its allocations) per substep; the start pose is set
+    /// exactly, so nothing drifts.
+    fn glide(&mut self, h: RigidBodyHandle, a: Pose, b: Pose) {
+        let rb = &mut self.world.bodies[h];
+        let com = rb.local_center_of_mass();
+        rb.set_position(a, true);
+        rb.set_linvel((b * com - a * com) / CONTROL_DT, true);
+        rb.set_angvel(
+            (b.rotation * a.rotation.inverse()).to_scaled_axis() / CONTROL_DT,
+            true,
+        );
+    }
+
     /// Moves the kinematic arm to new joint angles over the substeps and steps physics.
     fn advance(&mut self, target: Vector3<f32>, open: f32) {
         let from = fk(&self.q);
@@ -489,17 +516,13 @@ impl Fetch {
                     .set_motor_position(JointAxis::LinX, open, 4000.0, 120.0);
             }
         }
-        for s in 1..=SUBSTEPS {
-            let a = s as f64 / SUBSTEPS as f64;
-            for i in FIRST_COLLIDING_LINK..7 {
-                let p = v3(&from.points[i].lerp(&to.points[i], a));
-                let q = v3(&from.points[i + 1].lerp(&to.points[i + 1], a));
-                self.world.bodies[self.links[i]].set_next_kinematic_position(link_pose(p, q));
-            }
-            let p = from.points[7].lerp(&to.points[7], a);
-            let r = from.tool.slerp(&to.tool, a);
-            self.world.bodies[self.mocap]
-                .set_next_kinematic_position(Pose::from_parts(v3(&p), quat(&r)));
+        for i in FIRST_COLLIDING_LINK..7 {
+            let pose = |f: &kinematics::Frames| link_pose(v3(&f.points[i]), v3(&f.points[i + 1]));
+            self.glide(self.links[i], pose(&from), pose(&to));
+        }
+        let tool = |f: &kinematics::Frames| Pose::from_parts(v3(&f.points[7]), quat(&f.tool));
+        self.glide(self.mocap, tool(&from), tool(&to));
+        for _ in 0..SUBSTEPS {
             self.world.step();
         }
         self.prev_grip = self.grip;

@@ -159,7 +159,10 @@ fn push(grip: [f32; 3], obj: [f32; 3], goal: [f32; 3]) -> [f32; 4] {
         return [0.0, 0.0, 0.0, -1.0];
     }
     let dir = heading(obj, goal);
-    let back = CUBE_HALF + PAD_HALF[0] + 0.012;
+    // Clear of the cube along `dir`: the cube's and the closed pads'
+    // (square) footprints both reach further along a diagonal.
+    let reach = dir[0].abs() + dir[1].abs();
+    let back = (CUBE_HALF + PAD_HALF[0]) * reach + 0.012;
     let behind = [
         obj[0] - dir[0] * back,
         obj[1] - dir[1] * back,
