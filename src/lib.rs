@@ -340,7 +340,14 @@ fn supervise(
                 _ if learner_done.is_some() => {}
                 _ => {
                     if p.restarts >= 20 {
-                        eprintln!("{} keeps failing ({status}); giving up", r.name());
+                        eprintln!(
+                            "{} keeps failing ({status}); giving up; see {}",
+                            r.name(),
+                            run_dir
+                                .join("logs")
+                                .join(format!("{}.log", r.name()))
+                                .display()
+                        );
                         outcome = Some(Outcome::Failed);
                         continue;
                     }

@@ -280,8 +280,13 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
             }
             // Before this update's snapshot, so a restored learner's
             // versions start above every one sent after the state.
-            if l.checkpoint_every > 0 && algo.updates().is_multiple_of(l.checkpoint_every) {
-                save_state(algo.as_ref(), version, env_steps, &norm)?;
+            // A state that cannot be written costs a restart its progress,
+            // not the run: warn and train on.
+            if l.checkpoint_every > 0
+                && algo.updates().is_multiple_of(l.checkpoint_every)
+                && let Err(e) = save_state(algo.as_ref(), version, env_steps, &norm)
+            {
+                tracing::warn!("learner state not saved: {e:#}");
             }
             if algo.updates().is_multiple_of(l.publish_every) {
                 version += 1;
@@ -367,7 +372,9 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
             version,
             "budget spent, final policy published"
         );
-        save_state(algo.as_ref(), version, env_steps, &norm)?;
+        if let Err(e) = save_state(algo.as_ref(), version, env_steps, &norm) {
+            tracing::warn!("learner state not saved: {e:#}");
+        }
         if let Some(dir) = checkpoints {
             let path = dir.join("policy-final.safetensors");
             let updates = algo.updates();
