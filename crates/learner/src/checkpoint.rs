@@ -31,22 +31,49 @@ fn bytes(v: &[f32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
+/// Writes named tensors (dtype, little-endian bytes, one dimension each)
+/// and metadata as a safetensors file: to a temporary file first, then
+/// renamed into place, so a process killed while writing leaves the
+/// previous file whole.
+fn write(
+    path: &Path,
+    parts: &[(String, Dtype, Vec<u8>)],
+    meta: HashMap<String, String>,
+) -> Result<()> {
+    let views: Vec<(&str, TensorView)> = parts
+        .iter()
+        .map(|(n, dt, b)| {
+            Ok((
+                n.as_str(),
+                TensorView::new(*dt, vec![b.len() * 8 / dt.bitsize()], b)?,
+            ))
+        })
+        .collect::<Result<_, safetensors::SafeTensorError>>()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let data = safetensors::serialize(views, Some(meta)).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, data).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn f32s(name: &str, v: &[f32]) -> (String, Dtype, Vec<u8>) {
+    (name.to_string(), Dtype::F32, bytes(v))
+}
+
 impl Checkpoint<'_> {
     pub fn save(&self, path: &Path) -> Result<()> {
         let o = self.obs_dim;
         let g = (self.norm.len() - 2 * o) / 2;
-        let parts: Vec<(&str, Vec<u8>, usize)> = vec![
-            ("weights", bytes(self.weights), self.weights.len()),
-            ("obs_mean", bytes(&self.norm[..o]), o),
-            ("obs_std", bytes(&self.norm[o..2 * o]), o),
-            ("goal_mean", bytes(&self.norm[2 * o..2 * o + g]), g),
-            ("goal_std", bytes(&self.norm[2 * o + g..]), g),
+        let parts = [
+            f32s("weights", self.weights),
+            f32s("obs_mean", &self.norm[..o]),
+            f32s("obs_std", &self.norm[o..2 * o]),
+            f32s("goal_mean", &self.norm[2 * o..2 * o + g]),
+            f32s("goal_std", &self.norm[2 * o + g..]),
         ];
-        let views: Vec<(&str, TensorView)> = parts
-            .iter()
-            .map(|(n, b, len)| Ok((*n, TensorView::new(Dtype::F32, vec![*len], b)?)))
-            .collect::<Result<_, safetensors::SafeTensorError>>()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
         let meta = HashMap::from([
             ("kind".to_string(), self.head.name().to_string()),
             ("sizes".to_string(), format!("{:?}", self.sizes)),
@@ -55,12 +82,7 @@ impl Checkpoint<'_> {
             ("env_steps".to_string(), self.env_steps.to_string()),
             ("updates".to_string(), self.updates.to_string()),
         ]);
-        let data =
-            safetensors::serialize(views, Some(meta)).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir)?;
-        }
-        std::fs::write(path, data).with_context(|| format!("cannot write {}", path.display()))
+        write(path, &parts, meta)
     }
 }
 
@@ -128,11 +150,9 @@ pub fn load(path: &Path) -> Result<Loaded> {
     let (data, meta) = read(path)?;
     let st = safetensors::SafeTensors::deserialize(&data).map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let get = |k: &str| meta.get(k);
-    let head = match get("kind")?.as_str() {
-        "dqn" => crate::Head::QValues,
-        "ddpg-actor" => crate::Head::Tanh,
-        other => anyhow::bail!("checkpoint kind {other:?} is unknown"),
-    };
+    let kind = get("kind")?;
+    let head = crate::Head::parse(&kind)
+        .ok_or_else(|| anyhow::anyhow!("checkpoint kind {kind:?} is unknown"))?;
     let sizes: Vec<usize> = get("sizes")?
         .trim_matches(|c| c == '[' || c == ']')
         .split(',')
@@ -189,15 +209,10 @@ pub struct LearnerState {
 }
 
 impl LearnerState {
-    /// Writes to a temporary file, then renames it into place: a learner
-    /// killed while writing leaves the previous state whole.
+    /// Written atomically (see [`write`]): a learner killed while writing
+    /// leaves the previous state whole.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let mut parts: Vec<(String, Dtype, Vec<u8>, usize)> = vec![(
-            "norm".into(),
-            Dtype::F32,
-            bytes(&self.norm),
-            self.norm.len(),
-        )];
+        let mut parts = vec![f32s("norm", &self.norm)];
         let mut meta = HashMap::from([
             ("format".to_string(), STATE_FORMAT.to_string()),
             ("algo".to_string(), self.algo.clone()),
@@ -210,27 +225,14 @@ impl LearnerState {
         let names: Vec<&str> = self.nets.iter().map(|n| n.name.as_str()).collect();
         meta.insert("nets".into(), names.join(","));
         for n in &self.nets {
-            let w = (format!("{}.weights", n.name), Dtype::F32);
-            parts.push((w.0, w.1, bytes(&n.weights), n.weights.len()));
+            parts.push(f32s(&format!("{}.weights", n.name), &n.weights));
             if let Some(o) = &n.optim {
-                parts.push((format!("{}.optim", n.name), Dtype::U8, o.clone(), o.len()));
+                parts.push((format!("{}.optim", n.name), Dtype::U8, o.clone()));
             }
             let ids: Vec<String> = n.ids.iter().map(u64::to_string).collect();
             meta.insert(format!("{}.ids", n.name), ids.join(","));
         }
-        let views: Vec<(&str, TensorView)> = parts
-            .iter()
-            .map(|(n, dt, b, len)| Ok((n.as_str(), TensorView::new(*dt, vec![*len], b)?)))
-            .collect::<Result<_, safetensors::SafeTensorError>>()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let data =
-            safetensors::serialize(views, Some(meta)).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir)?;
-        }
-        let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, data).with_context(|| format!("cannot write {}", tmp.display()))?;
-        std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+        write(path, &parts, meta)
     }
 
     /// Reads a state written by [`LearnerState::save`].
@@ -245,8 +247,7 @@ impl LearnerState {
                 path.display()
             );
         }
-        let num =
-            |k: &str| -> Result<u64> { get(k)?.parse().with_context(|| format!("metadata {k}")) };
+        let num = |k: &str| meta.num(k);
         let mut nets = Vec::new();
         for name in get("nets")?.split(',').filter(|n| !n.is_empty()) {
             let ids = get(&format!("{name}.ids"))?

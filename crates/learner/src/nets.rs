@@ -312,6 +312,13 @@ impl Head {
             Head::Tanh => "ddpg-actor",
         }
     }
+
+    /// The head a [`name`](Head::name) stands for.
+    pub fn parse(name: &str) -> Option<Head> {
+        [Head::QValues, Head::Tanh]
+            .into_iter()
+            .find(|h| h.name() == name)
+    }
 }
 
 /// What actors run: the policy network on the inference device, with the
