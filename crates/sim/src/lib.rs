@@ -3,7 +3,6 @@
 
 pub mod arm;
 mod bitflip;
-pub mod png;
 pub mod render;
 
 pub use arm::{Fetch, Task};

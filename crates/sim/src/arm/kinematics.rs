@@ -36,6 +36,30 @@ pub const UPPER: [f64; 7] = [2.9, 1.8, 2.9, 3.0, 2.9, 3.6, 2.9];
 /// Elbow up, gripper down over the table: the IK's start and its null-space pull.
 pub const REST: [f64; 7] = [0.0, 0.35, 0.0, 1.6, 0.0, 1.19, 0.0];
 
+/// The shoulder pitch joint, from which the arm's reach is measured.
+const SHOULDER: [f64; 3] = [0.0, 0.0, 0.73];
+/// Flange and tool: the wrist stands this far above the grip point.
+const WRIST_ABOVE_GRIP: f64 = 0.18;
+/// Farthest the wrist goes from the shoulder (the four 0.25 m links
+/// stretched, less a margin in which the IK still converges).
+const REACH: f64 = 0.92;
+/// The arm works in front of itself: the grip point stays this far ahead.
+const MIN_X: f64 = 0.25;
+
+/// The point nearest `t` that this arm reaches with the tool pointing
+/// down: its physical limit, as Fetch's arm has its own.
+pub fn within_reach(t: &Vector3<f64>) -> Vector3<f64> {
+    let mut t = *t;
+    t.x = t.x.max(MIN_X);
+    let shoulder = Vector3::from(SHOULDER);
+    let wrist = t + Vector3::new(0.0, 0.0, WRIST_ABOVE_GRIP);
+    let d = wrist - shoulder;
+    if d.norm() > REACH {
+        return shoulder + d * (REACH / d.norm()) - Vector3::new(0.0, 0.0, WRIST_ABOVE_GRIP);
+    }
+    t
+}
+
 /// Joint positions and frames from forward kinematics.
 #[derive(Debug, Clone, Copy)]
 pub struct Frames {
@@ -141,5 +165,42 @@ mod tests {
             // Elbow stays above the grip point: the arm comes from above.
             assert!(f.points[3].z > t.z);
         }
+    }
+
+    #[test]
+    fn every_point_within_reach_is_reached_from_its_neighbour() {
+        // A walk through the whole reachable region in small steps, as the
+        // env's IK sees it (warm start, 8 iterations a step): it never
+        // loses the target or the tool-down pose.
+        let mut q = Q::from(REST);
+        ik(&mut q, &Vector3::new(0.55, 0.0, 0.55), 100);
+        let mut worst: f64 = 0.0;
+        let mut pos = Vector3::new(0.55, 0.0, 0.55);
+        let mut rng = 12345u64;
+        for _ in 0..20_000 {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            let step = Vector3::new(
+                (rng & 0xff) as f64 / 255.0 - 0.5,
+                ((rng >> 8) & 0xff) as f64 / 255.0 - 0.5,
+                ((rng >> 16) & 0xff) as f64 / 255.0 - 0.5,
+            ) * 0.1;
+            let mut next = within_reach(&(pos + step));
+            next.z = next.z.clamp(0.426, 1.2);
+            let next = within_reach(&next);
+            let from = fk(&q).points[7];
+            ik(&mut q, &next, 8);
+            // One env step moves the grip point at most 5 cm per axis; the
+            // IK follows within a millimetre once settled.
+            let err = ik(&mut q, &next, 8);
+            worst = worst.max(err);
+            assert!(
+                err < 2e-3,
+                "lost the target {next:?} coming from {from:?}: {err}"
+            );
+            pos = next;
+        }
+        eprintln!("worst IK residual over the walk: {worst:.2e} m");
     }
 }

@@ -9,6 +9,7 @@
 //! fingers do; the other tasks block the gripper closed, as Fetch does, and
 //! their pads are part of the hand.
 
+pub mod fidelity;
 pub mod kinematics;
 pub mod scripted;
 
@@ -19,16 +20,16 @@ use rand::{Rng, SeedableRng, rngs::SmallRng};
 use rapier3d::glamx::glam::{EulerRot, Quat};
 use rapier3d::prelude::*;
 
+/// Table top height, as Fetch's (its table0 is 0.2 high, centred at z = 0.2).
 pub const TABLE_TOP: f32 = 0.4;
-/// Table: x in [0.2, 1.4], y in [-0.6, 0.6].
-const TABLE_CENTER: [f32; 2] = [0.8, 0.0];
-const TABLE_HALF: [f32; 2] = [0.6, 0.6];
+/// The cube's half edge, as Fetch's object0 box.
 pub const CUBE_HALF: f32 = 0.025;
-pub const PUCK_RADIUS: f32 = 0.03;
-pub const PUCK_HALF_HEIGHT: f32 = 0.015;
+/// The Slide puck, as FetchSlide's cylinder: radius and half height.
+pub const PUCK_RADIUS: f32 = 0.025;
+pub const PUCK_HALF_HEIGHT: f32 = 0.02;
 /// Finger pads: half extents (along tool x, opening y, height z).
 pub const PAD_HALF: [f32; 3] = [0.012, 0.006, 0.022];
-/// Most each finger opens (inner face from the centre plane).
+/// Most each finger opens (inner face from the centre plane), Fetch's finger joint range.
 pub const MAX_OPEN: f32 = 0.05;
 pub const CONTROL_DT: f32 = 0.04;
 const SUBSTEPS: usize = 7;
@@ -38,12 +39,18 @@ const HAND_STIFFNESS: f32 = 6000.0;
 const HAND_DAMPING: f32 = 150.0;
 const HAND_MAX_FORCE: f32 = 40.0;
 pub const MAX_STEPS: usize = 50;
-/// Grip-point start, as Fetch starts its gripper over the table.
-pub const GRIP_START: [f32; 3] = [0.55, 0.0, 0.55];
+/// Where the grip point starts in the table plane. Fetch's arm is larger
+/// than this one, so its start (1.342, 0.749) is moved into this arm's
+/// reach; every other position (table, objects, goals) is placed relative
+/// to it exactly as Fetch places them relative to its initial gripper.
+pub const GRIP_START_XY: [f32; 2] = [0.55, 0.0];
 /// The grip point may not go lower: the pads then just clear the table.
-const GRIP_MIN_Z: f32 = TABLE_TOP + PAD_HALF[2] + 0.004;
-const WORKSPACE_LO: [f32; 3] = [0.25, -0.45, GRIP_MIN_Z];
-const WORKSPACE_HI: [f32; 3] = [1.0, 0.45, 0.85];
+pub const GRIP_MIN_Z: f32 = TABLE_TOP + PAD_HALF[2] + 0.004;
+/// Objects must start at least this far (in the table plane) from the
+/// gripper, as in every Fetch object task.
+pub const MIN_OBJECT_GRIP_DISTANCE: f32 = 0.1;
+/// Fetch's floor: what falls off the table lands here.
+const FLOOR: f32 = 0.0;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Task {
@@ -79,6 +86,47 @@ impl Task {
     }
     pub fn obs_dim(self) -> usize {
         if self.has_object() { 25 } else { 10 }
+    }
+
+    /// The grip point at reset. Fetch lifts its gripper by
+    /// `gripper_extra_height` (0.2 for Reach and PickAndPlace: 0.1347 above
+    /// the table; 0 for Push and −0.02 for Slide: fingers down on the table).
+    pub fn grip_start(self) -> [f32; 3] {
+        let z = match self {
+            Task::Reach | Task::PickAndPlace => TABLE_TOP + 0.1347,
+            // Fetch's fingertips rest on the table; these pads just clear it.
+            Task::Push | Task::Slide => GRIP_MIN_Z,
+        };
+        [GRIP_START_XY[0], GRIP_START_XY[1], z]
+    }
+
+    /// The table: centre (x, y) and half extents, placed from the initial
+    /// gripper as Fetch's table0 is (0.5 x 0.7 m; Slide's 1.25 x 0.9 m,
+    /// reaching 0.96 m ahead of the gripper).
+    pub fn table(self) -> ([f32; 2], [f32; 2]) {
+        let [x, y] = GRIP_START_XY;
+        match self {
+            Task::Slide => ([x + 0.3317, y + 0.0011], [0.625, 0.45]),
+            Task::Push => ([x - 0.0455, y + 0.0009], [0.25, 0.35]),
+            Task::Reach | Task::PickAndPlace => ([x - 0.0418, y + 0.0009], [0.25, 0.35]),
+        }
+    }
+
+    /// Friction of the table top. Slide's is Fetch's 0.1 (the puck's too).
+    /// Fetch's is 1 elsewhere; here 0.5, so the cube (friction 1) meets the
+    /// table with 0.75 (rapier averages the two). At 1 a cube pushed by these
+    /// pads, which reach up to its middle where Fetch's fingertips push it
+    /// lower, sticks more often (scripted Push 0.94 against 0.97; docs/FETCH.md).
+    fn friction(self) -> f32 {
+        if self == Task::Slide { 0.1 } else { 0.5 }
+    }
+
+    /// Fetch's `obj_range`, `target_range` and `target_offset` (x).
+    pub fn ranges(self) -> (f32, f32, f32) {
+        match self {
+            Task::Slide => (0.1, 0.3, 0.4),
+            _ => (0.15, 0.15, 0.0),
+        }
     }
 }
 
@@ -159,11 +207,11 @@ impl Fetch {
             finger_joints: [ImpulseJointHandle::invalid(); 2],
             object: None,
             q: Q::from(kinematics::REST),
-            grip: Vector3::from(GRIP_START),
+            grip: Vector3::from(task.grip_start()),
             goal: [0.0; 3],
             obs: Obs::default(),
             t: 0,
-            prev_grip: Vector3::from(GRIP_START),
+            prev_grip: Vector3::from(task.grip_start()),
         };
         env.reset(0);
         env
@@ -187,23 +235,23 @@ impl Fetch {
             .static_contact_softness
             .natural_frequency = 200.0;
         let slide = self.task == Task::Slide;
-        let table = RigidBodyBuilder::fixed().translation(Vec3::new(
-            TABLE_CENTER[0],
-            TABLE_CENTER[1],
-            TABLE_TOP - 0.2,
-        ));
-        let table_col = ColliderBuilder::cuboid(TABLE_HALF[0], TABLE_HALF[1], 0.2)
-            .friction(if slide { 0.08 } else { 0.5 })
+        let (centre, half) = self.task.table();
+        let table =
+            RigidBodyBuilder::fixed().translation(Vec3::new(centre[0], centre[1], TABLE_TOP - 0.2));
+        let table_col = ColliderBuilder::cuboid(half[0], half[1], 0.2)
+            .friction(self.task.friction())
             .collision_groups(groups(G_TABLE, G_HAND | G_OBJECT));
         w.insert(table, table_col);
+        let floor = RigidBodyBuilder::fixed().translation(Vec3::new(0.0, 0.0, FLOOR - 0.5));
+        let floor_col = ColliderBuilder::cuboid(10.0, 10.0, 0.5)
+            .friction(1.0)
+            .collision_groups(groups(G_TABLE, G_OBJECT));
+        w.insert(floor, floor_col);
 
         // Arm: solve IK for the start pose, place links by FK.
         self.q = Q::from(kinematics::REST);
-        let start = Vector3::new(
-            GRIP_START[0] as f64,
-            GRIP_START[1] as f64,
-            GRIP_START[2] as f64,
-        );
+        let [sx, sy, sz] = self.task.grip_start();
+        let start = Vector3::new(sx as f64, sy as f64, sz as f64);
         ik(&mut self.q, &start, 100);
         let f = fk(&self.q);
         // Only the forearm, wrist and flange come near the object: the rest
@@ -243,11 +291,8 @@ impl Fetch {
                 .motor_max_force(axis, HAND_MAX_FORCE);
         }
         w.insert_impulse_joint(self.mocap, self.palm, weld);
-        let open = if self.task.gripper_free() {
-            MAX_OPEN
-        } else {
-            0.0
-        };
+        // Fingers start closed, as Fetch's finger joints start at 0.
+        let open = 0.0;
         for (k, side) in [1.0f32, -1.0].into_iter().enumerate() {
             let axis = Vec3::new(0.0, side, 0.0);
             let col = ColliderBuilder::cuboid(PAD_HALF[0], PAD_HALF[1], PAD_HALF[2])
@@ -285,7 +330,7 @@ impl Fetch {
                 (
                     ColliderBuilder::cylinder(PUCK_HALF_HEIGHT, PUCK_RADIUS)
                         .rotation(Vec3::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0))
-                        .friction(0.08),
+                        .friction(self.task.friction()),
                     PUCK_HALF_HEIGHT,
                 )
             } else {
@@ -446,39 +491,73 @@ impl Fetch {
         })
     }
 
+    /// The object's position and velocity (for the side-by-side figures).
+    pub fn object_motion(&self) -> ([f32; 3], [f32; 3]) {
+        match self.object {
+            Some(h) => {
+                let b = &self.world.bodies[h];
+                (b.translation().to_array(), b.linvel().to_array())
+            }
+            None => (self.grip.into(), [0.0; 3]),
+        }
+    }
+
+    /// Puts the object at `pos`, upright, moving at `vel` (the puck-coast figure).
+    pub fn set_object_motion(&mut self, pos: [f32; 3], vel: [f32; 3]) {
+        if let Some(h) = self.object {
+            let b = &mut self.world.bodies[h];
+            b.set_position(Pose::from_translation(Vec3::from_array(pos)), true);
+            b.set_linvel(Vec3::from_array(vel), true);
+            b.set_angvel(Vec3::ZERO, true);
+        }
+        self.write_obs();
+    }
+
     pub fn grip(&self) -> [f32; 3] {
         self.grip.into()
     }
 
+    /// Fetch's `_reset_sim` and `_sample_goal`: the object within
+    /// `obj_range` of the initial gripper but at least 0.1 m from it in the
+    /// table plane, the goal within `target_range` of it (plus
+    /// `target_offset`); on the table for Push and Slide, in the air for
+    /// half of PickAndPlace's (up to 0.45 m), anywhere in the cube around
+    /// the gripper for Reach.
     fn sample(&mut self, seed: u64) {
         let mut rng = SmallRng::seed_from_u64(seed);
-        let [gx, gy, gz] = GRIP_START;
+        let [gx, gy, gz] = self.task.grip_start();
+        let (obj_range, target_range, offset) = self.task.ranges();
         let mut u = |r: f32| rng.random_range(-r..r);
-        let (obj, goal) = match self.task {
-            Task::Reach => (None, [gx + u(0.15), gy + u(0.15), gz + u(0.15)]),
-            Task::Push | Task::PickAndPlace => {
-                let obj = loop {
-                    let (dx, dy) = (u(0.15), u(0.15));
-                    if (dx * dx + dy * dy).sqrt() >= 0.1 {
-                        break [gx + dx, gy + dy];
-                    }
-                };
-                let mut goal = [gx + u(0.15), gy + u(0.15), TABLE_TOP + CUBE_HALF];
-                if self.task == Task::PickAndPlace {
-                    let (lift, coin) = (rng.random_range(0.0..0.45f32), rng.random_bool(0.5));
-                    if coin {
-                        goal[2] += lift;
-                    }
+        let (obj, goal) = if self.task.has_object() {
+            let obj = loop {
+                let (dx, dy) = (u(obj_range), u(obj_range));
+                if (dx * dx + dy * dy).sqrt() >= MIN_OBJECT_GRIP_DISTANCE {
+                    break [gx + dx, gy + dy];
                 }
-                (Some(obj), goal)
+            };
+            let rest = TABLE_TOP
+                + if self.task == Task::Slide {
+                    PUCK_HALF_HEIGHT
+                } else {
+                    CUBE_HALF
+                };
+            let mut goal = [gx + offset + u(target_range), gy + u(target_range), rest];
+            if self.task == Task::PickAndPlace {
+                let (coin, lift) = (rng.random_bool(0.5), rng.random_range(0.0..0.45f32));
+                if coin {
+                    goal[2] += lift;
+                }
             }
-            Task::Slide => {
-                let obj = [gx + u(0.1), gy + u(0.1)];
-                (
-                    Some(obj),
-                    [gx + 0.4 + u(0.3), gy + u(0.3), TABLE_TOP + PUCK_HALF_HEIGHT],
-                )
-            }
+            (Some(obj), goal)
+        } else {
+            (
+                None,
+                [
+                    gx + u(target_range),
+                    gy + u(target_range),
+                    gz + u(target_range),
+                ],
+            )
         };
         self.build(obj);
         self.goal = goal;
@@ -501,19 +580,14 @@ impl Fetch {
     }
 
     /// Moves the kinematic arm to new joint angles over the substeps and steps physics.
-    fn advance(&mut self, target: Vector3<f32>, open: f32) {
+    fn advance(&mut self, target: Vector3<f32>, open: [f32; 2]) {
         let from = fk(&self.q);
         let t = Vector3::new(target.x as f64, target.y as f64, target.z as f64);
         ik(&mut self.q, &t, 8);
         let to = fk(&self.q);
-        for k in 0..2 {
-            if let Some(j) = self
-                .world
-                .impulse_joints
-                .get_mut(self.finger_joints[k], true)
-            {
-                j.data
-                    .set_motor_position(JointAxis::LinX, open, 4000.0, 120.0);
+        for (&h, &o) in self.finger_joints.iter().zip(&open) {
+            if let Some(j) = self.world.impulse_joints.get_mut(h, true) {
+                j.data.set_motor_position(JointAxis::LinX, o, 4000.0, 120.0);
             }
         }
         for i in FIRST_COLLIDING_LINK..7 {
@@ -529,6 +603,12 @@ impl Fetch {
         let g = self.world.bodies[self.palm].translation();
         self.grip = Vector3::new(g.x, g.y, g.z);
     }
+}
+
+/// The nearest point to `t` the arm reaches with the gripper down.
+pub fn reach(t: Vector3<f32>) -> Vector3<f32> {
+    let r = kinematics::within_reach(&Vector3::new(t.x as f64, t.y as f64, t.z as f64));
+    Vector3::new(r.x as f32, r.y as f32, r.z as f32)
 }
 
 fn distance(a: &[f32], b: &[f32]) -> f32 {
@@ -561,14 +641,18 @@ impl GoalEnv for Fetch {
     fn step(&mut self, action: &[f32]) -> StepInfo {
         let a: [f32; 4] =
             std::array::from_fn(|i| action.get(i).copied().unwrap_or(0.0).clamp(-1.0, 1.0));
+        // As Fetch: the target is the gripper's position now plus 5 cm per
+        // unit of action, and a finger's target its opening now plus the
+        // fourth entry (clipped to its range). No box: only what the table
+        // (the pads stay above it) and the arm's reach impose.
         let mut target = self.grip + Vector3::new(a[0], a[1], a[2]) * 0.05;
-        for i in 0..3 {
-            target[i] = target[i].clamp(WORKSPACE_LO[i], WORKSPACE_HI[i]);
-        }
+        target.z = target.z.max(GRIP_MIN_Z);
+        let target = reach(target);
         let open = if self.task.gripper_free() {
-            (a[3] + 1.0) * 0.5 * MAX_OPEN
+            self.finger_openings()
+                .map(|o| (o + a[3]).clamp(0.0, MAX_OPEN))
         } else {
-            0.0
+            [0.0; 2]
         };
         self.advance(target, open);
         self.t += 1;

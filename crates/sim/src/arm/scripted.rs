@@ -14,6 +14,14 @@ fn xy_dist(a: [f32; 3], b: [f32; 3]) -> f32 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 
+/// Distance in the table plane from `p` to the segment `a`–`b`.
+fn xy_segment_dist(p: [f32; 3], a: [f32; 3], b: [f32; 3]) -> f32 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let len2 = (dx * dx + dy * dy).max(1e-12);
+    let t = (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / len2).clamp(0.0, 1.0);
+    xy_dist(p, [a[0] + t * dx, a[1] + t * dy, 0.0])
+}
+
 fn dist(a: [f32; 3], b: [f32; 3]) -> f32 {
     (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f32>().sqrt()
 }
@@ -124,8 +132,9 @@ impl Scripted {
     }
 }
 
-/// How fast a free puck slows on the Slide table, m/s^2.
-const SLIDE_DECEL: f32 = 0.62;
+/// How fast a free puck slows on the Slide table, m/s^2: Coulomb friction
+/// 0.1 times g (`sim fidelity` measures it; MuJoCo Fetch's puck slows the same).
+const SLIDE_DECEL: f32 = 0.981;
 
 fn pick_and_place(grip: [f32; 3], obj: [f32; 3], fingers: [f32; 2], goal: [f32; 3]) -> [f32; 4] {
     let held = dist(grip, obj) < 0.02 && fingers[0] + fingers[1] < 2.0 * CUBE_HALF + 0.01;
@@ -169,8 +178,13 @@ fn push(grip: [f32; 3], obj: [f32; 3], goal: [f32; 3]) -> [f32; 4] {
         TABLE_TOP + CUBE_HALF,
     ];
     let high = TABLE_TOP + 2.0 * CUBE_HALF + 0.08;
+    // Low already with nothing in the way (Push starts with the pads on
+    // the table): straight there.
+    let clear = xy_segment_dist(obj, grip, behind) > CUBE_HALF * 1.5 + PAD_HALF[0] + 0.015;
     let target = if xy_dist(grip, behind) > 0.02 {
-        if grip[2] < high - 0.02 {
+        if clear && grip[2] < behind[2] + 0.03 {
+            behind
+        } else if grip[2] < high - 0.02 {
             // Up first, clear of the cube, then across.
             [grip[0], grip[1], high]
         } else {

@@ -144,8 +144,9 @@ fn random_actions_never_tunnel_or_pass_through_the_table() {
                 let (b, c) = (env.object_bottom().unwrap(), env.arm_clearance());
                 let o = env.object_pos();
                 // Knocked off the table's edge is falling, not tunnelling.
-                let over_table = (o[0] - TABLE_CENTER[0]).abs() < TABLE_HALF[0] - 0.04
-                    && (o[1] - TABLE_CENTER[1]).abs() < TABLE_HALF[1] - 0.04;
+                let (centre, half) = task.table();
+                let over_table = (o[0] - centre[0]).abs() < half[0] - 0.04
+                    && (o[1] - centre[1]).abs() < half[1] - 0.04;
                 let b = if over_table { b } else { 0.0 };
                 if b < -0.002 || c < 0.0 {
                     eprintln!(

@@ -32,6 +32,12 @@ enum Cmd {
         #[arg(long, default_value_t = 5.0)]
         seconds: f64,
     },
+    /// Reset distributions per task and the Slide puck's coast, as JSON: the
+    /// figures docs/FETCH.md sets beside MuJoCo Fetch's (bench/peer/fetch_resets.py).
+    Fidelity {
+        #[arg(long, default_value_t = 2000)]
+        resets: usize,
+    },
     /// A scripted episode as a PNG sheet (side view over top view, left to right in time).
     Render {
         #[arg(long, default_value = "pick_and_place")]
@@ -65,6 +71,24 @@ fn main() -> std::process::ExitCode {
             }
             std::process::ExitCode::SUCCESS
         }
+        Cmd::Fidelity { resets } => {
+            use sim::arm::fidelity;
+            let tasks: serde_json::Map<String, serde_json::Value> =
+                [Task::Reach, Task::Push, Task::Slide, Task::PickAndPlace]
+                    .into_iter()
+                    .map(|t| {
+                        let v = serde_json::to_value(fidelity::reset_stats(t, resets));
+                        (t.name().to_string(), v.unwrap_or_default())
+                    })
+                    .collect();
+            let coast: Vec<fidelity::Coast> = [0.5, 1.0, 1.5, 2.0]
+                .into_iter()
+                .map(fidelity::coast)
+                .collect();
+            let out = serde_json::json!({ "resets": tasks, "slide_coast": coast });
+            println!("{}", serde_json::to_string_pretty(&out).unwrap_or_default());
+            std::process::ExitCode::SUCCESS
+        }
         Cmd::Render {
             task,
             seed,
@@ -86,7 +110,7 @@ fn main() -> std::process::ExitCode {
                     std::process::ExitCode::SUCCESS
                 }
                 Err(e) => {
-                    eprintln!("sim: cannot write {}: {e}", out.display());
+                    eprintln!("sim: cannot write {}: {e:#}", out.display());
                     std::process::ExitCode::FAILURE
                 }
             }

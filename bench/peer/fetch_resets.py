@@ -1,0 +1,342 @@
+"""Reference data from the Gymnasium-Robotics MuJoCo Fetch*-v4 tasks.
+
+Measures, for FetchReach/Push/Slide/PickAndPlace-v4, the reset distributions
+(gripper, object and goal positions over seeded resets), the task constants read
+from the env instance, model geometry/friction, a short action-response probe,
+the object's behaviour at rest, and (Slide only) how far a puck coasts on the
+table from a given initial speed. Prints one JSON object to stdout; it is the
+peer data the rapier re-implementation in crates/sim/src/arm/ is compared to.
+
+Setup (a scratch venv outside the project's own tooling):
+
+    python3 -m venv .venv-peer
+    .venv-peer/bin/pip install "mujoco==3.3.7" "gymnasium-robotics==1.4.2" numpy
+
+Run:
+
+    .venv-peer/bin/python bench/peer/fetch_resets.py --resets 2000 > docs/results/fetch/fetch_resets.json
+"""
+
+import argparse
+import json
+import sys
+
+import gymnasium as gym
+import gymnasium_robotics
+import mujoco
+import numpy as np
+
+TASKS = ("FetchReach-v4", "FetchPush-v4", "FetchSlide-v4", "FetchPickAndPlace-v4")
+SLIDE_SPEEDS = (0.5, 1.0, 1.5, 2.0)
+AIR_MARGIN = 1e-3  # a goal counts as "in the air" when z > height_offset + 1 mm
+STOP_SPEED = 1e-3  # m/s, puck counts as stopped below this horizontal speed
+MAX_COAST_S = 5.0
+COAST_STARTS = (0.25, 0.275, 0.3, 0.325, 0.35)  # y offsets from the table centre (m)
+SLIDE_PHASE = 0.3  # fit the deceleration while speed > 0.3 * v0
+TRACE_EVERY = 5  # env steps between trace samples
+PROBE_STEPS = 10
+REST_STEPS = 50
+
+
+def axis_stats(values):
+    """Per-axis mean/min/max of an (n, k) array."""
+    values = np.asarray(values)
+    return {
+        "mean": values.mean(axis=0).tolist(),
+        "min": values.min(axis=0).tolist(),
+        "max": values.max(axis=0).tolist(),
+    }
+
+
+def to_json(value):
+    """Convert numpy scalars/arrays to plain JSON types."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def task_constants(env):
+    u = env.unwrapped
+    names = (
+        "gripper_extra_height",
+        "block_gripper",
+        "has_object",
+        "target_in_the_air",
+        "target_offset",
+        "obj_range",
+        "target_range",
+        "distance_threshold",
+        "initial_gripper_xpos",
+        "height_offset",
+        "n_substeps",
+        "reward_type",
+    )
+    consts = {n: to_json(getattr(u, n)) for n in names if hasattr(u, n)}
+    consts["model_timestep"] = float(u.model.opt.timestep)
+    consts["dt"] = float(u.dt)
+    consts["max_episode_steps"] = env.spec.max_episode_steps
+    return consts
+
+
+def body_geoms(model, body_name):
+    body_id = model.body(body_name).id
+    return [g for g in range(model.ngeom) if model.geom_bodyid[g] == body_id]
+
+
+def geom_info(model, geom_id):
+    return {
+        "name": model.geom(geom_id).name,
+        "type": mujoco.mjtGeom(model.geom_type[geom_id]).name,
+        "size": model.geom_size[geom_id].tolist(),
+        "friction": model.geom_friction[geom_id].tolist(),
+        "condim": int(model.geom_condim[geom_id]),
+        "mass_of_body": float(model.body_mass[model.geom_bodyid[geom_id]]),
+    }
+
+
+def model_info(env):
+    m = env.unwrapped.model
+    info = {
+        "gravity": m.opt.gravity.tolist(),
+        "integrator": mujoco.mjtIntegrator(m.opt.integrator).name,
+        "cone": mujoco.mjtCone(m.opt.cone).name,
+        "table0_body_pos": m.body("table0").pos.tolist(),
+        "table0_geoms": [geom_info(m, g) for g in body_geoms(m, "table0")],
+        "finger_joint_range": {
+            side: m.joint(f"robot0:{side}_gripper_finger_joint").range.tolist()
+            for side in ("l", "r")
+        },
+        "actuators": [
+            {
+                "name": m.actuator(a).name,
+                "ctrlrange": m.actuator_ctrlrange[a].tolist(),
+                "kp": float(m.actuator_gainprm[a, 0]),
+                "biastype": int(m.actuator_biastype[a]),
+            }
+            for a in range(m.nu)
+        ],
+    }
+    if env.unwrapped.has_object:
+        info["object_geom"] = geom_info(m, m.geom("object0").id)
+        info["object_joint_damping"] = float(m.dof_damping[m.joint("object0:joint").dofadr[0]])
+    return info
+
+
+def reset_stats(env, n_resets):
+    u = env.unwrapped
+    grips, objs, goals = [], [], []
+    for seed in range(n_resets):
+        obs, _ = env.reset(seed=seed)
+        o = obs["observation"]
+        grips.append(o[0:3].copy())
+        goals.append(obs["desired_goal"].copy())
+        if u.has_object:
+            objs.append(o[3:6].copy())
+    grips, goals = np.array(grips), np.array(goals)
+    out = {
+        "resets": n_resets,
+        "grip_pos": axis_stats(grips),
+        "grip_minus_initial_gripper_xpos_max_abs": np.abs(grips - u.initial_gripper_xpos).max(axis=0).tolist(),
+        "goal": axis_stats(goals),
+        "goal_minus_initial_gripper_xpos": axis_stats(goals - u.initial_gripper_xpos),
+    }
+    if u.has_object:
+        objs = np.array(objs)
+        out["object_pos"] = axis_stats(objs)
+        out["object_minus_initial_gripper_xpos"] = axis_stats(objs - u.initial_gripper_xpos)
+        out["min_object_to_grip_xy"] = float(np.linalg.norm(objs[:, :2] - grips[:, :2], axis=1).min())
+        air = goals[:, 2] > u.height_offset + AIR_MARGIN
+        out["goal_in_air_share"] = float(air.mean())
+        if air.any():
+            out["goal_air_height_above_rest"] = axis_stats((goals[air, 2] - u.height_offset)[:, None])
+    return out
+
+
+def action_probe(env):
+    """Grip-site displacement per step under zero and full +z action from reset(seed=0); finger qpos under full open/close."""
+    u = env.unwrapped
+    site = u.model.site("robot0:grip").id
+
+    def run(action):
+        env.reset(seed=0)
+        start = u.data.site_xpos[site].copy()
+        disp, fingers = [], []
+        for _ in range(PROBE_STEPS):
+            obs, *_ = env.step(np.array(action, dtype=np.float32))
+            disp.append((u.data.site_xpos[site] - start).tolist())
+            fingers.append(obs["observation"][9:11].tolist() if u.has_object else obs["observation"][3:5].tolist())
+        return disp, fingers
+
+    probe = {}
+    probe["zero_action_grip_displacement"], _ = run([0, 0, 0, 0])
+    probe["plus_z_grip_displacement"], _ = run([0, 0, 1, 0])
+    if not u.block_gripper:
+        _, probe["open_finger_qpos"] = run([0, 0, 0, 1])
+        _, probe["close_finger_qpos"] = run([0, 0, 0, -1])
+    return probe
+
+
+def object_joint(env):
+    m = env.unwrapped.model
+    joint = m.joint("object0:joint")
+    return int(joint.qposadr[0]), int(joint.dofadr[0]), m.geom("object0").id
+
+
+def object_contacts(model, data, obj_geom):
+    """Names of geoms currently touching the object, with contact distances."""
+    out = []
+    for i in range(data.ncon):
+        c = data.contact[i]
+        if obj_geom in (c.geom1, c.geom2):
+            other = c.geom2 if c.geom1 == obj_geom else c.geom1
+            out.append((model.geom(other).name or f"geom{other}", float(c.dist)))
+    return out
+
+
+def table_contacts_at_reset(env):
+    """Geoms touching the table right after reset(seed=0), with contact distances (negative = penetration)."""
+    m, d = env.unwrapped.model, env.unwrapped.data
+    table = set(body_geoms(m, "table0"))
+    env.reset(seed=0)
+    out = []
+    for i in range(d.ncon):
+        c = d.contact[i]
+        if (c.geom1 in table) != (c.geom2 in table):
+            other = c.geom2 if c.geom1 in table else c.geom1
+            out.append((m.geom(other).name or f"geom{other}", float(c.dist)))
+    return out
+
+
+def rest_check(env):
+    """Object state right after reset(seed=0) and over REST_STEPS zero-action steps."""
+    u = env.unwrapped
+    m, d = u.model, u.data
+    qa, va, obj_geom = object_joint(env)
+    env.reset(seed=0)
+    start = d.qpos[qa : qa + 3].copy()
+    reset_qvel = d.qvel[va : va + 6].tolist()
+    contacts0 = object_contacts(m, d, obj_geom)
+    lin, ang = [], []
+    for _ in range(REST_STEPS):
+        env.step(np.zeros(4, dtype=np.float32))
+        lin.append(np.linalg.norm(d.qvel[va : va + 3]))
+        ang.append(np.linalg.norm(d.qvel[va + 3 : va + 6]))
+    return {
+        "reset_qvel": reset_qvel,
+        "contacts_at_reset": contacts0,
+        "steps": REST_STEPS,
+        "max_linear_speed": float(max(lin)),
+        "max_angular_speed": float(max(ang)),
+        "xyz_drift": (d.qpos[qa : qa + 3] - start).tolist(),
+    }
+
+
+def coast_run(env, speed, start):
+    """Launch the Slide puck along +x from `start`; step zero actions until it stops, falls or MAX_COAST_S."""
+    u = env.unwrapped
+    m, d = u.model, u.data
+    qa, va, obj_geom = object_joint(env)
+    x_edge = m.body("table0").pos[0] + m.geom_size[body_geoms(m, "table0")[0]][0]
+    table_top = m.body("table0").pos[2] + m.geom_size[body_geoms(m, "table0")[0]][2]
+    env.reset(seed=0)
+    d.qpos[qa : qa + 7] = [*start, 1.0, 0.0, 0.0, 0.0]
+    d.qvel[va : va + 6] = [speed, 0.0, 0.0, 0.0, 0.0, 0.0]
+    mujoco.mj_forward(m, d)
+    touched, samples, left_at = set(), [], None
+    for step in range(1, int(round(MAX_COAST_S / u.dt)) + 1):
+        env.step(np.zeros(4, dtype=np.float32))
+        t = step * u.dt
+        touched.update(name for name, _ in object_contacts(m, d, obj_geom))
+        v = float(np.linalg.norm(d.qvel[va : va + 2]))
+        samples.append((t, v, float(d.qpos[qa] - start[0])))
+        if left_at is None and d.qpos[qa] > x_edge:
+            left_at = t
+        if v < STOP_SPEED or d.qpos[qa + 2] < table_top:
+            break
+    samples = np.array(samples)
+    sliding = samples[(samples[:, 1] > SLIDE_PHASE * speed) & (samples[:, 0] < (left_at or np.inf))]
+    decel = float(-np.polyfit(sliding[:, 0], sliding[:, 1], 1)[0]) if len(sliding) >= 3 else None
+    slow = samples[samples[:, 1] < SLIDE_PHASE * speed]
+    return {
+        "stopped": bool(samples[-1, 1] < STOP_SPEED),
+        "time_s": float(samples[-1, 0]),
+        "final_speed": float(samples[-1, 1]),
+        "distance_x": float(samples[-1, 2]),
+        "left_table_at_s": left_at,
+        "fell_off": bool(d.qpos[qa + 2] < table_top),
+        "slide_phase_decel": decel,
+        "slide_phase_end": {"t": float(slow[0, 0]), "x": float(slow[0, 2])} if len(slow) else None,
+        "geoms_touched": sorted(touched),
+        "trace_t_v_x": samples[TRACE_EVERY - 1 :: TRACE_EVERY].round(4).tolist(),
+    }
+
+
+def puck_coast(env):
+    """Coasting runs per speed from COAST_STARTS lateral start positions near the table's -x end."""
+    u = env.unwrapped
+    m = u.model
+    table_pos = m.body("table0").pos
+    table_half = m.geom_size[body_geoms(m, "table0")[0]]
+    g = float(np.linalg.norm(m.opt.gravity))
+    mu = float(max(m.geom_friction[m.geom("object0").id, 0], m.geom_friction[body_geoms(m, "table0")[0], 0]))
+    starts = [
+        np.array([table_pos[0] - table_half[0] + 0.1, table_pos[1] + dy, u.height_offset]) for dy in COAST_STARTS
+    ]
+    out = {
+        "setup": "reset(seed=0); object qpos=[start, quat 1 0 0 0], qvel=[v,0,0,0,0,0]; env.step(zeros) until "
+        f"horizontal COM speed < {STOP_SPEED} m/s, z below table top, or {MAX_COAST_S} s",
+        "starts": [s.tolist() for s in starts],
+        "mu_sliding_max_of_pair": mu,
+        "slide_phase_definition": f"samples with speed > {SLIDE_PHASE} * v0 and still over the table",
+        "trace_every_steps": TRACE_EVERY,
+        "runs": [],
+    }
+    for speed in SLIDE_SPEEDS:
+        runs = [coast_run(env, speed, s) for s in starts]
+        out["runs"].append(
+            {
+                "speed": speed,
+                "coulomb_stop_distance": speed**2 / (2 * mu * g),
+                "coulomb_stop_time": speed / (mu * g),
+                "per_start": runs,
+            }
+        )
+    return out
+
+
+def measure_task(name, n_resets):
+    env = gym.make(name)
+    try:
+        out = {
+            "constants": task_constants(env),
+            "model": model_info(env),
+            "resets": reset_stats(env, n_resets),
+            "action_probe": action_probe(env),
+            "table_contacts_at_reset": table_contacts_at_reset(env),
+        }
+        if env.unwrapped.has_object:
+            out["object_rest"] = rest_check(env)
+        if name.startswith("FetchSlide"):
+            out["puck_coast"] = puck_coast(env)
+        return out
+    finally:
+        env.close()
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--resets", type=int, default=2000, help="seeded resets per task (seeds 0..N-1)")
+    args = parser.parse_args()
+    gym.register_envs(gymnasium_robotics)
+    report = {
+        "versions": {"mujoco": mujoco.__version__, "gymnasium_robotics": gymnasium_robotics.__version__, "gymnasium": gym.__version__},
+        "tasks": {name: measure_task(name, args.resets) for name in TASKS},
+    }
+    json.dump(report, sys.stdout, indent=1)
+    sys.stdout.write("\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,330 @@
+//! Figures to set beside Gymnasium-Robotics' MuJoCo Fetch tasks: the reset
+//! distributions (gripper, object and goal, relative to the initial
+//! gripper, since the two arms stand in different frames), and how far a
+//! puck coasts on the Slide table from a given speed.
+
+use super::{Fetch, TABLE_TOP, Task};
+use crate::GoalEnv;
+use serde::Serialize;
+
+/// Per-axis mean, min and max.
+#[derive(Debug, Clone, Serialize)]
+pub struct Spread {
+    pub mean: [f64; 3],
+    pub min: [f64; 3],
+    pub max: [f64; 3],
+}
+
+impl Spread {
+    fn of(points: &[[f64; 3]]) -> Spread {
+        let mut s = Spread {
+            mean: [0.0; 3],
+            min: [f64::INFINITY; 3],
+            max: [f64::NEG_INFINITY; 3],
+        };
+        for p in points {
+            for (i, &v) in p.iter().enumerate() {
+                s.mean[i] += v / points.len() as f64;
+                s.min[i] = s.min[i].min(v);
+                s.max[i] = s.max[i].max(v);
+            }
+        }
+        s
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ResetStats {
+    pub resets: usize,
+    /// The grip point at reset, its height measured from the table top.
+    pub grip_above_table: [f64; 3],
+    /// Object and goal positions minus the initial grip point.
+    pub object_minus_grip: Option<Spread>,
+    pub goal_minus_grip: Spread,
+    /// Goal and object heights above the table top.
+    pub goal_z_above_table: (f64, f64),
+    /// Share of goals more than 1 mm above where the object rests.
+    pub goals_in_the_air: f64,
+    /// Smallest object-to-gripper distance in the table plane.
+    pub min_object_grip_xy: Option<f64>,
+}
+
+/// Resets `task` from seeds `0..n` and summarises where things start.
+pub fn reset_stats(task: Task, n: usize) -> ResetStats {
+    let mut env = Fetch::new(task);
+    let (mut objects, mut goals) = (Vec::new(), Vec::new());
+    let (mut in_air, mut min_xy, mut grip0) = (0usize, f64::INFINITY, [0.0; 3]);
+    let (mut zlo, mut zhi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for seed in 0..n as u64 {
+        let obs = env.reset(seed).clone();
+        let g: [f64; 3] = std::array::from_fn(|i| obs.observation[i] as f64);
+        grip0 = g;
+        let goal: [f64; 3] = std::array::from_fn(|i| obs.desired_goal[i] as f64 - g[i]);
+        goals.push(goal);
+        zlo = zlo.min(obs.desired_goal[2] as f64 - TABLE_TOP as f64);
+        zhi = zhi.max(obs.desired_goal[2] as f64 - TABLE_TOP as f64);
+        if task.has_object() {
+            let o: [f64; 3] = std::array::from_fn(|i| obs.observation[3 + i] as f64 - g[i]);
+            min_xy = min_xy.min((o[0] * o[0] + o[1] * o[1]).sqrt());
+            in_air += (obs.desired_goal[2] > obs.observation[5] + 0.001) as usize;
+            objects.push(o);
+        }
+    }
+    ResetStats {
+        resets: n,
+        grip_above_table: [grip0[0], grip0[1], grip0[2] - TABLE_TOP as f64],
+        object_minus_grip: task.has_object().then(|| Spread::of(&objects)),
+        goal_minus_grip: Spread::of(&goals),
+        goal_z_above_table: (zlo, zhi),
+        goals_in_the_air: in_air as f64 / n as f64,
+        min_object_grip_xy: task.has_object().then_some(min_xy),
+    }
+}
+
+/// A puck on the Slide table set moving along +x at `speed` (m/s) from
+/// 0.1 m inside the table's near end, the gripper idle elsewhere.
+#[derive(Debug, Clone, Serialize)]
+pub struct Coast {
+    pub speed: f64,
+    /// When its speed has fallen to 30 % of the start: seconds, metres.
+    pub t_at_30_percent: Option<f64>,
+    pub x_at_30_percent: Option<f64>,
+    /// Distance when it stopped (below 1 mm/s), fell off, or 5 s passed.
+    pub distance: f64,
+    pub stopped_after_s: Option<f64>,
+    pub fell_off: bool,
+}
+
+pub fn coast(speed: f64) -> Coast {
+    let mut env = Fetch::new(Task::Slide);
+    env.reset(0);
+    let (centre, half) = Task::Slide.table();
+    let start = [
+        centre[0] - half[0] + 0.1,
+        centre[1] + 0.3,
+        TABLE_TOP + super::PUCK_HALF_HEIGHT,
+    ];
+    env.set_object_motion(start, [speed as f32, 0.0, 0.0]);
+    let mut out = Coast {
+        speed,
+        t_at_30_percent: None,
+        x_at_30_percent: None,
+        distance: 0.0,
+        stopped_after_s: None,
+        fell_off: false,
+    };
+    let steps = (5.0 / super::CONTROL_DT) as usize;
+    for k in 1..=steps {
+        env.step(&[0.0; 4]);
+        let (p, v) = env.object_motion();
+        let t = k as f64 * super::CONTROL_DT as f64;
+        out.distance = (p[0] - start[0]) as f64;
+        let s = ((v[0] * v[0] + v[1] * v[1]) as f64).sqrt();
+        if out.t_at_30_percent.is_none() && s <= 0.3 * speed {
+            out.t_at_30_percent = Some(t);
+            out.x_at_30_percent = Some(out.distance);
+        }
+        if p[2] < TABLE_TOP - 0.05 {
+            out.fell_off = true;
+            break;
+        }
+        if s < 1e-3 {
+            out.stopped_after_s = Some(t);
+            break;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::arm::{CUBE_HALF, GRIP_MIN_Z, MIN_OBJECT_GRIP_DISTANCE, PUCK_HALF_HEIGHT};
+
+    const N: usize = 2000;
+
+    fn close(a: f64, b: f64, tol: f64) -> bool {
+        (a - b).abs() <= tol
+    }
+
+    /// Fetch's ranges: a uniform draw of half-width `r` around `centre` spans
+    /// nearly all of it over 2,000 resets and never leaves it.
+    fn spans(s: &Spread, axis: usize, centre: f64, r: f64) -> bool {
+        s.min[axis] >= centre - r - 1e-5
+            && s.max[axis] <= centre + r + 1e-5
+            && s.min[axis] < centre - 0.95 * r
+            && s.max[axis] > centre + 0.95 * r
+            && close(s.mean[axis], centre, 0.15 * r)
+    }
+
+    #[test]
+    fn start_poses_follow_fetchs_gripper_extra_height() {
+        for (task, above) in [
+            (Task::Reach, 0.1347),
+            (Task::PickAndPlace, 0.1347),
+            (Task::Push, (GRIP_MIN_Z - TABLE_TOP) as f64),
+            (Task::Slide, (GRIP_MIN_Z - TABLE_TOP) as f64),
+        ] {
+            let s = reset_stats(task, 20);
+            assert!(
+                close(s.grip_above_table[2], above, 0.004),
+                "{task:?}: grip starts {} above the table, Fetch's {above}",
+                s.grip_above_table[2]
+            );
+            assert!(close(s.grip_above_table[0], 0.55, 0.004), "{task:?} {s:?}");
+            assert!(close(s.grip_above_table[1], 0.0, 0.004), "{task:?} {s:?}");
+        }
+    }
+
+    #[test]
+    fn goals_and_objects_span_fetchs_ranges() {
+        let reach = reset_stats(Task::Reach, N);
+        for axis in 0..3 {
+            assert!(spans(&reach.goal_minus_grip, axis, 0.0, 0.15), "{reach:?}");
+        }
+        for task in [Task::Push, Task::PickAndPlace] {
+            let s = reset_stats(task, N);
+            let obj = s.object_minus_grip.as_ref().unwrap();
+            for axis in 0..2 {
+                assert!(spans(obj, axis, 0.0, 0.15), "{task:?} object {obj:?}");
+                assert!(spans(&s.goal_minus_grip, axis, 0.0, 0.15), "{task:?} {s:?}");
+            }
+            assert!(close(s.goal_z_above_table.0, CUBE_HALF as f64, 1e-5));
+        }
+        let push = reset_stats(Task::Push, N);
+        assert_eq!(push.goals_in_the_air, 0.0);
+        assert!(close(push.goal_z_above_table.1, CUBE_HALF as f64, 1e-5));
+        // Half of PickAndPlace's goals are lifted, by up to 0.45 m.
+        let pnp = reset_stats(Task::PickAndPlace, N);
+        assert!(close(pnp.goals_in_the_air, 0.5, 0.04), "{pnp:?}");
+        assert!(pnp.goal_z_above_table.1 > CUBE_HALF as f64 + 0.43);
+        assert!(pnp.goal_z_above_table.1 <= CUBE_HALF as f64 + 0.45);
+        // Slide: puck within 0.1, goal 0.4 ahead within 0.3.
+        let slide = reset_stats(Task::Slide, N);
+        let obj = slide.object_minus_grip.as_ref().unwrap();
+        for axis in 0..2 {
+            assert!(obj.min[axis] >= -0.1 - 1e-5 && obj.max[axis] <= 0.1 + 1e-5);
+        }
+        assert!(spans(&slide.goal_minus_grip, 0, 0.4, 0.3), "{slide:?}");
+        assert!(spans(&slide.goal_minus_grip, 1, 0.0, 0.3), "{slide:?}");
+        assert!(close(
+            slide.goal_z_above_table.0,
+            PUCK_HALF_HEIGHT as f64,
+            1e-5
+        ));
+    }
+
+    #[test]
+    fn every_object_starts_at_least_a_tenth_of_a_metre_from_the_gripper() {
+        for task in [Task::Push, Task::Slide, Task::PickAndPlace] {
+            let s = reset_stats(task, N);
+            let d = s.min_object_grip_xy.unwrap();
+            assert!(
+                d >= MIN_OBJECT_GRIP_DISTANCE as f64 - 1e-4,
+                "{task:?}: object {d} m from the gripper"
+            );
+            assert!(d < MIN_OBJECT_GRIP_DISTANCE as f64 + 0.01, "{task:?}: {d}");
+        }
+    }
+
+    #[test]
+    fn observation_entries_mean_what_fetchs_mean() {
+        use rand::{Rng, SeedableRng, rngs::SmallRng};
+        let mut rng = SmallRng::seed_from_u64(4);
+        let dt = super::super::CONTROL_DT;
+        for task in [Task::Push, Task::PickAndPlace, Task::Slide, Task::Reach] {
+            let mut env = Fetch::new(task);
+            env.reset(9);
+            let mut prev = env.obs().clone();
+            for _ in 0..30 {
+                let a: [f32; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+                env.step(&a);
+                let obs = env.obs().clone();
+                let o = &obs.observation;
+                let p = &prev.observation;
+                let grip = &o[0..3];
+                let near = |x: f32, y: f32, tol: f32| (x - y).abs() <= tol;
+                if task.has_object() {
+                    for i in 0..3 {
+                        // object_rel_pos = object_pos - grip_pos.
+                        assert!(near(o[6 + i], o[3 + i] - grip[i], 1e-6));
+                        // Velocities are per env step (scaled by dt): a step's
+                        // displacement, the object's relative to the gripper's.
+                        assert!(near(o[20 + i], grip[i] - p[i], 1e-5), "{task:?} grip_velp");
+                        assert!(near(obs.achieved_goal[i], o[3 + i], 0.0));
+                    }
+                    // gripper_state: the fingers' openings, within their range.
+                    assert!(o[9..11].iter().all(|&f| (-0.002..=0.052).contains(&f)));
+                    // object_velp + grip_velp is the object's own velocity x dt,
+                    // about its displacement over the step.
+                    let (_, v) = env.object_motion();
+                    for i in 0..3 {
+                        assert!(near(o[14 + i] + o[20 + i], v[i] * dt, 1e-5));
+                    }
+                } else {
+                    for i in 0..3 {
+                        assert!(near(o[5 + i], grip[i] - p[i], 1e-5), "Reach grip_velp");
+                        assert!(near(obs.achieved_goal[i], grip[i], 0.0));
+                    }
+                }
+                assert_eq!(obs.desired_goal, prev.desired_goal, "the goal stays");
+                prev = obs;
+            }
+        }
+    }
+
+    #[test]
+    fn the_gripper_action_moves_the_fingers_from_where_they_are() {
+        let mut env = Fetch::new(Task::PickAndPlace);
+        env.reset(3);
+        assert!(
+            env.finger_openings().iter().all(|f| f.abs() < 0.003),
+            "start closed"
+        );
+        for _ in 0..3 {
+            env.step(&[0.0, 0.0, 0.0, 1.0]);
+        }
+        let open = env.finger_openings();
+        assert!(open.iter().all(|&f| f > 0.045), "fully open {open:?}");
+        // A small action moves them a little from there, not to an absolute opening.
+        for _ in 0..3 {
+            env.step(&[0.0, 0.0, 0.0, -0.01]);
+        }
+        let after = env.finger_openings();
+        for k in 0..2 {
+            assert!(
+                after[k] < open[k] - 0.01 && after[k] > open[k] - 0.045,
+                "{open:?} -> {after:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn every_object_and_goal_lies_within_the_arms_reach() {
+        use crate::arm::reach;
+        use nalgebra::Vector3;
+        for task in [Task::Reach, Task::Push, Task::Slide, Task::PickAndPlace] {
+            let mut env = Fetch::new(task);
+            for seed in 0..N as u64 {
+                let obs = env.reset(seed).clone();
+                let o = &obs.observation;
+                let goal = Vector3::new(
+                    obs.desired_goal[0],
+                    obs.desired_goal[1],
+                    obs.desired_goal[2],
+                );
+                // Slide's goals lie ahead, where the puck slides and the hand need not go.
+                if task != Task::Slide {
+                    let mut g = goal;
+                    g.z = g.z.max(GRIP_MIN_Z);
+                    // Reached within the 5 cm of success.
+                    assert!((reach(g) - goal).norm() < 0.05, "{task:?} goal {goal:?}");
+                }
+                if task.has_object() {
+                    let obj = Vector3::new(o[3], o[4], o[5].max(GRIP_MIN_Z));
+                    assert!((reach(obj) - obj).norm() < 1e-6, "{task:?} object {obj:?}");
+                }
+            }
+        }
+    }
+}
