@@ -1,42 +1,53 @@
-//! The run's learning curve as a PNG: test success (blue) and train
-//! success (orange) against environment steps, from 0 to the budget; grid
-//! lines every 0.25 of success and every tenth of the budget.
+//! The run's learning curve as a PNG: test success (blue, a dot per epoch)
+//! and train success (orange) against environment steps, from 0 to the
+//! budget, titled with the task, HER strategy and seed.
 
-use sim::render::Canvas;
+use plot::{Chart, Line, PALETTE};
+use protocol::RunConfig;
+use protocol::config::HerStrategy;
+use std::path::Path;
 
-const W: f32 = 640.0;
-const H: f32 = 360.0;
-const PAD: f32 = 24.0;
+/// "push, HER future (k = 4)" or "bitflip n = 15, no HER": what a run trains.
+pub fn describe(cfg: &RunConfig) -> String {
+    let task = match cfg.env.kind.as_str() {
+        "bitflip" => format!("bitflip n = {}", cfg.env.bits),
+        kind => kind.to_string(),
+    };
+    let her = match cfg.replay.strategy {
+        HerStrategy::None => "no HER".to_string(),
+        HerStrategy::Future | HerStrategy::Episode | HerStrategy::Random => {
+            format!("HER {:?} (k = {})", cfg.replay.strategy, cfg.replay.k).to_lowercase()
+        }
+        HerStrategy::Final => "HER final".to_string(),
+    };
+    format!("{task}, {her}")
+}
 
 /// Points are (env steps, test success, train success if known).
-pub fn draw(points: &[(f64, f64, Option<f64>)], budget: f64) -> Vec<u8> {
-    let mut c = Canvas::new(W as usize, H as usize);
-    let x = |s: f64| PAD + (s / budget.max(1.0)).min(1.0) as f32 * (W - 2.0 * PAD);
-    let y = |v: f64| H - PAD - v.clamp(0.0, 1.0) as f32 * (H - 2.0 * PAD);
-    for k in 0..=4 {
-        let v = y(k as f64 / 4.0);
-        c.rect(PAD, v, W - PAD, v, [225, 225, 225]);
-    }
-    for k in 0..=10 {
-        let u = x(budget * k as f64 / 10.0);
-        c.rect(u, PAD, u, H - PAD, [235, 235, 235]);
-    }
-    c.rect(PAD, H - PAD, W - PAD, H - PAD, [0, 0, 0]);
-    c.rect(PAD, PAD, PAD, H - PAD, [0, 0, 0]);
-    let (blue, orange) = ([40, 90, 220], [240, 140, 20]);
-    let train: Vec<(f32, f32)> = points
-        .iter()
-        .filter_map(|p| p.2.map(|t| (x(p.0), y(t))))
-        .collect();
-    for w in train.windows(2) {
-        c.line(w[0], w[1], 1.0, orange);
-    }
-    let test: Vec<(f32, f32)> = points.iter().map(|p| (x(p.0), y(p.1))).collect();
-    for w in test.windows(2) {
-        c.line(w[0], w[1], 1.5, blue);
-    }
-    for p in &test {
-        c.disc(p.0, p.1, 3.0, blue);
-    }
-    c.png()
+pub fn draw(cfg: &RunConfig, points: &[(f64, f64, Option<f64>)], out: &Path) -> anyhow::Result<()> {
+    let mut test = Line::new(
+        "test success",
+        PALETTE[0],
+        points.iter().map(|p| (p.0, p.1)).collect(),
+    );
+    test.dots = true;
+    let mut train = Line::new(
+        "train success",
+        PALETTE[1],
+        points
+            .iter()
+            .filter_map(|p| p.2.map(|t| (p.0, t)))
+            .collect(),
+    );
+    train.width = 1;
+    let chart = Chart {
+        title: format!("{}, seed {}", describe(cfg), cfg.run.seed),
+        x_label: "environment steps".into(),
+        y_label: "success rate".into(),
+        x_range: (0.0, cfg.run.total_env_steps as f64),
+        y_range: (0.0, 1.0),
+        lines: vec![test, train],
+        size: (720, 420),
+    };
+    plot::draw_chart(&chart, out)
 }
