@@ -16,6 +16,33 @@ pub struct Line {
     pub point: (f64, f64, Option<f64>),
 }
 
+/// Epochs whose test success is averaged into a run's headline figure.
+pub const FINAL_EPOCHS: usize = 5;
+/// The test success a run counts as solving its task.
+pub const SOLVED: f64 = 0.9;
+
+/// One evaluation, as the headline figures need it.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct Evaluation {
+    pub epoch: u64,
+    pub env_steps: u64,
+    pub updates: u64,
+    pub wall_s: f64,
+    pub test_success: f64,
+}
+
+/// Mean test success of the last `FINAL_EPOCHS` evaluations (fewer if the
+/// run had fewer): the figure a run is reported by.
+pub fn final_test_success(evals: &[Evaluation]) -> Option<f64> {
+    let last = &evals[evals.len().saturating_sub(FINAL_EPOCHS)..];
+    (!last.is_empty()).then(|| last.iter().map(|e| e.test_success).sum::<f64>() / last.len() as f64)
+}
+
+/// The first evaluation at or above `SOLVED`.
+pub fn first_solved(evals: &[Evaluation]) -> Option<Evaluation> {
+    evals.iter().find(|e| e.test_success >= SOLVED).copied()
+}
+
 #[derive(Default, Clone, Copy)]
 struct Mark {
     wall: f64,
@@ -37,8 +64,7 @@ pub struct Aggregator {
     /// Restarts of the learner, which resumes from its saved training state.
     pub learner_restarts: u64,
     rejects: RejectCounter,
-    best: f64,
-    lines: u64,
+    evals: Vec<Evaluation>,
 }
 
 impl Aggregator {
@@ -52,8 +78,7 @@ impl Aggregator {
             restarts: 0,
             learner_restarts: 0,
             rejects: RejectCounter::default(),
-            best: 0.0,
-            lines: 0,
+            evals: Vec::new(),
         }
     }
 
@@ -169,9 +194,14 @@ impl Aggregator {
         let test = e.values[ev::SUCCESS_RATE];
         let final_ = e.values[ev::FINAL] > 0.0;
         self.final_seen |= final_;
-        self.best = self.best.max(test);
-        self.lines += 1;
         let env_steps = e.values[ev::ENV_STEPS];
+        self.evals.push(Evaluation {
+            epoch: e.values[ev::EPOCH] as u64,
+            env_steps: env_steps as u64,
+            updates: updates as u64,
+            wall_s: wall,
+            test_success: test,
+        });
         let j = json!({
             "epoch": e.values[ev::EPOCH] as u64,
             "env_steps": env_steps as u64,
@@ -246,19 +276,68 @@ impl Aggregator {
             "rejected_by": rejected_by,
             "actor_restarts": self.restarts,
             "learner_restarts": self.learner_restarts,
-            "epochs": self.lines,
-            "best_test_success": self.best,
+            "epochs": self.evals.len(),
+            "final_test_success": final_test_success(&self.evals),
+            "final_epochs": self.evals.len().min(FINAL_EPOCHS),
+            "best_test_success": self.best(),
+            "first_solved": first_solved(&self.evals),
         })
+    }
+
+    fn best(&self) -> f64 {
+        self.evals
+            .iter()
+            .map(|e| e.test_success)
+            .fold(0.0, f64::max)
     }
 
     pub fn summary(&self) -> String {
         format!(
-            "{} epochs, best test success {:.2}, {} actor restarts, {} learner restarts, {:.1} s",
-            self.lines,
-            self.best,
+            "{} epochs, final test success {:.2} (mean of the last {}), best {:.2}, {} actor restarts, {} learner restarts, {:.1} s",
+            self.evals.len(),
+            final_test_success(&self.evals).unwrap_or(0.0),
+            self.evals.len().min(FINAL_EPOCHS),
+            self.best(),
             self.restarts,
             self.learner_restarts,
             self.start.elapsed().as_secs_f64()
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn evals(successes: &[f64]) -> Vec<Evaluation> {
+        successes
+            .iter()
+            .enumerate()
+            .map(|(i, &s)| Evaluation {
+                epoch: i as u64 + 1,
+                env_steps: 1000 * (i as u64 + 1),
+                updates: 400 * (i as u64 + 1),
+                wall_s: i as f64,
+                test_success: s,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_headline_is_the_mean_of_the_last_five_epochs_not_the_best() {
+        let e = evals(&[0.1, 0.95, 0.3, 0.5, 0.7, 0.9, 1.0, 0.6]);
+        let f = final_test_success(&e).unwrap();
+        assert!(
+            (f - (0.5 + 0.7 + 0.9 + 1.0 + 0.6) / 5.0).abs() < 1e-12,
+            "{f}"
+        );
+        assert_eq!(first_solved(&e).unwrap().env_steps, 2000);
+        // Shorter runs average what they have.
+        assert_eq!(
+            final_test_success(&evals(&[0.2, 0.4])),
+            Some(0.30000000000000004)
+        );
+        assert_eq!(final_test_success(&[]), None);
+        assert!(first_solved(&evals(&[0.2, 0.89])).is_none());
     }
 }

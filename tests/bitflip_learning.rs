@@ -8,7 +8,8 @@ use std::time::Duration;
 /// Environment steps both runs get.
 const BUDGET: u64 = 60_000;
 
-fn run(strategy: &str) -> Vec<serde_json::Value> {
+/// The run's final test success (mean of its last epochs, from summary.json).
+fn run(strategy: &str) -> f64 {
     let dir = TempDir::new(&format!("bitflip-{strategy}"));
     let budget = format!("run.total_env_steps={BUDGET}");
     let strat = format!("replay.strategy={strategy}");
@@ -47,22 +48,20 @@ fn run(strategy: &str) -> Vec<serde_json::Value> {
         assert!(last.get(key).is_some(), "metrics line lacks {key}: {last}");
     }
     assert_eq!(last["rejected"], 0, "nothing malformed in a clean run");
-    lines
+    final_success(&dir.0)
 }
 
 #[test]
 fn her_solves_bitflip15_and_dqn_alone_does_not() {
     // One after the other: the two cores are theirs in turn.
     let her = run("future");
-    let best = best_success(&her);
     assert!(
-        best >= 0.9,
-        "DQN + HER (future, k = 4) reached only {best} in {BUDGET} steps"
+        her >= 0.9,
+        "DQN + HER (future, k = 4): final test success {her} after {BUDGET} steps"
     );
     let none = run("none");
-    let best_none = best_success(&none);
     assert!(
-        best_none <= 0.2,
-        "DQN without HER reached {best_none}: the task is too easy to prove anything"
+        none <= 0.2,
+        "DQN without HER: final test success {none}: the task is too easy to prove anything"
     );
 }

@@ -1,6 +1,7 @@
 //! FetchReach with DDPG + HER, end to end on real processes: test success
 //! ≥ 0.9 within 10,000 environment steps (the reference implementation's
-//! README: under 5,000).
+//! README: under 5,000), and a final test success (mean of the last
+//! epochs, fresh test episodes each) ≥ 0.9.
 
 mod common;
 use common::*;
@@ -28,6 +29,9 @@ fn ddpg_her_solves_reach_within_10k_steps() {
             )
         });
     assert!(first["env_steps"].as_u64().unwrap() <= BUDGET + 100);
+    // And it stays solved: the mean of the last epochs, on fresh test episodes.
+    let f = final_success(&dir.0);
+    assert!(f >= 0.9, "final test success {f}");
     let last = lines.last().unwrap();
     assert_eq!(last["final"], true);
     assert_eq!(last["rejected"], 0, "nothing malformed in a clean run");

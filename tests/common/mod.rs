@@ -151,6 +151,15 @@ pub fn wait_for_lines(run_dir: &Path, n: usize, limit: Duration) -> bool {
     false
 }
 
+/// A finished run's headline figure: mean test success of its last epochs.
+pub fn final_success(run_dir: &Path) -> f64 {
+    let text = std::fs::read_to_string(run_dir.join("summary.json")).expect("summary.json");
+    let s: serde_json::Value = serde_json::from_str(&text).expect("summary is JSON");
+    s["final_test_success"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("summary has no final_test_success: {s}"))
+}
+
 pub fn best_success(lines: &[serde_json::Value]) -> f64 {
     lines
         .iter()

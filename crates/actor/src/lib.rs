@@ -3,5 +3,6 @@
 //! at every epoch and never store them.
 
 pub mod render;
+pub mod seeds;
 pub mod service;
 pub mod stepper;

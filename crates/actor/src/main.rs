@@ -8,6 +8,10 @@ struct Args {
     /// Actor index, distinct per actor of a run.
     #[arg(long, default_value_t = 0)]
     id: u32,
+    /// How often the launcher has restarted this actor: a restarted actor
+    /// draws new training episodes instead of its predecessor's.
+    #[arg(long, default_value_t = 0)]
+    incarnation: u32,
     /// Evaluator mode: deterministic policy, episodes scored, never stored.
     #[arg(long)]
     test: bool,
@@ -20,7 +24,7 @@ fn main() -> std::process::ExitCode {
         if args.test {
             actor::service::run_evaluator(&cfg)
         } else {
-            actor::service::run_actor(&cfg, args.id)
+            actor::service::run_actor(&cfg, args.id, args.incarnation)
         }
     });
     protocol::config::exit_with(if args.test { "evaluator" } else { "actor" }, result)

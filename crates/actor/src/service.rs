@@ -101,8 +101,9 @@ fn envs(cfg: &RunConfig, n: usize) -> Result<Vec<Box<dyn sim::GoalEnv>>> {
         .collect()
 }
 
-/// A training actor: explores, publishes every episode, waits when replay is full.
-pub fn run_actor(cfg: &RunConfig, id: u32) -> Result<()> {
+/// A training actor: explores, publishes every episode, waits when replay is
+/// full. `incarnation` counts the launcher's restarts of this actor.
+pub fn run_actor(cfg: &RunConfig, id: u32, incarnation: u32) -> Result<()> {
     let (domain, dims, mut cur, policy_sub) = setup(cfg, &format!("actor-{id}"))?;
     if id as usize >= cfg.run.actors {
         anyhow::bail!(
@@ -119,9 +120,7 @@ pub fn run_actor(cfg: &RunConfig, id: u32) -> Result<()> {
     let stats = domain.stats_publisher()?;
     let wake = domain.listener(transport::ACTOR_WAKE)?;
     let wake_replay = domain.notifier(transport::REPLAY_WAKE)?;
-    // A restarted actor must not replay its predecessor's episodes: mix in the pid.
-    let seed =
-        cfg.run.seed.wrapping_mul(1_000_003) ^ ((id as u64) << 32) ^ std::process::id() as u64;
+    let seed = crate::seeds::training_stream(cfg.run.seed, id, incarnation);
     let mut stepper = Stepper::new(
         envs(cfg, cfg.run.envs_per_actor)?,
         dims,
@@ -207,8 +206,9 @@ pub fn run_actor(cfg: &RunConfig, id: u32) -> Result<()> {
 }
 
 /// The evaluator: at every epoch boundary the policy crosses, plays
-/// `eval_episodes` deterministic episodes from fixed seeds and reports the
-/// share whose final step is a success. Exits after the final policy.
+/// `eval_episodes` deterministic episodes, drawn fresh for that epoch from
+/// the test seeds, and reports the share whose final step is a success.
+/// Exits after the final policy.
 pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
     let (domain, dims, mut cur, policy_sub) = setup(cfg, "evaluator")?;
     let stats = domain.stats_publisher()?;
@@ -239,8 +239,7 @@ pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
         }
         let mut wins = 0usize;
         for i in 0..cfg.run.eval_episodes {
-            // The same test episodes at every epoch, none of them seen in training.
-            stepper.reset_all(&[(1u64 << 48) ^ (cfg.run.seed << 20) ^ i as u64]);
+            stepper.reset_all(&[crate::seeds::test_episode(cfg.run.seed, epoch, i as u64)]);
             done.clear();
             while done.is_empty() {
                 stepper.step(&mut cur.net, version, Explore::NONE, &mut done, false);

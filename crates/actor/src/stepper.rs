@@ -97,14 +97,14 @@ impl Stepper {
             env_steps: 0,
         };
         for i in 0..s.envs.len() {
-            let seed = s.rng.next_u64();
+            let seed = crate::seeds::training_episode(s.rng.next_u64());
             s.envs[i].reset(seed);
             s.tracks.push(Track::start(s.envs[i].as_ref()));
         }
         s
     }
 
-    /// Restarts every environment from the given seeds (the evaluator's fixed test set).
+    /// Restarts every environment from the given seeds (the evaluator's test episodes).
     pub fn reset_all(&mut self, seeds: &[u64]) {
         for (i, &seed) in seeds.iter().enumerate() {
             self.envs[i].reset(seed);
@@ -144,7 +144,7 @@ impl Stepper {
             if info.terminated || info.truncated {
                 done.push(self.finish(i, policy_version, info.is_success));
                 if reset_finished {
-                    let seed = self.rng.next_u64();
+                    let seed = crate::seeds::training_episode(self.rng.next_u64());
                     self.envs[i].reset(seed);
                     self.tracks[i] = Track::start(self.envs[i].as_ref());
                 }

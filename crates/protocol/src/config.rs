@@ -175,7 +175,7 @@ fn yes() -> bool {
     true
 }
 fn default_eval_episodes() -> usize {
-    10
+    50
 }
 fn default_stats_ms() -> u64 {
     250
