@@ -5,6 +5,7 @@
 pub mod bench;
 pub mod curve;
 pub mod metrics;
+pub mod sweep;
 
 use anyhow::{Context, Result, bail};
 use metrics::Aggregator;
@@ -17,6 +18,12 @@ use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
+
+/// A run folder's files, by name.
+pub const CONFIG: &str = "config.toml";
+pub const METRICS: &str = "metrics.jsonl";
+pub const SUMMARY: &str = "summary.json";
+pub const CURVE: &str = "curve.png";
 
 /// How a launch ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -67,7 +74,8 @@ struct Spawner {
 }
 
 impl Spawner {
-    fn spawn(&self, role: Role) -> Result<Child> {
+    /// `incarnation`: how often this role was restarted before.
+    fn spawn(&self, role: Role, incarnation: u32) -> Result<Child> {
         let (bin, extra): (&str, Vec<String>) = match role {
             Role::Replay => ("replay", vec![]),
             Role::Learner => (
@@ -77,7 +85,15 @@ impl Spawner {
                     self.run_dir.join("checkpoints").display().to_string(),
                 ],
             ),
-            Role::Actor(i) => ("actor", vec!["--id".into(), i.to_string()]),
+            Role::Actor(i) => (
+                "actor",
+                vec![
+                    "--id".into(),
+                    i.to_string(),
+                    "--incarnation".into(),
+                    incarnation.to_string(),
+                ],
+            ),
             Role::Evaluator => ("actor", vec!["--test".into()]),
         };
         let exe = self.bin_dir.join(bin);
@@ -221,7 +237,7 @@ pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
     };
     std::fs::create_dir_all(run_dir.join("logs"))?;
     std::fs::create_dir_all(run_dir.join("pids"))?;
-    let config_path = run_dir.join("config.toml");
+    let config_path = run_dir.join(CONFIG);
     std::fs::write(&config_path, cfg.to_toml())?;
     let bin_dir = match &opts.bin_dir {
         Some(d) => d.clone(),
@@ -260,7 +276,7 @@ fn supervise(
         config: config.to_path_buf(),
         learner_threads: cfg.learner.threads,
     };
-    let mut metrics = File::create(run_dir.join("metrics.jsonl"))?;
+    let mut metrics = File::create(run_dir.join(METRICS))?;
     let mut agg = Aggregator::new(cfg);
     let mut curve = Vec::new();
 
@@ -269,7 +285,7 @@ fn supervise(
     roles.push(Role::Evaluator);
     let mut procs: HashMap<Role, Proc> = HashMap::new();
     for &r in &roles {
-        let child = spawner.spawn(r);
+        let child = spawner.spawn(r, 0);
         match child {
             Ok(c) => {
                 procs.insert(
@@ -310,10 +326,10 @@ fn supervise(
                 writeln!(metrics, "{}", line.json)?;
                 metrics.flush()?;
                 curve.push(line.point);
-                std::fs::write(
-                    run_dir.join("curve.png"),
-                    curve::draw(&curve, cfg.run.total_env_steps as f64),
-                )?;
+                if let Err(e) = curve::draw(cfg, &curve, &run_dir.join(CURVE)) {
+                    // A missing picture must not end a run.
+                    tracing::warn!("cannot draw {CURVE}: {e:#}");
+                }
                 if !quiet {
                     println!("{}", line.progress);
                 }
@@ -367,7 +383,7 @@ fn supervise(
                             .join(format!("{}.log", r.name()))
                             .display()
                     );
-                    p.child = Some(spawner.spawn(r)?);
+                    p.child = Some(spawner.spawn(r, p.restarts)?);
                 }
             }
         }
@@ -388,7 +404,7 @@ fn supervise(
     let outcome = outcome.unwrap_or(Outcome::Failed);
     let totals = agg.totals(&format!("{outcome:?}").to_lowercase());
     std::fs::write(
-        run_dir.join("summary.json"),
+        run_dir.join(SUMMARY),
         serde_json::to_string_pretty(&totals)? + "\n",
     )?;
     if !quiet {

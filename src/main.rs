@@ -31,6 +31,52 @@ enum Cmd {
         #[arg(long)]
         quiet: bool,
     },
+    /// Run one preset over several seeds (and comparison axes), one run after
+    /// another; finished runs are kept and skipped when the sweep is rerun.
+    Sweep {
+        #[arg(long)]
+        preset: String,
+        /// Seeds, e.g. `--seeds 1,2,3`: each is `run.seed` of one run per configuration.
+        #[arg(long, value_delimiter = ',', required = true)]
+        seeds: Vec<u64>,
+        /// `section.key=value` overrides for every run.
+        #[arg(long = "set")]
+        set: Vec<String>,
+        /// A comparison axis, `section.key=v1,v2`; several multiply.
+        #[arg(long)]
+        axis: Vec<String>,
+        /// Sweep folder (default: RUNS/sweep-PRESET, plus the axes' keys).
+        #[arg(long)]
+        dir: Option<PathBuf>,
+        #[arg(long, default_value = "runs")]
+        runs: PathBuf,
+        #[arg(long)]
+        bin_dir: Option<PathBuf>,
+        /// No per-epoch progress lines.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// The HER paper's Fig. 1: bit flipping, DQN with and without HER,
+    /// final test success against the number of bits.
+    BitsFigure {
+        #[arg(long, value_delimiter = ',', default_value = "5,10,15,20,30,40,50")]
+        bits: Vec<usize>,
+        #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
+        seeds: Vec<u64>,
+        /// Env-step budget of a run per bit: n bits get n times this.
+        #[arg(long, default_value_t = 20_000)]
+        steps_per_bit: u64,
+        #[arg(long, default_value = "bitflip15")]
+        preset: String,
+        #[arg(long = "set")]
+        set: Vec<String>,
+        #[arg(long, default_value = "runs/bits-figure")]
+        dir: PathBuf,
+        #[arg(long)]
+        bin_dir: Option<PathBuf>,
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Transport benchmarks (episodes/s into replay, minibatch and snapshot latency).
     Bench {
         /// Seconds of publishing per episode-rate figure.
@@ -92,15 +138,75 @@ fn main() -> std::process::ExitCode {
                 bin_dir,
                 quiet,
             };
-            match hindsight::launch(&opts) {
-                Ok((hindsight::Outcome::Finished, _)) => std::process::ExitCode::SUCCESS,
-                Ok((hindsight::Outcome::Interrupted, _)) => std::process::ExitCode::from(130),
-                Ok((hindsight::Outcome::Failed, _)) => std::process::ExitCode::FAILURE,
+            outcome(hindsight::launch(&opts).map(|(o, _)| o))
+        }
+        Cmd::Sweep {
+            preset,
+            seeds,
+            set,
+            axis,
+            dir,
+            runs,
+            bin_dir,
+            quiet,
+        } => {
+            let axes = match axis
+                .iter()
+                .map(|a| hindsight::sweep::parse_axis(a))
+                .collect::<anyhow::Result<Vec<_>>>()
+            {
+                Ok(a) => a,
                 Err(e) => {
                     eprintln!("hindsight: {e:#}");
-                    std::process::ExitCode::from(2)
+                    return std::process::ExitCode::from(2);
                 }
-            }
+            };
+            let dir = dir.unwrap_or_else(|| {
+                let keys: Vec<&str> = axes.iter().map(|a| a.0.as_str()).collect();
+                let name = std::iter::once("sweep")
+                    .chain(std::iter::once(preset.as_str()))
+                    .chain(keys)
+                    .collect::<Vec<_>>()
+                    .join("-");
+                runs.join(name)
+            });
+            let plan = hindsight::sweep::Plan {
+                preset,
+                overrides: set,
+                variants: hindsight::sweep::variants(&axes),
+            };
+            let o = hindsight::sweep::SweepOptions {
+                plan,
+                seeds,
+                dir,
+                bin_dir,
+                quiet,
+            };
+            outcome(hindsight::sweep::sweep(&o))
+        }
+        Cmd::BitsFigure {
+            bits,
+            seeds,
+            steps_per_bit,
+            preset,
+            set,
+            dir,
+            bin_dir,
+            quiet,
+        } => {
+            let o = hindsight::sweep::SweepOptions {
+                plan: hindsight::sweep::bits_plan(&preset, &set, &bits, steps_per_bit),
+                seeds,
+                dir,
+                bin_dir,
+                quiet,
+            };
+            let r = hindsight::sweep::sweep(&o).and_then(|out| {
+                hindsight::sweep::draw_bits_figure(&o, &bits, steps_per_bit)?;
+                println!("figure: {}", o.dir.join("aggregate/bits.png").display());
+                Ok(out)
+            });
+            outcome(r)
         }
         Cmd::Bench {
             seconds,
@@ -153,6 +259,19 @@ fn main() -> std::process::ExitCode {
                 std::process::ExitCode::from(2)
             }
         },
+    }
+}
+
+/// Exit codes of a run or sweep: 0 finished, 1 failed, 130 interrupted, 2 refused.
+fn outcome(r: anyhow::Result<hindsight::Outcome>) -> std::process::ExitCode {
+    match r {
+        Ok(hindsight::Outcome::Finished) => std::process::ExitCode::SUCCESS,
+        Ok(hindsight::Outcome::Interrupted) => std::process::ExitCode::from(130),
+        Ok(hindsight::Outcome::Failed) => std::process::ExitCode::FAILURE,
+        Err(e) => {
+            eprintln!("hindsight: {e:#}");
+            std::process::ExitCode::from(2)
+        }
     }
 }
 

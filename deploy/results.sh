@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# Makes the README's results: each row is one `hindsight sweep` into
+# runs/results/NAME (resumable: rerun the same line and finished runs are
+# skipped), then its raw data (each seed's config.toml, metrics.jsonl and
+# summary.json, and the aggregate) is copied to docs/results/NAME with the
+# command that made it.
+#   deploy/results.sh reach             # one row
+#   deploy/results.sh reach bitflip15   # several, one after another
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export RAYON_NUM_THREADS="${RAYON_NUM_THREADS:-1}"
+cargo build --release --workspace --bins --quiet
+hs=target/release/hindsight
+
+# name -> sweep arguments
+declare -A ROWS=(
+    [reach]="--preset reach --seeds 1,2,3"
+    [push]="--preset push --seeds 1,2 --axis replay.strategy=future,none"
+    [slide]="--preset slide --seeds 1,2"
+    [pick_and_place]="--preset pick_and_place --seeds 1,2"
+    [bitflip15]="--preset bitflip15 --seeds 1,2,3 --axis replay.strategy=future,none"
+    [bitflip30]="--preset bitflip15 --seeds 1,2,3 --set env.bits=30 --set run.total_env_steps=300000 --set run.epoch_env_steps=15000"
+    [bitflip50]="--preset bitflip15 --seeds 1,2,3 --set env.bits=50 --set run.total_env_steps=1500000 --set run.epoch_env_steps=50000"
+)
+
+publish() { # name command...
+    local name=$1 src=runs/results/$1 dst=docs/results/$1
+    shift
+    rm -rf "$dst"
+    mkdir -p "$dst"
+    (cd "$src" && find . -name config.toml -o -name metrics.jsonl -o -name summary.json -o -path './aggregate/*' -type f) |
+        while read -r f; do
+            mkdir -p "$dst/$(dirname "$f")"
+            cp "$src/$f" "$dst/$f"
+        done
+    echo "$*" > "$dst/COMMAND"
+    echo "published $dst"
+}
+
+for name in "$@"; do
+    if [ "$name" = bits-figure ]; then
+        cmd="$hs bits-figure --seeds 1,2 --dir runs/results/bits-figure --quiet"
+    elif [ -n "${ROWS[$name]:-}" ]; then
+        cmd="$hs sweep ${ROWS[$name]} --dir runs/results/$name --quiet"
+    else
+        echo "unknown result $name (known: ${!ROWS[*]} bits-figure)" >&2
+        exit 2
+    fi
+    echo "== $name: $cmd"
+    $cmd
+    publish "$name" "$cmd"
+done
