@@ -33,6 +33,10 @@ pub struct RunSection {
     pub eval_episodes: usize,
     #[serde(default = "default_stats_ms")]
     pub stats_interval_ms: u64,
+    /// The launcher fails a run whose env steps stand still this long,
+    /// naming the process that stalled.
+    #[serde(default = "default_watchdog_s")]
+    pub watchdog_s: u64,
     /// Filled in by the launcher (or `--run-id`): identifies the run in every
     /// message and names its iceoryx2 domain.
     #[serde(default)]
@@ -126,7 +130,7 @@ pub struct LearnerSection {
 }
 
 impl LearnerSection {
-    /// The reference implementation's values (DESIGN.md §6), for tests and tools.
+    /// The reference implementation's values (docs/ARCHITECTURE.md §7), for tests and tools.
     pub fn defaults(algo: &str) -> Self {
         LearnerSection {
             algo: algo.to_string(),
@@ -162,6 +166,9 @@ pub struct ActorSection {
     pub noise_std: f64,
 }
 
+fn default_watchdog_s() -> u64 {
+    300
+}
 fn default_checkpoint_every() -> u64 {
     2000
 }
@@ -262,30 +269,26 @@ impl RunConfig {
         let r = &self.run;
         let rp = &self.replay;
         let l = &self.learner;
-        if r.total_env_steps == 0 || r.epoch_env_steps == 0 {
-            bail!("run.total_env_steps and run.epoch_env_steps must be positive");
-        }
-        if r.actors == 0 || r.actors > 32 {
-            bail!("run.actors must be in 1..=32, got {}", r.actors);
-        }
-        if r.envs_per_actor == 0 || r.envs_per_actor > 256 {
-            bail!(
-                "run.envs_per_actor must be in 1..=256, got {}",
-                r.envs_per_actor
-            );
-        }
-        if r.eval_episodes == 0 {
-            bail!("run.eval_episodes must be positive");
-        }
+        check_name("run.name", &r.name)?;
+        int(
+            "run.total_env_steps",
+            r.total_env_steps,
+            1,
+            1_000_000_000_000,
+        )?;
+        int(
+            "run.epoch_env_steps",
+            r.epoch_env_steps,
+            1,
+            r.total_env_steps,
+        )?;
+        int("run.actors", r.actors, 1, 32)?;
+        int("run.envs_per_actor", r.envs_per_actor, 1, 256)?;
+        int("run.eval_episodes", r.eval_episodes, 1, 100_000)?;
+        int("run.stats_interval_ms", r.stats_interval_ms, 10, 60_000)?;
+        int("run.watchdog_s", r.watchdog_s, 1, 7 * 86_400)?;
         match self.env.kind.as_str() {
-            "bitflip" => {
-                if !(1..=256).contains(&self.env.bits) {
-                    bail!(
-                        "env.bits must be in 1..=256 for bitflip, got {}",
-                        self.env.bits
-                    );
-                }
-            }
+            "bitflip" => int("env.bits", self.env.bits, 1, 256)?,
             kind if ARM_TASKS.contains(&kind) => {}
             other => bail!(
                 "env.kind {other:?} is unknown (known: \"bitflip\", {})",
@@ -310,18 +313,29 @@ impl RunConfig {
                 l.backend
             );
         }
-        if !(l.action_l2 >= 0.0 && l.action_l2.is_finite()) {
-            bail!(
-                "learner.action_l2 must be a non-negative number, got {}",
-                l.action_l2
-            );
-        }
-        if !(rp.k >= 0.0 && rp.k.is_finite()) {
-            bail!("replay.k must be a non-negative number, got {}", rp.k);
-        }
-        if !(rp.samples_per_insert > 0.0 && rp.samples_per_insert.is_finite()) {
-            bail!("replay.samples_per_insert must be positive");
-        }
+        int("replay.capacity", rp.capacity, 1, 1_000_000_000)?;
+        int("replay.min_size", rp.min_size, 1, rp.capacity)?;
+        int("replay.inbox_episodes", rp.inbox_episodes, 1, 1024)?;
+        real("replay.k", rp.k, Closed(0.0), Closed(1000.0))?;
+        real(
+            "replay.samples_per_insert",
+            rp.samples_per_insert,
+            Open(0.0),
+            Closed(1e6),
+        )?;
+        real(
+            "replay.error_band",
+            rp.error_band,
+            Closed(0.0),
+            Closed(1e12),
+        )?;
+        real(
+            "replay.norm_clip_obs",
+            rp.norm_clip_obs as f64,
+            Open(0.0),
+            Closed(1e9),
+        )?;
+        real("replay.norm_eps", rp.norm_eps, Open(0.0), Closed(1e3))?;
         let max_episode = self.max_episode_steps() as f64;
         let need = l.batch_size as f64 + max_episode * rp.samples_per_insert;
         if rp.error_band < need {
@@ -334,54 +348,69 @@ impl RunConfig {
                 need
             );
         }
-        if rp.capacity < rp.min_size || rp.capacity < l.batch_size {
-            bail!("replay.capacity must be at least replay.min_size and learner.batch_size");
-        }
-        if rp.inbox_episodes == 0 || rp.inbox_episodes > 1024 {
-            bail!("replay.inbox_episodes must be in 1..=1024");
-        }
-        if l.hidden.is_empty() || l.hidden.iter().any(|&h| h == 0 || h > 4096) {
+        if rp.capacity < l.batch_size {
             bail!(
-                "learner.hidden must list 1..=4096 units per layer, got {:?}",
+                "replay.capacity {} must hold at least one batch (learner.batch_size {})",
+                rp.capacity,
+                l.batch_size
+            );
+        }
+        if l.hidden.is_empty() || l.hidden.len() > 8 || l.hidden.iter().any(|&h| h == 0 || h > 4096)
+        {
+            bail!(
+                "learner.hidden must list 1 to 8 layers of 1..=4096 units, got {:?}",
                 l.hidden
             );
         }
-        if !(l.lr > 0.0 && l.lr < 1.0) {
-            bail!("learner.lr must be in (0, 1), got {}", l.lr);
-        }
-        if !(l.gamma > 0.0 && l.gamma < 1.0) {
-            bail!("learner.gamma must be in (0, 1), got {}", l.gamma);
-        }
-        if !(0.0..1.0).contains(&l.polyak) {
-            bail!("learner.polyak must be in [0, 1), got {}", l.polyak);
-        }
-        if l.batch_size == 0 || l.batch_size > 65536 {
-            bail!("learner.batch_size must be in 1..=65536");
-        }
-        if l.target_update_every == 0 || l.publish_every == 0 {
-            bail!("learner.target_update_every and learner.publish_every must be positive");
-        }
-        if !(l.norm_clip > 0.0 && rp.norm_clip_obs > 0.0 && rp.norm_eps > 0.0) {
-            bail!("learner.norm_clip, replay.norm_clip_obs and replay.norm_eps must be positive");
-        }
-        if l.threads == 0 || l.threads > 64 {
-            bail!("learner.threads must be in 1..=64, got {}", l.threads);
-        }
-        if l.prefetch == 0 || l.prefetch > 8 {
-            bail!("learner.prefetch must be in 1..=8");
-        }
-        if !(0.0..=1.0).contains(&self.actor.random_eps) {
-            bail!(
-                "actor.random_eps must be in [0, 1], got {}",
-                self.actor.random_eps
-            );
-        }
-        if !(self.actor.noise_std >= 0.0 && self.actor.noise_std.is_finite()) {
-            bail!(
-                "actor.noise_std must be a non-negative number, got {}",
-                self.actor.noise_std
-            );
-        }
+        real("learner.lr", l.lr, Open(0.0), Open(1.0))?;
+        real(
+            "learner.adam_epsilon",
+            l.adam_epsilon as f64,
+            Open(0.0),
+            Closed(1.0),
+        )?;
+        real("learner.gamma", l.gamma as f64, Open(0.0), Open(1.0))?;
+        real("learner.polyak", l.polyak as f64, Closed(0.0), Open(1.0))?;
+        real(
+            "learner.norm_clip",
+            l.norm_clip as f64,
+            Open(0.0),
+            Closed(1e9),
+        )?;
+        real(
+            "learner.action_l2",
+            l.action_l2 as f64,
+            Closed(0.0),
+            Closed(1e6),
+        )?;
+        int("learner.batch_size", l.batch_size, 1, 65_536)?;
+        int(
+            "learner.target_update_every",
+            l.target_update_every,
+            1,
+            1_000_000,
+        )?;
+        int("learner.publish_every", l.publish_every, 1, 1_000_000)?;
+        int("learner.prefetch", l.prefetch, 1, 8)?;
+        int("learner.threads", l.threads, 1, 64)?;
+        int(
+            "learner.checkpoint_every",
+            l.checkpoint_every,
+            0,
+            1_000_000_000,
+        )?;
+        real(
+            "actor.random_eps",
+            self.actor.random_eps,
+            Closed(0.0),
+            Closed(1.0),
+        )?;
+        real(
+            "actor.noise_std",
+            self.actor.noise_std,
+            Closed(0.0),
+            Closed(100.0),
+        )?;
         Ok(())
     }
 
@@ -392,6 +421,65 @@ impl RunConfig {
             _ => 50,
         }
     }
+}
+
+/// An integer setting within `lo..=hi`, or a refusal naming its key.
+fn int<T: TryInto<u64>>(key: &str, v: T, lo: T, hi: T) -> Result<()> {
+    let wide = |x: T| x.try_into().unwrap_or(u64::MAX);
+    let (v, lo, hi) = (wide(v), wide(lo), wide(hi));
+    if !(lo..=hi).contains(&v) {
+        bail!("{key} must be in {lo}..={hi}, got {v}");
+    }
+    Ok(())
+}
+
+/// One end of a range of reals.
+#[derive(Clone, Copy)]
+enum End {
+    Open(f64),
+    Closed(f64),
+}
+use End::{Closed, Open};
+
+/// A real setting: finite and within its range, or a refusal naming its key
+/// (NaN and infinities are refused, as no range holds them).
+fn real(key: &str, v: f64, lo: End, hi: End) -> Result<()> {
+    let above = match lo {
+        Open(a) => v > a,
+        Closed(a) => v >= a,
+    };
+    let below = match hi {
+        Open(b) => v < b,
+        Closed(b) => v <= b,
+    };
+    if !(v.is_finite() && above && below) {
+        let (l, lb) = match lo {
+            Open(a) => (a, "("),
+            Closed(a) => (a, "["),
+        };
+        let (h, hb) = match hi {
+            Open(b) => (b, ")"),
+            Closed(b) => (b, "]"),
+        };
+        bail!("{key} must be a number in {lb}{l}, {h}{hb}, got {v}");
+    }
+    Ok(())
+}
+
+/// A run name names a folder under the runs folder: no path, nothing hidden.
+fn check_name(key: &str, name: &str) -> Result<()> {
+    let ok = !name.is_empty()
+        && name.len() <= 100
+        && !name.starts_with('.')
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "._-".contains(c));
+    if !ok {
+        bail!(
+            "{key} {name:?} must be 1 to 100 letters, digits, '.', '_' or '-', not starting with '.' (it names a folder inside the runs folder)"
+        );
+    }
+    Ok(())
 }
 
 fn apply_override(table: &mut toml::Table, ov: &str) -> Result<()> {
@@ -528,6 +616,44 @@ random_eps = 0.1
     }
 
     #[test]
+    fn every_number_is_range_checked_with_its_key_named() {
+        for (set, key) in [
+            ("replay.min_size=0", "replay.min_size"),
+            ("replay.error_band=nan", "replay.error_band"),
+            ("replay.error_band=inf", "replay.error_band"),
+            ("replay.k=-1", "replay.k"),
+            ("replay.norm_eps=0", "replay.norm_eps"),
+            ("replay.norm_clip_obs=nan", "replay.norm_clip_obs"),
+            ("learner.lr=nan", "learner.lr"),
+            ("learner.gamma=1", "learner.gamma"),
+            ("learner.polyak=nan", "learner.polyak"),
+            ("learner.adam_epsilon=0", "learner.adam_epsilon"),
+            ("learner.norm_clip=inf", "learner.norm_clip"),
+            ("learner.action_l2=nan", "learner.action_l2"),
+            ("actor.noise_std=nan", "actor.noise_std"),
+            ("actor.random_eps=1.5", "actor.random_eps"),
+            ("run.epoch_env_steps=2000", "run.epoch_env_steps"),
+            ("run.stats_interval_ms=0", "run.stats_interval_ms"),
+            ("run.watchdog_s=0", "run.watchdog_s"),
+            ("run.eval_episodes=0", "run.eval_episodes"),
+            ("env.bits=0", "env.bits"),
+        ] {
+            let e = RunConfig::from_toml_str(BASE, &[set.into()]).unwrap_err();
+            assert!(format!("{e:#}").contains(key), "{set}: {e:#}");
+        }
+    }
+
+    #[test]
+    fn a_run_name_stays_a_plain_folder_name() {
+        for bad in ["../x", "a/b", ".hidden", "", "x y"] {
+            let set = format!("run.name={bad:?}");
+            let e = RunConfig::from_toml_str(BASE, std::slice::from_ref(&set)).unwrap_err();
+            assert!(format!("{e:#}").contains("run.name"), "{set}: {e:#}");
+        }
+        RunConfig::from_toml_str(BASE, &["run.name=\"push-2.her_1\"".into()]).unwrap();
+    }
+
+    #[test]
     fn algorithm_must_fit_the_action_space() {
         let e = RunConfig::from_toml_str(BASE, &["env.kind=push".into()]).unwrap_err();
         assert!(
@@ -585,9 +711,12 @@ impl ProcessArgs {
     }
 }
 
-/// Runs a process's body and turns an error into a message and exit code 1.
+/// Runs a process's body and turns an error into a message and exit code 1;
+/// a body stopped by SIGINT or SIGTERM exits 130, since 0 tells the
+/// launcher that the process's work is done.
 pub fn exit_with(name: &str, result: Result<()>) -> std::process::ExitCode {
     match result {
+        Ok(()) if crate::transport::signalled() => std::process::ExitCode::from(130),
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("{name}: {e:#}");
