@@ -5,7 +5,7 @@ use protocol::{
     learner_stats as ls, replay_stats as rs,
 };
 use serde_json::json;
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::time::Instant;
 
 pub struct Line {
@@ -60,9 +60,13 @@ pub struct Aggregator {
     latest: HashMap<(u32, u32, u32), StatsMsg>,
     last: Mark,
     final_seen: bool,
-    pub restarts: u64,
-    /// Restarts of the learner, which resumes from its saved training state.
-    pub learner_restarts: u64,
+    /// Restarts per process kind (replay, learner, actor, evaluator).
+    restarts: BTreeMap<&'static str, u64>,
+    /// Per live process (source, id): its progress counter, when that last
+    /// moved, and when its last message came (for the watchdog).
+    progress: HashMap<(u32, u32), (f64, Instant, Instant)>,
+    /// A process that sends no stats for this long is taken as hung.
+    silent_after: std::time::Duration,
     rejects: RejectCounter,
     evals: Vec<Evaluation>,
 }
@@ -75,8 +79,11 @@ impl Aggregator {
             latest: HashMap::new(),
             last: Mark::default(),
             final_seen: false,
-            restarts: 0,
-            learner_restarts: 0,
+            restarts: BTreeMap::new(),
+            progress: HashMap::new(),
+            silent_after: std::time::Duration::from_millis(
+                (4 * cfg.run.stats_interval_ms).max(1000),
+            ),
             rejects: RejectCounter::default(),
             evals: Vec::new(),
         }
@@ -84,6 +91,56 @@ impl Aggregator {
 
     pub fn final_seen(&self) -> bool {
         self.final_seen
+    }
+
+    pub fn count_restart(&mut self, kind: &'static str) {
+        *self.restarts.entry(kind).or_default() += 1;
+    }
+
+    fn restarts_of(&self, kind: &str) -> u64 {
+        self.restarts.get(kind).copied().unwrap_or(0)
+    }
+
+    /// Env steps the actors have taken (every actor's newest counters;
+    /// a restarted actor's predecessor keeps its last).
+    pub fn env_steps(&self) -> f64 {
+        self.sum(Source::Actor, ac::ENV_STEPS)
+    }
+
+    /// The process that holds the run up, and how: one that stopped sending
+    /// stats (hung), else the one whose progress counter stood still longest.
+    pub fn stalled(&self) -> (String, String) {
+        let name = |&(src, id): &(u32, u32)| match src {
+            s if s == Source::Actor as u32 => format!("actor-{id}"),
+            s if s == Source::Learner as u32 => "learner".to_string(),
+            _ => "replay".to_string(),
+        };
+        let silent = self
+            .progress
+            .iter()
+            .filter(|(_, p)| p.2.elapsed() > self.silent_after)
+            .max_by(|a, b| a.1.2.elapsed().cmp(&b.1.2.elapsed()));
+        if let Some((k, p)) = silent {
+            return (
+                name(k),
+                format!("has sent no stats for {:.0} s", p.2.elapsed().as_secs_f64()),
+            );
+        }
+        match self
+            .progress
+            .iter()
+            .max_by(|a, b| a.1.1.elapsed().cmp(&b.1.1.elapsed()))
+        {
+            Some((k, p)) => (
+                name(k),
+                format!(
+                    "has made no progress for {:.0} s (its counter stands at {})",
+                    p.1.elapsed().as_secs_f64(),
+                    p.0
+                ),
+            ),
+            None => ("replay".into(), "no process has reported at all".into()),
+        }
     }
 
     fn sum(&self, src: Source, i: usize) -> f64 {
@@ -127,6 +184,23 @@ impl Aggregator {
             return None;
         }
         self.latest.insert(key, *m);
+        let counter = match src {
+            Source::Actor => Some(m.values[ac::ENV_STEPS]),
+            Source::Learner => Some(m.values[ls::UPDATES]),
+            Source::Replay => Some(m.values[rs::INSERTED_TRANSITIONS]),
+            _ => None,
+        };
+        if let Some(c) = counter {
+            let now = Instant::now();
+            let e = self
+                .progress
+                .entry((m.source, m.source_id))
+                .or_insert((c, now, now));
+            if c != e.0 {
+                (e.0, e.1) = (c, now);
+            }
+            e.2 = now;
+        }
         (src == Source::Evaluator).then(|| self.line(m))
     }
 
@@ -222,8 +296,10 @@ impl Aggregator {
             "sampled_transitions": self.one(Source::Replay, rs::SAMPLED_TRANSITIONS) as u64,
             "evicted_episodes": self.one(Source::Replay, rs::EVICTED_EPISODES) as u64,
             "rejected": rejected as u64,
-            "actor_restarts": self.restarts,
-            "learner_restarts": self.learner_restarts,
+            "actor_restarts": self.restarts_of("actor"),
+            "learner_restarts": self.restarts_of("learner"),
+            "replay_restarts": self.restarts_of("replay"),
+            "evaluator_restarts": self.restarts_of("evaluator"),
             "insert_wait_s": self.one(Source::Replay, rs::INSERT_WAIT_S),
             "sample_wait_s": self.one(Source::Replay, rs::SAMPLE_WAIT_S),
             "actor_blocked_s": self.sum(Source::Actor, ac::BLOCKED_S),
@@ -274,8 +350,10 @@ impl Aggregator {
             "dropped_batches": self.one(Source::Replay, rs::DROPPED_BATCHES) as u64,
             "rejected": rejected_by.as_object().map(|o| o.values().filter_map(|v| v.as_f64()).sum::<f64>()).unwrap_or(0.0) as u64,
             "rejected_by": rejected_by,
-            "actor_restarts": self.restarts,
-            "learner_restarts": self.learner_restarts,
+            "actor_restarts": self.restarts_of("actor"),
+            "learner_restarts": self.restarts_of("learner"),
+            "replay_restarts": self.restarts_of("replay"),
+            "evaluator_restarts": self.restarts_of("evaluator"),
             "epochs": self.evals.len(),
             "final_test_success": final_test_success(&self.evals),
             "final_epochs": self.evals.len().min(FINAL_EPOCHS),
@@ -293,13 +371,20 @@ impl Aggregator {
 
     pub fn summary(&self) -> String {
         format!(
-            "{} epochs, final test success {:.2} (mean of the last {}), best {:.2}, {} actor restarts, {} learner restarts, {:.1} s",
+            "{} epochs, final test success {:.2} (mean of the last {}), best {:.2}, restarts: {}, {:.1} s",
             self.evals.len(),
             final_test_success(&self.evals).unwrap_or(0.0),
             self.evals.len().min(FINAL_EPOCHS),
             self.best(),
-            self.restarts,
-            self.learner_restarts,
+            if self.restarts.is_empty() {
+                "none".to_string()
+            } else {
+                self.restarts
+                    .iter()
+                    .map(|(k, n)| format!("{k} {n}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            },
             self.start.elapsed().as_secs_f64()
         )
     }

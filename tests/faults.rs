@@ -320,7 +320,8 @@ fn pieces_start_in_any_order_replay_last() {
     // SAFETY: kill(2) on the replay process we started.
     unsafe { libc::kill(replay.id() as i32, libc::SIGTERM) };
     let s = wait_timeout(&mut replay, Duration::from_secs(10)).expect("replay stops on SIGTERM");
-    assert!(s.success(), "replay: {s}");
+    // Stopped, not done: 130, as for Ctrl-C (0 would tell a launcher its work was done).
+    assert_eq!(s.code(), Some(130), "replay: {s}");
     let domain = format!("hs{run_id:016x}_");
     let left = protocol::transport::domain_shm_files(&domain);
     transport::remove_domain_files(&domain);

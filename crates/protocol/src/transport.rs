@@ -6,7 +6,25 @@ use crate::messages::*;
 use anyhow::{Context, Result, anyhow};
 use iceoryx2::port::{BackpressureAction, SendError};
 use iceoryx2::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
+
+/// Set once this process's node has seen SIGINT or SIGTERM. Its body then
+/// returns, and the process exits 130 rather than 0: 0 means its work is
+/// done, which is how the launcher tells a finished process from a stopped one.
+static SIGNALLED: AtomicBool = AtomicBool::new(false);
+
+/// Whether a termination signal stopped this process.
+pub fn signalled() -> bool {
+    SIGNALLED.load(Ordering::Relaxed)
+}
+
+fn note(ok: bool) -> bool {
+    if !ok {
+        SIGNALLED.store(true, Ordering::Relaxed);
+    }
+    ok
+}
 
 pub type Ipc = ipc::Service;
 pub type SlicePublisher<H> = iceoryx2::port::publisher::Publisher<Ipc, [f32], H>;
@@ -99,12 +117,12 @@ impl Domain {
 
     /// False once SIGINT or SIGTERM arrived.
     pub fn keep_running(&self) -> bool {
-        self.node().wait(Duration::ZERO).is_ok()
+        note(self.node().wait(Duration::ZERO).is_ok())
     }
 
     /// Sleeps without spinning; false once a termination signal arrived.
     pub fn sleep(&self, d: Duration) -> bool {
-        self.node().wait(d).is_ok()
+        note(self.node().wait(d).is_ok())
     }
 
     fn name(name: &str) -> Result<ServiceName> {

@@ -1,0 +1,458 @@
+//! Supervision of a run's processes: starts them, restarts those that die
+//! (with a growing delay), notices a run that makes no progress, turns
+//! stats into metrics lines, and stops everything however the run ends.
+
+use crate::metrics::Aggregator;
+use crate::{CURVE, METRICS, Outcome, SUMMARY, curve};
+use anyhow::{Context, Result};
+use protocol::RunConfig;
+use protocol::transport::Domain;
+use std::collections::HashMap;
+use std::fs::{File, OpenOptions};
+use std::io::Write;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+type Stats = protocol::transport::Subscriber<protocol::StatsMsg>;
+
+/// Restarts of one process before the run is given up.
+const MAX_RESTARTS: u32 = 20;
+/// First restart delay; it doubles with every failure in a row, up to MAX_DELAY.
+const FIRST_DELAY: Duration = Duration::from_millis(250);
+const MAX_DELAY: Duration = Duration::from_secs(30);
+/// A process that lived this long before it died starts a fresh series of delays.
+const HEALTHY: Duration = Duration::from_secs(60);
+/// How long a process that exits 0 ("done") before the run has ended may
+/// wait for the learner's final word before that exit counts as a crash.
+const DONE_GRACE: Duration = Duration::from_secs(30);
+/// How long after the learner finishes the evaluator may take to report.
+const FINAL_REPORT: Duration = Duration::from_secs(120);
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+enum Role {
+    Replay,
+    Learner,
+    Actor(u32),
+    Evaluator,
+}
+
+impl Role {
+    /// What restarts are counted under.
+    fn kind(self) -> &'static str {
+        match self {
+            Role::Replay => "replay",
+            Role::Learner => "learner",
+            Role::Actor(_) => "actor",
+            Role::Evaluator => "evaluator",
+        }
+    }
+
+    fn name(self) -> String {
+        match self {
+            Role::Replay => "replay".into(),
+            Role::Learner => "learner".into(),
+            Role::Actor(i) => format!("actor-{i}"),
+            Role::Evaluator => "evaluator".into(),
+        }
+    }
+}
+
+struct Proc {
+    child: Option<Child>,
+    /// Restarts over the whole run.
+    restarts: u32,
+    /// Failures in a row, for the restart delay.
+    in_a_row: u32,
+    started: Instant,
+    /// When a restart is due (after its back-off delay).
+    restart_at: Option<Instant>,
+}
+
+struct Spawner {
+    bin_dir: PathBuf,
+    run_dir: PathBuf,
+    config: PathBuf,
+    learner_threads: usize,
+}
+
+impl Spawner {
+    /// `incarnation`: how often this role was restarted before.
+    fn spawn(&self, role: Role, incarnation: u32) -> Result<Child> {
+        let (bin, extra): (&str, Vec<String>) = match role {
+            Role::Replay => ("replay", vec![]),
+            Role::Learner => (
+                "learner",
+                vec![
+                    "--checkpoint-dir".into(),
+                    self.run_dir.join("checkpoints").display().to_string(),
+                ],
+            ),
+            Role::Actor(i) => (
+                "actor",
+                vec![
+                    "--id".into(),
+                    i.to_string(),
+                    "--incarnation".into(),
+                    incarnation.to_string(),
+                ],
+            ),
+            Role::Evaluator => ("actor", vec!["--test".into()]),
+        };
+        let exe = self.bin_dir.join(bin);
+        let log = OpenOptions::new().create(true).append(true).open(
+            self.run_dir
+                .join("logs")
+                .join(format!("{}.log", role.name())),
+        )?;
+        let threads = if role == Role::Learner {
+            self.learner_threads
+        } else {
+            1
+        };
+        let mut cmd = Command::new(&exe);
+        cmd.arg("--config")
+            .arg(&self.config)
+            .args(&extra)
+            .stdin(Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log)
+            // A capped number of threads per process, so they do not fight
+            // over the cores: one each, learner.threads for the learner.
+            .env("RAYON_NUM_THREADS", threads.to_string())
+            .env("MATMUL_NUM_THREADS", "1");
+        // SAFETY: prctl is async-signal-safe; it makes the child die with us,
+        // so no process outlives the launcher, even after a kill -9.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                Ok(())
+            });
+        }
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("cannot start {}", exe.display()))?;
+        std::fs::write(
+            self.run_dir.join("pids").join(role.name()),
+            child.id().to_string(),
+        )?;
+        Ok(child)
+    }
+}
+
+fn stop_all(procs: &mut HashMap<Role, Proc>) {
+    for p in procs.values_mut() {
+        if let Some(c) = &p.child {
+            // SAFETY: plain kill(2) on a child we started and have not reaped.
+            unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+        }
+    }
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let mut alive = 0;
+        for p in procs.values_mut() {
+            if let Some(c) = &mut p.child {
+                match c.try_wait() {
+                    Ok(Some(_)) => p.child = None,
+                    _ => alive += 1,
+                }
+            }
+        }
+        if alive == 0 {
+            return;
+        }
+        if Instant::now() > deadline {
+            for p in procs.values_mut() {
+                if let Some(mut c) = p.child.take() {
+                    let _ = c.kill();
+                    let _ = c.wait();
+                }
+            }
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Delay before restart number `n` in a row (1-based).
+pub(crate) fn backoff(n: u32) -> Duration {
+    let d = FIRST_DELAY.saturating_mul(1u32 << n.saturating_sub(1).min(16));
+    d.min(MAX_DELAY)
+}
+
+/// How a child's exit is read: 0 means it says its work is done; every
+/// process exits 130 when a signal stopped it, and non-zero on failure.
+fn said_done(s: &ExitStatus) -> bool {
+    s.success()
+}
+
+struct Supervisor<'a> {
+    cfg: &'a RunConfig,
+    run_dir: &'a Path,
+    spawner: Spawner,
+    roles: Vec<Role>,
+    procs: HashMap<Role, Proc>,
+    agg: Aggregator,
+    metrics: File,
+    curve: Vec<(f64, f64, Option<f64>)>,
+    quiet: bool,
+    learner_done: Option<Instant>,
+    /// The run's progress (env steps the replay took in) and when it last moved.
+    progress: (f64, Instant),
+}
+
+impl<'a> Supervisor<'a> {
+    fn log_of(&self, r: Role) -> PathBuf {
+        self.run_dir.join("logs").join(format!("{}.log", r.name()))
+    }
+
+    fn start_all(&mut self) -> Result<()> {
+        for &r in &self.roles.clone() {
+            let child = self.spawner.spawn(r, 0)?;
+            self.procs.insert(
+                r,
+                Proc {
+                    child: Some(child),
+                    restarts: 0,
+                    in_a_row: 0,
+                    started: Instant::now(),
+                    restart_at: None,
+                },
+            );
+        }
+        Ok(())
+    }
+
+    /// Takes every stats message waiting; writes a metrics line per evaluation.
+    fn poll_stats(&mut self, stats: &Stats) -> Result<Option<Outcome>> {
+        let mut outcome = None;
+        // Bounded: a flood of messages cannot keep the launcher from its children.
+        for _ in 0..4096 {
+            let Ok(Some(s)) = stats.receive() else { break };
+            let Some(line) = self.agg.take(s.payload()) else {
+                continue;
+            };
+            writeln!(self.metrics, "{}", line.json)?;
+            self.metrics.flush()?;
+            self.curve.push(line.point);
+            if let Err(e) = curve::draw(self.cfg, &self.curve, &self.run_dir.join(CURVE)) {
+                // A missing picture must not end a run.
+                tracing::warn!("cannot draw {CURVE}: {e:#}");
+            }
+            if !self.quiet {
+                println!("{}", line.progress);
+            }
+            if line.final_ && self.learner_done.is_some() {
+                outcome = Some(Outcome::Finished);
+            }
+        }
+        Ok(outcome)
+    }
+
+    /// Reaps children that exited and decides what each exit means.
+    fn check_children(&mut self) -> Option<Outcome> {
+        let mut outcome = None;
+        for r in self.roles.clone() {
+            let p = self.procs.get_mut(&r).expect("every role has a slot");
+            let Some(c) = &mut p.child else { continue };
+            let Ok(Some(status)) = c.try_wait() else {
+                continue;
+            };
+            p.child = None;
+            let lived = p.started.elapsed();
+            if said_done(&status) {
+                if r == Role::Learner {
+                    self.learner_done = Some(Instant::now());
+                    if self.agg.final_seen() {
+                        outcome = Some(Outcome::Finished);
+                    }
+                    continue;
+                }
+                if self.agg.final_seen() || self.learner_done.is_some() {
+                    continue;
+                }
+                // Done before the run is: the learner's final policy may still
+                // be on its way. If the learner does not finish within the
+                // grace period, this was a crash and the process restarts.
+                p.restart_at = Some(Instant::now() + DONE_GRACE);
+                tracing::info!(role = %r.name(), "exited 0 before the run ended; restarting it in {DONE_GRACE:?} unless the run ends");
+                continue;
+            }
+            if self.learner_done.is_some() {
+                continue;
+            }
+            if lived >= HEALTHY {
+                p.in_a_row = 0;
+            }
+            if p.restarts >= MAX_RESTARTS {
+                eprintln!(
+                    "{} keeps failing ({status}); giving up after {MAX_RESTARTS} restarts; see {}",
+                    r.name(),
+                    self.log_of(r).display()
+                );
+                outcome = Some(Outcome::Failed);
+                continue;
+            }
+            p.in_a_row += 1;
+            let delay = backoff(p.in_a_row);
+            p.restart_at = Some(Instant::now() + delay);
+            eprintln!(
+                "{} exited ({status}) after {:.1} s; restarting it in {:.2} s (restart {}; see {})",
+                r.name(),
+                lived.as_secs_f64(),
+                delay.as_secs_f64(),
+                p.restarts + 1,
+                self.log_of(r).display()
+            );
+        }
+        outcome
+    }
+
+    /// Starts the processes whose restart time has come.
+    fn restart_due(&mut self) -> Result<()> {
+        let now = Instant::now();
+        for r in self.roles.clone() {
+            let p = self.procs.get_mut(&r).expect("every role has a slot");
+            if p.restart_at.is_none_or(|t| t > now) || p.child.is_some() {
+                continue;
+            }
+            p.restart_at = None;
+            if self.learner_done.is_some() || self.agg.final_seen() {
+                continue;
+            }
+            p.restarts += 1;
+            self.agg.count_restart(r.kind());
+            p.child = Some(self.spawner.spawn(r, p.restarts)?);
+            p.started = Instant::now();
+        }
+        Ok(())
+    }
+
+    /// Fails the run when its env steps have not moved for `run.watchdog_s`,
+    /// naming the process that stalled.
+    fn watchdog(&mut self) -> Option<Outcome> {
+        let steps = self.agg.env_steps();
+        if steps > self.progress.0 {
+            self.progress = (steps, Instant::now());
+            return None;
+        }
+        let limit = Duration::from_secs(self.cfg.run.watchdog_s);
+        if self.learner_done.is_some() || self.progress.1.elapsed() < limit {
+            return None;
+        }
+        let (who, why) = self.agg.stalled();
+        eprintln!(
+            "no env-step progress for {} s (stuck at {}): {who} {why}; see {}",
+            self.cfg.run.watchdog_s,
+            steps as u64,
+            self.run_dir
+                .join("logs")
+                .join(format!("{who}.log"))
+                .display()
+        );
+        Some(Outcome::Failed)
+    }
+
+    fn step(&mut self, domain: &Domain, stats: &Stats) -> Result<Option<Outcome>> {
+        if !domain.sleep(Duration::from_millis(100)) {
+            return Ok(Some(Outcome::Interrupted));
+        }
+        if let Some(o) = self.poll_stats(stats)? {
+            return Ok(Some(o));
+        }
+        if let Some(o) = self.check_children() {
+            return Ok(Some(o));
+        }
+        self.restart_due()?;
+        if let Some(o) = self.watchdog() {
+            return Ok(Some(o));
+        }
+        if let Some(t) = self.learner_done
+            && t.elapsed() > FINAL_REPORT
+        {
+            eprintln!(
+                "the evaluator sent no final report within {} s of the learner finishing",
+                FINAL_REPORT.as_secs()
+            );
+            return Ok(Some(Outcome::Failed));
+        }
+        Ok(None)
+    }
+
+    /// Stops every process, takes their last counters, writes summary.json.
+    fn finish(&mut self, outcome: Outcome, stats: &Stats) -> Result<()> {
+        stop_all(&mut self.procs);
+        // The processes' last words: their final counters.
+        for _ in 0..4096 {
+            let Ok(Some(s)) = stats.receive() else { break };
+            self.agg.take(s.payload());
+        }
+        let totals = self.agg.totals(&format!("{outcome:?}").to_lowercase());
+        std::fs::write(
+            self.run_dir.join(SUMMARY),
+            serde_json::to_string_pretty(&totals)? + "\n",
+        )
+        .with_context(|| format!("cannot write {}", self.run_dir.join(SUMMARY).display()))?;
+        if !self.quiet {
+            println!("run {:?}: {}", outcome, self.agg.summary());
+        }
+        Ok(())
+    }
+}
+
+pub(crate) fn supervise(
+    cfg: &RunConfig,
+    run_dir: &Path,
+    config: &Path,
+    bin_dir: &Path,
+    quiet: bool,
+) -> Result<Outcome> {
+    let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "launcher")?;
+    let stats = domain.stats_subscriber()?;
+    let mut roles = vec![Role::Replay, Role::Learner];
+    roles.extend((0..cfg.run.actors as u32).map(Role::Actor));
+    roles.push(Role::Evaluator);
+    let mut s = Supervisor {
+        cfg,
+        run_dir,
+        spawner: Spawner {
+            bin_dir: bin_dir.to_path_buf(),
+            run_dir: run_dir.to_path_buf(),
+            config: config.to_path_buf(),
+            learner_threads: cfg.learner.threads,
+        },
+        roles,
+        procs: HashMap::new(),
+        agg: Aggregator::new(cfg),
+        metrics: File::create(run_dir.join(METRICS))?,
+        curve: Vec::new(),
+        quiet,
+        learner_done: None,
+        progress: (0.0, Instant::now()),
+    };
+    // Whatever goes wrong inside, every process is stopped and the summary written.
+    let run = s.start_all().and_then(|()| {
+        if !quiet {
+            println!(
+                "run {} ({}): {} actors x {} envs, budget {} env steps, folder {}",
+                cfg.run.name,
+                cfg.domain().trim_end_matches('_'),
+                cfg.run.actors,
+                cfg.run.envs_per_actor,
+                cfg.run.total_env_steps,
+                run_dir.display()
+            );
+        }
+        loop {
+            if let Some(o) = s.step(&domain, &stats)? {
+                return Ok(o);
+            }
+        }
+    });
+    let outcome = *run.as_ref().unwrap_or(&Outcome::Failed);
+    let finished = s.finish(outcome, &stats);
+    let outcome = run?;
+    finished?;
+    Ok(outcome)
+}
