@@ -15,9 +15,11 @@ pub fn describe(cfg: &RunConfig) -> String {
     };
     let her = match cfg.replay.strategy {
         HerStrategy::None => "no HER".to_string(),
-        HerStrategy::Future | HerStrategy::Episode | HerStrategy::Random => {
-            format!("HER {:?} (k = {})", cfg.replay.strategy, cfg.replay.k).to_lowercase()
-        }
+        HerStrategy::Future | HerStrategy::Episode | HerStrategy::Random => format!(
+            "HER {} (k = {})",
+            format!("{:?}", cfg.replay.strategy).to_lowercase(),
+            cfg.replay.k
+        ),
         HerStrategy::Final => "HER final".to_string(),
     };
     format!("{task}, {her}")

@@ -9,6 +9,17 @@ struct Cli {
     cmd: Cmd,
 }
 
+/// How runs are started, shared by launch, sweep and bits-figure.
+#[derive(clap::Args)]
+struct Runner {
+    /// Folder holding the replay, learner and actor binaries (default: next to this one).
+    #[arg(long)]
+    bin_dir: Option<PathBuf>,
+    /// No per-epoch progress lines.
+    #[arg(long)]
+    quiet: bool,
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Start a run: replay, learner, actors and evaluator, until the budget is spent.
@@ -24,12 +35,8 @@ enum Cmd {
         run_dir: Option<PathBuf>,
         #[arg(long, default_value = "runs")]
         runs: PathBuf,
-        /// Folder holding the replay, learner and actor binaries (default: next to this one).
-        #[arg(long)]
-        bin_dir: Option<PathBuf>,
-        /// No progress lines.
-        #[arg(long)]
-        quiet: bool,
+        #[command(flatten)]
+        runner: Runner,
     },
     /// Run one preset over several seeds (and comparison axes), one run after
     /// another; finished runs are kept and skipped when the sweep is rerun.
@@ -50,11 +57,8 @@ enum Cmd {
         dir: Option<PathBuf>,
         #[arg(long, default_value = "runs")]
         runs: PathBuf,
-        #[arg(long)]
-        bin_dir: Option<PathBuf>,
-        /// No per-epoch progress lines.
-        #[arg(long)]
-        quiet: bool,
+        #[command(flatten)]
+        runner: Runner,
     },
     /// The HER paper's Fig. 1: bit flipping, DQN with and without HER,
     /// final test success against the number of bits.
@@ -72,10 +76,8 @@ enum Cmd {
         set: Vec<String>,
         #[arg(long, default_value = "runs/bits-figure")]
         dir: PathBuf,
-        #[arg(long)]
-        bin_dir: Option<PathBuf>,
-        #[arg(long)]
-        quiet: bool,
+        #[command(flatten)]
+        runner: Runner,
     },
     /// Transport benchmarks (episodes/s into replay, minibatch and snapshot latency).
     Bench {
@@ -127,16 +129,15 @@ fn main() -> std::process::ExitCode {
             set,
             run_dir,
             runs,
-            bin_dir,
-            quiet,
+            runner,
         } => {
             let opts = hindsight::LaunchOptions {
                 preset,
                 overrides: set,
                 run_dir,
                 runs_root: runs,
-                bin_dir,
-                quiet,
+                bin_dir: runner.bin_dir,
+                quiet: runner.quiet,
             };
             outcome(hindsight::launch(&opts).map(|(o, _)| o))
         }
@@ -147,8 +148,7 @@ fn main() -> std::process::ExitCode {
             axis,
             dir,
             runs,
-            bin_dir,
-            quiet,
+            runner,
         } => {
             let axes = match axis
                 .iter()
@@ -156,31 +156,18 @@ fn main() -> std::process::ExitCode {
                 .collect::<anyhow::Result<Vec<_>>>()
             {
                 Ok(a) => a,
-                Err(e) => {
-                    eprintln!("hindsight: {e:#}");
-                    return std::process::ExitCode::from(2);
-                }
-            };
-            let dir = dir.unwrap_or_else(|| {
-                let keys: Vec<&str> = axes.iter().map(|a| a.0.as_str()).collect();
-                let name = std::iter::once("sweep")
-                    .chain(std::iter::once(preset.as_str()))
-                    .chain(keys)
-                    .collect::<Vec<_>>()
-                    .join("-");
-                runs.join(name)
-            });
-            let plan = hindsight::sweep::Plan {
-                preset,
-                overrides: set,
-                variants: hindsight::sweep::variants(&axes),
+                Err(e) => return outcome(Err(e)),
             };
             let o = hindsight::sweep::SweepOptions {
-                plan,
+                dir: dir.unwrap_or_else(|| hindsight::sweep::default_dir(&runs, &preset, &axes)),
+                plan: hindsight::sweep::Plan {
+                    preset,
+                    overrides: set,
+                    variants: hindsight::sweep::variants(&axes),
+                },
                 seeds,
-                dir,
-                bin_dir,
-                quiet,
+                bin_dir: runner.bin_dir,
+                quiet: runner.quiet,
             };
             outcome(hindsight::sweep::sweep(&o))
         }
@@ -191,15 +178,14 @@ fn main() -> std::process::ExitCode {
             preset,
             set,
             dir,
-            bin_dir,
-            quiet,
+            runner,
         } => {
             let o = hindsight::sweep::SweepOptions {
                 plan: hindsight::sweep::bits_plan(&preset, &set, &bits, steps_per_bit),
                 seeds,
                 dir,
-                bin_dir,
-                quiet,
+                bin_dir: runner.bin_dir,
+                quiet: runner.quiet,
             };
             let r = hindsight::sweep::sweep(&o).and_then(|out| {
                 hindsight::sweep::draw_bits_figure(&o, &bits, steps_per_bit)?;

@@ -54,6 +54,16 @@ pub fn parse_axis(text: &str) -> Result<(String, Vec<String>)> {
     Ok((key.trim().to_string(), values))
 }
 
+/// `RUNS/sweep-PRESET`, plus the axes' keys: where a sweep goes unless told.
+pub fn default_dir(runs: &Path, preset: &str, axes: &[(String, Vec<String>)]) -> PathBuf {
+    let mut name = format!("sweep-{preset}");
+    for (key, _) in axes {
+        name.push('-');
+        name.push_str(key);
+    }
+    runs.join(name)
+}
+
 /// Every combination of the axes' values (one variant without axes).
 pub fn variants(axes: &[(String, Vec<String>)]) -> Vec<Variant> {
     let mut out = vec![Variant {
