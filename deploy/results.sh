@@ -3,7 +3,8 @@
 # runs/results/NAME (resumable: rerun the same line and finished runs are
 # skipped), then its raw data (each seed's config.toml, metrics.jsonl and
 # summary.json, and the aggregate) is copied to docs/results/NAME with the
-# command that made it.
+# command that made it (also when the sweep was interrupted: then only the
+# runs it finished, and rerunning the same line goes on from there).
 #   deploy/results.sh reach             # one row
 #   deploy/results.sh reach bitflip15   # several, one after another
 set -euo pipefail
@@ -39,7 +40,7 @@ publish() { # name command...
 
 for name in "$@"; do
     if [ "$name" = bits-figure ]; then
-        cmd="$hs bits-figure --seeds 1,2 --dir runs/results/bits-figure --quiet"
+        cmd="$hs bits-figure --seeds 1,2 --steps-per-bit 10000 --dir runs/results/bits-figure --quiet"
     elif [ -n "${ROWS[$name]:-}" ]; then
         cmd="$hs sweep ${ROWS[$name]} --dir runs/results/$name --quiet"
     else
@@ -47,6 +48,9 @@ for name in "$@"; do
         exit 2
     fi
     echo "== $name: $cmd"
-    $cmd
+    status=0
+    $cmd || status=$?
+    # An interrupted sweep still publishes the runs it finished.
     publish "$name" "$cmd"
+    [ "$status" -eq 0 ] || exit "$status"
 done
