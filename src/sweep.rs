@@ -92,6 +92,15 @@ pub fn variants(axes: &[(String, Vec<String>)]) -> Vec<Variant> {
 }
 
 impl Variant {
+    /// How tables and logs call it: its label, "base" for a sweep without axes.
+    pub fn name(&self) -> &str {
+        if self.label.is_empty() {
+            "base"
+        } else {
+            &self.label
+        }
+    }
+
     /// Its folder name inside the sweep folder.
     fn folder(&self) -> String {
         if self.label.is_empty() {
@@ -171,12 +180,8 @@ pub fn sweep(o: &SweepOptions) -> Result<Outcome> {
     }
     // Every configuration must resolve before the first run starts.
     for v in &o.plan.variants {
-        RunConfig::load(&o.plan.preset, &o.plan.overrides(v, o.seeds[0])).with_context(|| {
-            format!(
-                "configuration {:?}",
-                if v.label.is_empty() { "base" } else { &v.label }
-            )
-        })?;
+        RunConfig::load(&o.plan.preset, &o.plan.overrides(v, o.seeds[0]))
+            .with_context(|| format!("configuration {:?}", v.name()))?;
     }
     std::fs::create_dir_all(&o.dir)
         .with_context(|| format!("cannot create {}", o.dir.display()))?;
@@ -203,10 +208,7 @@ pub fn sweep(o: &SweepOptions) -> Result<Outcome> {
         for v in &o.plan.variants {
             done += 1;
             let run_dir = o.plan.run_dir(&o.dir, v, seed);
-            let name = format!(
-                "{} seed {seed}",
-                if v.label.is_empty() { "base" } else { &v.label }
-            );
+            let name = format!("{} seed {seed}", v.name());
             if read_run(&run_dir, seed)?.is_some() {
                 println!("[{done}/{total}] {name}: finished before, skipped");
                 continue;
@@ -317,11 +319,7 @@ pub fn collect(o: &SweepOptions) -> Result<Vec<Aggregate>> {
             }
         }
         out.push(Aggregate {
-            label: if v.label.is_empty() {
-                "base".into()
-            } else {
-                v.label.clone()
-            },
+            label: v.name().to_string(),
             runs,
         });
     }
@@ -330,6 +328,112 @@ pub fn collect(o: &SweepOptions) -> Result<Vec<Aggregate>> {
 
 fn fmt_opt(v: Option<f64>, f: impl Fn(f64) -> String) -> String {
     v.map(f).unwrap_or_else(|| "never".into())
+}
+
+/// Lowest and highest of `v` (infinities when empty).
+fn range(v: &[f64]) -> (f64, f64) {
+    v.iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &x| {
+            (l.min(x), h.max(x))
+        })
+}
+
+/// One configuration's figures across its finished seeds.
+struct Figures {
+    finals: Vec<f64>,
+    solved: usize,
+    steps: Option<f64>,
+    updates: Option<f64>,
+    wall: Option<f64>,
+}
+
+impl Aggregate {
+    fn figures(&self) -> Figures {
+        Figures {
+            finals: self.finals(),
+            solved: self
+                .runs
+                .iter()
+                .filter(|r| r.first_solved.is_some())
+                .count(),
+            steps: self.median_to_solved(|e| e.env_steps as f64),
+            updates: self.median_to_solved(|e| e.updates as f64),
+            wall: self.median_to_solved(|e| e.wall_s),
+        }
+    }
+
+    fn csv_row(&self) -> String {
+        let f = self.figures();
+        let (lo, hi) = range(&f.finals);
+        let some = !f.finals.is_empty();
+        let num =
+            |v: Option<f64>, digits: usize| v.map(|x| format!("{x:.digits$}")).unwrap_or_default();
+        let per_seed: Vec<String> = self
+            .runs
+            .iter()
+            .map(|r| format!("{}:{:.3}", r.seed, r.final_test_success))
+            .collect();
+        format!(
+            "\"{}\",{},{},{},{},{},{},{},{},{},{}",
+            self.label,
+            self.runs.len(),
+            num(some.then(|| mean(&f.finals)), 4),
+            num(ci95(&f.finals), 4),
+            num(some.then_some(lo), 4),
+            num(some.then_some(hi), 4),
+            f.solved,
+            num(f.steps, 0),
+            num(f.updates, 0),
+            num(f.wall, 4),
+            per_seed.join(";")
+        )
+    }
+
+    fn md_row(&self) -> String {
+        if self.runs.is_empty() {
+            return format!("| {} | 0 | — | — | — | — | — | — |", self.label);
+        }
+        let f = self.figures();
+        let (lo, hi) = range(&f.finals);
+        format!(
+            "| {} | {} | {:.3}{} | {lo:.2} – {hi:.2} | {} of {} | {} | {} | {} |",
+            self.label,
+            self.runs.len(),
+            mean(&f.finals),
+            ci95(&f.finals)
+                .map(|c| format!(" ± {c:.3}"))
+                .unwrap_or_default(),
+            f.solved,
+            self.runs.len(),
+            fmt_opt(f.steps, |x| format!("{x:.0}")),
+            fmt_opt(f.updates, |x| format!("{x:.0}")),
+            fmt_opt(f.wall, |x| format!("{x:.1} s")),
+        )
+    }
+}
+
+const CSV_HEADER: &str = "configuration,seeds,final_test_success_mean,final_test_success_ci95,final_test_success_min,final_test_success_max,seeds_solved,median_env_steps_to_solved,median_updates_to_solved,median_wall_s_to_solved,final_test_success_per_seed";
+
+fn markdown(plan: &Plan, seeds: &[String], aggs: &[Aggregate]) -> String {
+    let mut md = format!(
+        "# Sweep: preset `{}`{}\n\nFinal test success = mean test success of a run's last {} epochs; mean and 95 % confidence interval (Student's t) across seeds. \"To ≥ {SOLVED}\": the first epoch whose test success reached {SOLVED}, median over seeds (a seed that never got there counts as later than all that did).\n\n| configuration | seeds | final test success | min – max | seeds ≥ {SOLVED} | env steps to ≥ {SOLVED} | updates to it | wall clock to it |\n| --- | --- | --- | --- | --- | --- | --- | --- |\n",
+        plan.preset,
+        if plan.overrides.is_empty() {
+            String::new()
+        } else {
+            format!(" with `{}`", plan.overrides.join(" "))
+        },
+        crate::metrics::FINAL_EPOCHS,
+    );
+    for a in aggs {
+        let _ = writeln!(md, "{}", a.md_row());
+    }
+    let _ = writeln!(
+        md,
+        "\nSeeds asked for: {}. Raw data: each run's `metrics.jsonl` and `summary.json` in `CONFIGURATION/seed-N/`.",
+        seeds.join(", ")
+    );
+    md
 }
 
 /// Writes `aggregate/results.csv`, `results.md` and `curve.png`; returns the table.
@@ -341,78 +445,12 @@ pub fn aggregate(o: &SweepOptions) -> Result<String> {
         &o.plan.preset,
         &o.plan.overrides(&o.plan.variants[0], o.seeds[0]),
     )?;
-
-    let mut csv = String::from(
-        "configuration,seeds,final_test_success_mean,final_test_success_ci95,final_test_success_min,final_test_success_max,seeds_solved,median_env_steps_to_solved,median_updates_to_solved,median_wall_s_to_solved,final_test_success_per_seed\n",
-    );
-    let mut md = format!(
-        "# Sweep: preset `{}`{}\n\nFinal test success = mean test success of a run's last {} epochs; mean and 95 % confidence interval (Student's t) across seeds. \"To ≥ {SOLVED}\": the first epoch whose test success reached {SOLVED}, median over seeds (a seed that never got there counts as later than all that did).\n\n| configuration | seeds | final test success | min – max | seeds ≥ {SOLVED} | env steps to ≥ {SOLVED} | updates to it | wall clock to it |\n| --- | --- | --- | --- | --- | --- | --- | --- |\n",
-        o.plan.preset,
-        if o.plan.overrides.is_empty() {
-            String::new()
-        } else {
-            format!(" with `{}`", o.plan.overrides.join(" "))
-        },
-        crate::metrics::FINAL_EPOCHS,
-    );
-    for a in &aggs {
-        let finals = a.finals();
-        let solved = a.runs.iter().filter(|r| r.first_solved.is_some()).count();
-        let steps = a.median_to_solved(|e| e.env_steps as f64);
-        let updates = a.median_to_solved(|e| e.updates as f64);
-        let wall = a.median_to_solved(|e| e.wall_s);
-        let per_seed: Vec<String> = a
-            .runs
-            .iter()
-            .map(|r| format!("{}:{:.3}", r.seed, r.final_test_success))
-            .collect();
-        let (lo, hi) = finals
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &x| {
-                (l.min(x), h.max(x))
-            });
-        let num = |v: Option<f64>| v.map(|x| format!("{x:.4}")).unwrap_or_default();
-        let some = !finals.is_empty();
-        let _ = writeln!(
-            csv,
-            "\"{}\",{},{},{},{},{},{},{},{},{},{}",
-            a.label,
-            a.runs.len(),
-            num(some.then(|| mean(&finals))),
-            num(ci95(&finals)),
-            num(some.then_some(lo)),
-            num(some.then_some(hi)),
-            solved,
-            steps.map(|x| format!("{x:.0}")).unwrap_or_default(),
-            updates.map(|x| format!("{x:.0}")).unwrap_or_default(),
-            num(wall),
-            per_seed.join(";")
-        );
-        if a.runs.is_empty() {
-            let _ = writeln!(md, "| {} | 0 | — | — | — | — | — | — |", a.label);
-            continue;
-        }
-        let _ = writeln!(
-            md,
-            "| {} | {} | {:.3}{} | {lo:.2} – {hi:.2} | {solved} of {} | {} | {} | {} |",
-            a.label,
-            a.runs.len(),
-            mean(&finals),
-            ci95(&finals)
-                .map(|c| format!(" ± {c:.3}"))
-                .unwrap_or_default(),
-            a.runs.len(),
-            fmt_opt(steps, |x| format!("{x:.0}")),
-            fmt_opt(updates, |x| format!("{x:.0}")),
-            fmt_opt(wall, |x| format!("{x:.1} s")),
-        );
-    }
     let seeds: Vec<String> = o.seeds.iter().map(u64::to_string).collect();
-    let _ = writeln!(
-        md,
-        "\nSeeds asked for: {}. Raw data: each run's `metrics.jsonl` and `summary.json` in `CONFIGURATION/seed-N/`.",
-        seeds.join(", ")
-    );
+    let mut csv = format!("{CSV_HEADER}\n");
+    for a in &aggs {
+        let _ = writeln!(csv, "{}", a.csv_row());
+    }
+    let md = markdown(&o.plan, &seeds, &aggs);
     std::fs::write(dir.join("results.csv"), csv)?;
     std::fs::write(dir.join("results.md"), &md)?;
     draw_mean_curves(&aggs, &cfg, &o.plan, &seeds, &dir.join("curve.png"))?;
@@ -452,8 +490,7 @@ fn draw_mean_curves(
             let x = mean(&v.iter().map(|p| p.0).collect::<Vec<_>>());
             let ys: Vec<f64> = v.iter().map(|p| p.1).collect();
             line.points.push((x, mean(&ys)));
-            let lo = ys.iter().copied().fold(f64::INFINITY, f64::min);
-            let hi = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let (lo, hi) = range(&ys);
             line.band.push((x, lo, hi));
         }
         lines.push(line);
@@ -530,8 +567,7 @@ pub fn draw_bits_figure(o: &SweepOptions, bits: &[usize], steps_per_bit: u64) ->
             if finals.is_empty() {
                 continue;
             }
-            let lo = finals.iter().copied().fold(f64::INFINITY, f64::min);
-            let hi = finals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let (lo, hi) = range(&finals);
             line.points.push((n as f64, mean(&finals)));
             line.band.push((n as f64, lo, hi));
             let _ = writeln!(
