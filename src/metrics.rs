@@ -16,6 +16,10 @@ pub struct Line {
     pub point: (f64, f64, Option<f64>),
 }
 
+/// Entries kept per process: its first start and every restart the
+/// launcher allows (20), with room to spare.
+const MAX_INCARNATIONS: usize = 32;
+
 /// Epochs whose test success is averaged into a run's headline figure.
 pub const FINAL_EPOCHS: usize = 5;
 /// The test success a run counts as solving its task.
@@ -54,6 +58,8 @@ struct Mark {
 
 pub struct Aggregator {
     run_id: u64,
+    /// The run's actor count: stats from other actor ids are refused.
+    actors: usize,
     start: Instant,
     /// Latest message per (source, id, pid): a restarted actor's
     /// predecessor keeps its last counters, so totals never go back.
@@ -75,6 +81,7 @@ impl Aggregator {
     pub fn new(cfg: &RunConfig) -> Self {
         Aggregator {
             run_id: cfg.run.run_id,
+            actors: cfg.run.actors,
             start: Instant::now(),
             latest: HashMap::new(),
             last: Mark::default(),
@@ -170,6 +177,22 @@ impl Aggregator {
             .fold(0.0, f64::max)
     }
 
+    /// Whether a process (source, id) not seen under this pid before may get
+    /// an entry: its id exists in this run, and it has had fewer
+    /// incarnations than the launcher ever starts of one process.
+    fn may_add(&self, src: Source, id: u32) -> bool {
+        let id_ok = match src {
+            Source::Actor => (id as usize) < self.actors,
+            _ => id == 0,
+        };
+        let incarnations = self
+            .latest
+            .keys()
+            .filter(|k| k.0 == src as u32 && k.1 == id)
+            .count();
+        id_ok && incarnations < MAX_INCARNATIONS
+    }
+
     /// Records one message; returns a metrics line when it is an evaluation report.
     pub fn take(&mut self, m: &StatsMsg) -> Option<Line> {
         let src = match protocol::validate_stats(m, self.run_id) {
@@ -180,6 +203,13 @@ impl Aggregator {
             }
         };
         let key = (m.source, m.source_id, m.pid);
+        if !self.latest.contains_key(&key) && !self.may_add(src, m.source_id) {
+            // No such process in this run, or more incarnations of one than
+            // the launcher ever starts: the table stays bounded.
+            self.rejects
+                .record("stats message", protocol::Reject::Range);
+            return None;
+        }
         if self.latest.get(&key).is_some_and(|old| old.seq >= m.seq) {
             return None;
         }
@@ -406,6 +436,25 @@ mod tests {
                 test_success: s,
             })
             .collect()
+    }
+
+    #[test]
+    fn the_table_of_processes_stays_bounded_whatever_peers_claim() {
+        let mut cfg = RunConfig::load("bitflip15", &[]).unwrap();
+        cfg.run.run_id = 7;
+        let mut agg = Aggregator::new(&cfg);
+        let msg = |id: u32, pid: u32| {
+            let mut m = protocol::transport::stats_msg(7, Source::Actor, id, 1, [0.0; 16]);
+            m.pid = pid;
+            m
+        };
+        for pid in 0..1000 {
+            agg.take(&msg(0, pid));
+        }
+        // An actor id this run does not have.
+        agg.take(&msg(cfg.run.actors as u32, 1));
+        assert_eq!(agg.latest.len(), MAX_INCARNATIONS);
+        assert_eq!(agg.rejects.total(), 1000 - MAX_INCARNATIONS as u64 + 1);
     }
 
     #[test]

@@ -27,10 +27,12 @@ fn send_until_taken(p: &transport::SlicePublisher<EpisodeHeader>, h: EpisodeHead
 type Intruder = (
     transport::SlicePublisher<PolicyHeader>,
     transport::SlicePublisher<EpisodeHeader>,
+    transport::Publisher<protocol::StatsMsg>,
     Domain,
 );
 
-/// Five malformed episodes and one malformed policy snapshot, from outside.
+/// Five malformed episodes, one malformed policy snapshot and one absurd
+/// stats message (finite, so only a range check catches it), from outside.
 fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
     let d = Dims {
         obs: 15,
@@ -97,7 +99,15 @@ fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
         ..Default::default()
     };
     transport::send_slice(&policy, bad, &[0.5; 64]).unwrap();
-    (policy, episodes, domain)
+    let stats = domain.stats_publisher().unwrap();
+    let mut absurd = [0.0; protocol::STATS_VALUES];
+    absurd[protocol::actor_stats::ENV_STEPS] = -1e300;
+    transport::send_value(
+        &stats,
+        transport::stats_msg(cfg.run.run_id, protocol::Source::Actor, 9, 1, absurd),
+    )
+    .unwrap();
+    (policy, episodes, stats, domain)
 }
 
 /// SIGKILLs the run's process `role` and waits for the launcher to start
@@ -229,6 +239,10 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
     assert!(
         summary["rejected_by"]["actors"].as_f64().unwrap() >= 1.0,
         "bad snapshot counted: {summary}"
+    );
+    assert!(
+        summary["rejected_by"]["launcher"].as_f64().unwrap() >= 1.0,
+        "absurd stats counted: {summary}"
     );
     // The store only grew: nothing of what replay held was lost.
     let inserted: Vec<u64> = lines

@@ -273,10 +273,11 @@ pub enum Reject {
     Layout,
     Flags,
     Action,
+    Range,
 }
 
 impl Reject {
-    pub const ALL: [Reject; 9] = [
+    pub const ALL: [Reject; 10] = [
         Reject::Version,
         Reject::Run,
         Reject::Dims,
@@ -286,6 +287,7 @@ impl Reject {
         Reject::Layout,
         Reject::Flags,
         Reject::Action,
+        Reject::Range,
     ];
     pub fn name(self) -> &'static str {
         match self {
@@ -298,6 +300,7 @@ impl Reject {
             Reject::Layout => "network layout differs",
             Reject::Flags => "unknown flags",
             Reject::Action => "action outside the action space",
+            Reject::Range => "a value no process of this kind can report",
         }
     }
 }
@@ -459,7 +462,35 @@ pub fn validate_stats(s: &StatsMsg, run_id: u64) -> Result<Source, Reject> {
     if !s.values.iter().all(|v| v.is_finite()) {
         return Err(Reject::NonFinite);
     }
+    if !stats_plausible(src, &s.values) {
+        return Err(Reject::Range);
+    }
     Ok(src)
+}
+
+/// Largest magnitude any stats value may have: counters of a run stay far
+/// below it (budgets are capped at 1e12 env steps), and so do losses.
+pub const STATS_BOUND: f64 = 1e15;
+
+/// Counters are whole, not negative and bounded; rates and flags lie in
+/// their ranges; only the learner's losses and Q values may be negative.
+fn stats_plausible(src: Source, v: &[f64; STATS_VALUES]) -> bool {
+    let signed: &[usize] = match src {
+        Source::Learner => &[learner_stats::MEAN_Q, learner_stats::ACTOR_LOSS],
+        _ => &[],
+    };
+    let in_range = v
+        .iter()
+        .enumerate()
+        .all(|(i, x)| x.abs() <= STATS_BOUND && (*x >= 0.0 || signed.contains(&i)));
+    in_range
+        && match src {
+            Source::Evaluator => {
+                (0.0..=1.0).contains(&v[eval_stats::SUCCESS_RATE])
+                    && (v[eval_stats::FINAL] == 0.0 || v[eval_stats::FINAL] == 1.0)
+            }
+            _ => true,
+        }
 }
 
 #[cfg(test)]
@@ -651,6 +682,59 @@ mod tests {
         s.source = 1;
         s.values[3] = f64::NAN;
         assert_eq!(validate_stats(&s, 7).unwrap_err(), Reject::NonFinite);
+    }
+
+    #[test]
+    fn stats_values_must_be_ones_a_process_could_report() {
+        let msg = |source: Source, i: usize, v: f64| {
+            let mut m = StatsMsg {
+                protocol_version: PROTOCOL_VERSION,
+                run_id: 7,
+                source: source as u32,
+                values: [0.0; STATS_VALUES],
+                ..Default::default()
+            };
+            m.values[i] = v;
+            validate_stats(&m, 7)
+        };
+        // A finite but absurd env-step count, negative counters, a rate above 1.
+        assert_eq!(
+            msg(Source::Actor, actor_stats::ENV_STEPS, -1e300),
+            Err(Reject::Range)
+        );
+        assert_eq!(
+            msg(Source::Replay, replay_stats::INSERTED_TRANSITIONS, 1e300),
+            Err(Reject::Range)
+        );
+        assert_eq!(
+            msg(Source::Actor, actor_stats::EPISODES, -1.0),
+            Err(Reject::Range)
+        );
+        assert_eq!(
+            msg(Source::Evaluator, eval_stats::SUCCESS_RATE, 1.5),
+            Err(Reject::Range)
+        );
+        assert_eq!(
+            msg(Source::Evaluator, eval_stats::FINAL, 0.5),
+            Err(Reject::Range)
+        );
+        // What real processes send passes: the learner's Q values are negative.
+        assert_eq!(
+            msg(Source::Learner, learner_stats::MEAN_Q, -12.5),
+            Ok(Source::Learner)
+        );
+        assert_eq!(
+            msg(Source::Learner, learner_stats::ACTOR_LOSS, -3.0),
+            Ok(Source::Learner)
+        );
+        assert_eq!(
+            msg(Source::Actor, actor_stats::ENV_STEPS, 3e6),
+            Ok(Source::Actor)
+        );
+        assert_eq!(
+            msg(Source::Learner, learner_stats::LOSS, -1.0),
+            Err(Reject::Range)
+        );
     }
 
     #[test]
