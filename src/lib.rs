@@ -91,6 +91,8 @@ pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
         );
     }
     cfg.run.run_id = random_run_id();
+    // The learner this run's actors take snapshots from (see PolicyHeader).
+    cfg.run.learner_id = random_run_id() | 1;
     let run_dir = match &opts.run_dir {
         Some(d) => d.clone(),
         None => opts

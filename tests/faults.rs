@@ -31,8 +31,9 @@ type Intruder = (
     Domain,
 );
 
-/// Five malformed episodes, one malformed policy snapshot and one absurd
-/// stats message (finite, so only a range check catches it), from outside.
+/// Five malformed episodes, a malformed and a forged policy snapshot, and
+/// one absurd stats message (finite, so only a range check catches it),
+/// from outside.
 fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
     let d = Dims {
         obs: 15,
@@ -86,7 +87,11 @@ fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
     );
     send_until_taken(&episodes, good, &zeros[..len - 2]);
     send_until_taken(&episodes, good, &nan);
-    let policy = domain.policy_publisher(64).unwrap();
+    let sizes = [30, 256, 15];
+    let n = learner::nets::n_weights(&sizes);
+    let policy = domain
+        .policy_publisher(protocol::policy_len(&d, n))
+        .unwrap();
     let bad = PolicyHeader {
         protocol_version: PROTOCOL_VERSION,
         run_id: cfg.run.run_id,
@@ -99,6 +104,30 @@ fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
         ..Default::default()
     };
     transport::send_slice(&policy, bad, &[0.5; 64]).unwrap();
+    // Well-formed for this run's DQN, flagged final, at a version no learner
+    // reaches, but not from the run's learner: actors must not take it (had
+    // they, they would ignore the real learner and stop at once).
+    let forged = PolicyHeader {
+        protocol_version: PROTOCOL_VERSION,
+        flags: protocol::POLICY_FINAL,
+        run_id: cfg.run.run_id,
+        learner_id: cfg.run.learner_id ^ 1,
+        version: u64::MAX,
+        layout_hash: learner::nets::layout_hash("dqn", &sizes),
+        obs_dim: 15,
+        goal_dim: 15,
+        n_weights: n as u32,
+        payload_len: protocol::policy_len(&d, n) as u32,
+        ..Default::default()
+    };
+    let mut payload = vec![0.0f32; protocol::policy_len(&d, n)];
+    payload[30..60].fill(1.0);
+    // Again and again: the real learner's snapshots displace it in the
+    // actors' one-sample buffers, and every actor must meet it.
+    for _ in 0..100 {
+        transport::send_slice(&policy, forged, &payload).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
     let stats = domain.stats_publisher().unwrap();
     let mut absurd = [0.0; protocol::STATS_VALUES];
     absurd[protocol::actor_stats::ENV_STEPS] = -1e300;
@@ -237,8 +266,8 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
         "each bad episode counted: {summary}"
     );
     assert!(
-        summary["rejected_by"]["actors"].as_f64().unwrap() >= 1.0,
-        "bad snapshot counted: {summary}"
+        summary["rejected_by"]["actors"].as_f64().unwrap() >= 2.0,
+        "bad and forged snapshots counted: {summary}"
     );
     assert!(
         summary["rejected_by"]["launcher"].as_f64().unwrap() >= 1.0,

@@ -20,34 +20,53 @@ struct Current {
     final_: bool,
     /// Send-to-load time of the newest snapshot, milliseconds.
     latency_ms: f64,
+    /// When the held snapshot was taken (how far the learner can have gone since).
+    taken: Instant,
 }
 
 impl Current {
-    /// Takes the newest valid snapshot waiting on the subscriber, if any.
+    /// Takes the newest valid snapshot waiting on the subscriber, if any:
+    /// well-formed, from the run's learner, its version ahead of the one
+    /// held by no more than the learner could have gone since.
     fn poll(
         &mut self,
         sub: &SliceSubscriber<PolicyHeader>,
         d: &Dims,
-        run_id: u64,
+        cfg: &RunConfig,
         rejects: &mut RejectCounter,
     ) -> Result<bool> {
         let mut changed = false;
-        while let Some(s) = sub
-            .receive()
-            .map_err(|e| anyhow::anyhow!("policy receive: {e:?}"))?
-        {
+        // Bounded: a flood of snapshots cannot keep this process from its work.
+        for _ in 0..64 {
+            let Some(s) = sub
+                .receive()
+                .map_err(|e| anyhow::anyhow!("policy receive: {e:?}"))?
+            else {
+                break;
+            };
             let h = *s.user_header();
             if self.version.is_some_and(|v| h.version <= v) {
                 continue;
             }
-            match protocol::validate_policy(
+            let checked = protocol::validate_policy(
                 &h,
                 s.payload(),
                 d,
-                run_id,
+                cfg.run.run_id,
                 self.net.layout_hash(),
                 self.net.n_weights(),
-            ) {
+            )
+            .and_then(|parts| {
+                protocol::check_snapshot(
+                    &h,
+                    cfg.run.learner_id,
+                    self.version,
+                    self.taken.elapsed().as_secs_f64(),
+                    cfg.restore_version_jump(),
+                )
+                .map(|()| parts)
+            });
+            match checked {
                 Ok((norm, weights)) => {
                     self.net.load(norm, weights);
                     self.version = Some(h.version);
@@ -55,6 +74,7 @@ impl Current {
                     self.updates = h.updates;
                     self.final_ = h.flags & POLICY_FINAL != 0;
                     self.latency_ms = protocol::now_ns().saturating_sub(h.sent_ns) as f64 / 1e6;
+                    self.taken = Instant::now();
                     changed = true;
                 }
                 Err(r) => rejects.record("policy snapshot", r),
@@ -90,6 +110,7 @@ fn setup(
             updates: 0,
             final_: false,
             latency_ms: 0.0,
+            taken: Instant::now(),
         },
         sub,
     ))
@@ -145,7 +166,7 @@ pub fn run_actor(cfg: &RunConfig, id: u32, incarnation: u32) -> Result<()> {
 
     let mut running = true;
     while running {
-        cur.poll(&policy_sub, &dims, cfg.run.run_id, &mut rejects)?;
+        cur.poll(&policy_sub, &dims, cfg, &mut rejects)?;
         running = domain.keep_running() && !cur.final_;
         if cur.final_ {
             tracing::info!(id, "final policy received; actor done");
@@ -227,7 +248,7 @@ pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
     let mut done = Vec::new();
     let mut episodes = 0u64;
     while domain.keep_running() {
-        cur.poll(&policy_sub, &dims, cfg.run.run_id, &mut rejects)?;
+        cur.poll(&policy_sub, &dims, cfg, &mut rejects)?;
         let Some(version) = cur.version else {
             transport::wait_for(&wake, Duration::from_millis(100));
             continue;

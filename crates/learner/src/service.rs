@@ -52,6 +52,7 @@ pub fn dims(cfg: &RunConfig) -> Result<(Dims, sim::EnvSpec)> {
 pub struct PolicyOut {
     pub publisher: SlicePublisher<PolicyHeader>,
     pub run_id: u64,
+    pub learner_id: u64,
     pub dims: Dims,
     pub layout_hash: u64,
 }
@@ -73,6 +74,7 @@ impl PolicyOut {
             protocol_version: PROTOCOL_VERSION,
             flags,
             run_id: self.run_id,
+            learner_id: self.learner_id,
             version,
             layout_hash: self.layout_hash,
             env_steps,
@@ -146,6 +148,7 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
     let policy = PolicyOut {
         publisher: domain.policy_publisher(protocol::policy_len(&dims, n_weights))?,
         run_id: cfg.run.run_id,
+        learner_id: cfg.run.learner_id,
         dims,
         layout_hash: layout,
     };
@@ -169,7 +172,7 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
         // The learner that wrote this state may have published up to one
         // interval's snapshots after it (and one more): start above them,
         // or actors would ignore the restored policy as old.
-        version = st.version + l.checkpoint_every.div_ceil(l.publish_every) + 2;
+        version = st.version + cfg.restore_version_jump();
         tracing::info!(
             path = %path.display(),
             updates = st.updates,

@@ -41,6 +41,11 @@ pub struct RunSection {
     /// message and names its iceoryx2 domain.
     #[serde(default)]
     pub run_id: u64,
+    /// Filled in by the launcher: the run's learner stamps its snapshots
+    /// with it, and actors take snapshots bearing it only (0 for pieces
+    /// started by hand, which then all agree).
+    #[serde(default)]
+    pub learner_id: u64,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -256,6 +261,13 @@ impl RunConfig {
     /// with it, so runs never see each other's services.
     pub fn domain(&self) -> String {
         format!("hs{:016x}_", self.run.run_id)
+    }
+
+    /// How far a restored learner's first version lies above the last one
+    /// its predecessor can have sent after the state it restores.
+    pub fn restore_version_jump(&self) -> u64 {
+        let l = &self.learner;
+        l.checkpoint_every.div_ceil(l.publish_every) + 2
     }
 
     pub fn future_p(&self) -> f64 {

@@ -75,6 +75,9 @@ pub struct PolicyHeader {
     pub protocol_version: u32,
     pub flags: u32,
     pub run_id: u64,
+    /// The run's learner (`run.learner_id`, handed out by the launcher):
+    /// actors take snapshots from it only.
+    pub learner_id: u64,
     pub version: u64,
     pub layout_hash: u64,
     /// Environment steps in replay when this snapshot was taken.
@@ -274,10 +277,11 @@ pub enum Reject {
     Flags,
     Action,
     Range,
+    Identity,
 }
 
 impl Reject {
-    pub const ALL: [Reject; 10] = [
+    pub const ALL: [Reject; 11] = [
         Reject::Version,
         Reject::Run,
         Reject::Dims,
@@ -288,6 +292,7 @@ impl Reject {
         Reject::Flags,
         Reject::Action,
         Reject::Range,
+        Reject::Identity,
     ];
     pub fn name(self) -> &'static str {
         match self {
@@ -301,6 +306,7 @@ impl Reject {
             Reject::Flags => "unknown flags",
             Reject::Action => "action outside the action space",
             Reject::Range => "a value no process of this kind can report",
+            Reject::Identity => "not from the run's learner",
         }
     }
 }
@@ -407,6 +413,38 @@ pub fn validate_policy<'a>(
         return Err(Reject::NonFinite);
     }
     Ok(payload.split_at(2 * (d.obs + d.goal)))
+}
+
+/// Versions a learner may publish per second at the most: it publishes once
+/// every `learner.publish_every` updates, a few thousand updates a second.
+pub const MAX_VERSIONS_PER_S: f64 = 1000.0;
+/// No run publishes more versions than this.
+pub const MAX_VERSION: u64 = 1 << 40;
+
+/// Whether a well-formed snapshot may be taken: it comes from the run's
+/// learner, and its version lies no further ahead of the one held than the
+/// learner could have gone since (`since_s` seconds; `restore_jump`: the
+/// step a restored learner makes over its predecessor's versions).
+pub fn check_snapshot(
+    h: &PolicyHeader,
+    learner_id: u64,
+    held: Option<u64>,
+    since_s: f64,
+    restore_jump: u64,
+) -> Result<(), Reject> {
+    if h.learner_id != learner_id {
+        return Err(Reject::Identity);
+    }
+    let reach = match held {
+        Some(v) => v
+            .saturating_add(restore_jump + 1)
+            .saturating_add((MAX_VERSIONS_PER_S * since_s.clamp(0.0, 1e9)) as u64),
+        None => MAX_VERSION,
+    };
+    if h.version > reach.min(MAX_VERSION) {
+        return Err(Reject::Range);
+    }
+    Ok(())
 }
 
 pub fn validate_batch<'a>(
@@ -595,6 +633,7 @@ mod tests {
             protocol_version: PROTOCOL_VERSION,
             flags: 0,
             run_id: 7,
+            learner_id: 0,
             version: 1,
             layout_hash: 42,
             env_steps: 0,
@@ -682,6 +721,36 @@ mod tests {
         s.source = 1;
         s.values[3] = f64::NAN;
         assert_eq!(validate_stats(&s, 7).unwrap_err(), Reject::NonFinite);
+    }
+
+    #[test]
+    fn snapshots_come_from_the_runs_learner_and_move_forward_plausibly() {
+        let h = |learner_id: u64, version: u64| PolicyHeader {
+            learner_id,
+            version,
+            ..Default::default()
+        };
+        assert_eq!(check_snapshot(&h(5, 3), 5, Some(2), 0.1, 52), Ok(()));
+        assert_eq!(
+            check_snapshot(&h(6, 3), 5, Some(2), 0.1, 52),
+            Err(Reject::Identity)
+        );
+        // A restored learner's jump passes; u64::MAX never does.
+        assert_eq!(check_snapshot(&h(5, 55), 5, Some(2), 0.0, 52), Ok(()));
+        assert_eq!(
+            check_snapshot(&h(5, 56), 5, Some(2), 0.0, 52),
+            Err(Reject::Range)
+        );
+        assert_eq!(check_snapshot(&h(5, 1_002), 5, Some(2), 1.0, 0), Ok(()));
+        assert_eq!(
+            check_snapshot(&h(5, u64::MAX), 5, Some(2), 1e9, 52),
+            Err(Reject::Range)
+        );
+        assert_eq!(
+            check_snapshot(&h(5, u64::MAX), 5, None, 0.0, 52),
+            Err(Reject::Range)
+        );
+        assert_eq!(check_snapshot(&h(5, 7_000), 5, None, 0.0, 52), Ok(()));
     }
 
     #[test]
