@@ -50,6 +50,7 @@ pub fn draw(cfg: &RunConfig, points: &[(f64, f64, Option<f64>)], out: &Path) -> 
         y_range: (0.0, 1.0),
         lines: vec![test, train],
         size: (720, 420),
+        legend: plot::plotters::prelude::SeriesLabelPosition::LowerRight,
     };
     plot::draw_chart(&chart, out)
 }

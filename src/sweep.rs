@@ -513,6 +513,7 @@ fn draw_mean_curves(
         y_range: (0.0, 1.0),
         lines,
         size: (760, 440),
+        legend: plot::plotters::prelude::SeriesLabelPosition::LowerRight,
     };
     plot::draw_chart(&chart, out)
 }
@@ -594,6 +595,8 @@ pub fn draw_bits_figure(o: &SweepOptions, bits: &[usize], steps_per_bit: u64) ->
         y_range: (0.0, 1.0),
         lines,
         size: (760, 440),
+        // Success falls to the right: the middle is free.
+        legend: plot::plotters::prelude::SeriesLabelPosition::MiddleMiddle,
     };
     plot::draw_chart(&chart, &dir.join("bits.png"))
 }

@@ -104,6 +104,8 @@ pub struct Chart {
     pub y_range: (f64, f64),
     pub lines: Vec<Line>,
     pub size: (u32, u32),
+    /// Where the legend goes: where the lines leave room.
+    pub legend: SeriesLabelPosition,
 }
 
 /// Tick numbers as people write them: 250k, 1.5M.
@@ -179,7 +181,7 @@ fn draw_on(chart: &Chart, root: &Area) -> Result<()> {
         .label_font((FONT, 13))
         .background_style(WHITE.mix(0.85))
         .border_style(RGBColor(160, 160, 160))
-        .position(SeriesLabelPosition::LowerRight)
+        .position(chart.legend.clone())
         .draw()
         .map_err(err)?;
     Ok(())
@@ -219,6 +221,7 @@ mod tests {
             y_range: (0.0, 1.0),
             lines: vec![a],
             size: (400, 300),
+            legend: SeriesLabelPosition::LowerRight,
         };
         draw_chart(&chart, &out).unwrap();
         let bytes = std::fs::read(&out).unwrap();
