@@ -28,12 +28,13 @@ type Intruder = (
     transport::SlicePublisher<PolicyHeader>,
     transport::SlicePublisher<EpisodeHeader>,
     transport::Publisher<protocol::StatsMsg>,
+    transport::SlicePublisher<protocol::BatchHeader>,
     Domain,
 );
 
-/// Five malformed episodes, a malformed and a forged policy snapshot, and
-/// one absurd stats message (finite, so only a range check catches it),
-/// from outside.
+/// Five malformed episodes, a malformed and a forged policy snapshot, a
+/// forged batch and one absurd stats message (finite, so only a range
+/// check catches it), from outside.
 fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
     let d = Dims {
         obs: 15,
@@ -136,7 +137,29 @@ fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
         transport::stats_msg(cfg.run.run_id, protocol::Source::Actor, 9, 1, absurd),
     )
     .unwrap();
-    (policy, episodes, stats, domain)
+    // A well-formed batch claiming u64::MAX env steps: taken, it would tell
+    // the learner the budget is spent and end the run at once.
+    let batch = 128;
+    let len = protocol::batch_len(&d, batch);
+    let batches = domain.batch_publisher(len).unwrap();
+    let mut payload = vec![0.0f32; len];
+    payload[len - 60..].fill(1.0);
+    let forged = protocol::BatchHeader {
+        protocol_version: PROTOCOL_VERSION,
+        batch_size: batch as u32,
+        run_id: cfg.run.run_id,
+        env_steps: u64::MAX,
+        obs_dim: 15,
+        goal_dim: 15,
+        act_dim: 1,
+        payload_len: len as u32,
+        ..Default::default()
+    };
+    for _ in 0..20 {
+        transport::send_slice(&batches, forged, &payload).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    (policy, episodes, stats, batches, domain)
 }
 
 /// SIGKILLs the run's process `role` and waits for the launcher to start
@@ -272,6 +295,14 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
     assert!(
         summary["rejected_by"]["launcher"].as_f64().unwrap() >= 1.0,
         "absurd stats counted: {summary}"
+    );
+    assert!(
+        summary["rejected_by"]["learner"].as_f64().unwrap() >= 1.0,
+        "forged batch counted: {summary}"
+    );
+    assert!(
+        last["env_steps"].as_u64().unwrap() >= 100_000,
+        "the run went on to its budget: {last}"
     );
     // The store only grew: nothing of what replay held was lost.
     let inserted: Vec<u64> = lines

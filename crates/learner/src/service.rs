@@ -214,6 +214,16 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
             .save(path)
         };
 
+    // Where the env-step count stood when this learner began, and how many
+    // transitions replay has sampled for it since (a restored learner's
+    // predecessor may have taken one checkpoint interval of batches more):
+    // together they bound the env steps a batch can truthfully claim.
+    let env_steps_base = env_steps;
+    let mut sampled = if env_steps > 0 {
+        l.checkpoint_every * l.batch_size as u64
+    } else {
+        0
+    } + ((l.prefetch + transport::BATCH_INBOX) * l.batch_size) as u64;
     let mut rejects = RejectCounter::default();
     let mut in_flight = 0usize;
     let mut seq = 0u64;
@@ -246,10 +256,15 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
         }
 
         let mut got = false;
-        while let Some(sample) = batches
-            .receive()
-            .map_err(|e| anyhow::anyhow!("batch receive: {e:?}"))?
-        {
+        // Bounded: a stream of rejected batches cannot keep the learner from
+        // its signals and stats.
+        for _ in 0..2 * transport::BATCH_INBOX {
+            let Some(sample) = batches
+                .receive()
+                .map_err(|e| anyhow::anyhow!("batch receive: {e:?}"))?
+            else {
+                break;
+            };
             in_flight = in_flight.saturating_sub(1);
             got = true;
             last_batch = Instant::now();
@@ -267,6 +282,13 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
                     continue;
                 }
             };
+            // The env-step count replay can have reached by now; past it the
+            // batch would end the run early (or never).
+            if h.env_steps > env_steps_base + cfg.env_step_reach(sampled) {
+                rejects.record("batch", protocol::Reject::Range);
+                continue;
+            }
+            sampled += l.batch_size as u64;
             if latencies.len() == latencies.capacity() {
                 latencies.clear();
             }

@@ -263,6 +263,22 @@ impl RunConfig {
         format!("hs{:016x}_", self.run.run_id)
     }
 
+    /// The most transitions replay can have inserted once `sampled` have been
+    /// sampled from it: its rate limiter inserts one per `samples_per_insert`
+    /// sampled, ahead by its error band at most, after `min_size` inserted
+    /// before any sample; plus one episode in flight per environment. A
+    /// batch claiming more env steps is no batch of this run's replay.
+    /// Batches replay sampled but the learner never took (dropped on a full
+    /// inbox, in flight) are allowed for by a slack of 1 % of the budget.
+    pub fn env_step_reach(&self, sampled: u64) -> u64 {
+        let rp = &self.replay;
+        let in_flight = self.run.actors * self.run.envs_per_actor * self.max_episode_steps();
+        rp.min_size as u64
+            + ((sampled as f64 + rp.error_band) / rp.samples_per_insert).ceil() as u64
+            + in_flight as u64
+            + self.run.total_env_steps / 100
+    }
+
     /// How far a restored learner's first version lies above the last one
     /// its predecessor can have sent after the state it restores.
     pub fn restore_version_jump(&self) -> u64 {

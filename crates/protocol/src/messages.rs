@@ -473,7 +473,16 @@ pub fn validate_batch<'a>(
     if !all_finite(payload) {
         return Err(Reject::NonFinite);
     }
-    Ok(BatchView::split(d, batch_size, payload))
+    let view = BatchView::split(d, batch_size, payload);
+    // Normalised inputs divide by these: a zero would poison every weight.
+    let (obs_std, goal_std) = (
+        &view.norm[d.obs..2 * d.obs],
+        &view.norm[2 * d.obs + d.goal..],
+    );
+    if !obs_std.iter().chain(goal_std).all(|&s| s > 0.0) {
+        return Err(Reject::Range);
+    }
+    Ok(view)
 }
 
 pub fn validate_request(r: &BatchRequest, run_id: u64, max_batch: usize) -> Result<(), Reject> {
@@ -682,8 +691,18 @@ mod tests {
             act_dim: 1,
             payload_len: bl as u32,
         };
-        let bp = vec![0.0; bl];
+        let mut bp = vec![0.0; bl];
+        let norm = bl - 2 * (D.obs + D.goal);
+        bp[norm + D.obs..norm + 2 * D.obs].fill(1.0);
+        bp[norm + 2 * D.obs + D.goal..].fill(1.0);
         assert!(validate_batch(&bh, &bp, &D, 7, b).is_ok());
+        // A normaliser standard deviation of 0 (or below) would poison training.
+        let mut zero_std = bp.clone();
+        zero_std[norm + D.obs] = 0.0;
+        assert_eq!(
+            validate_batch(&bh, &zero_std, &D, 7, b).unwrap_err(),
+            Reject::Range
+        );
         assert_eq!(
             validate_batch(&bh, &bp, &D, 7, 5).unwrap_err(),
             Reject::Steps

@@ -51,7 +51,8 @@ pub const ACTOR_WAKE: &str = "hindsight/wake/actors";
 
 const MAX_NODES: usize = 128;
 const MAX_PORTS: usize = 64;
-const BATCH_INBOX: usize = 8;
+/// Batches a learner's inbox holds.
+pub const BATCH_INBOX: usize = 8;
 const STATS_INBOX: usize = 512;
 
 /// Result of offering a message to its receivers.
