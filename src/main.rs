@@ -55,6 +55,9 @@ enum Cmd {
         /// Sweep folder (default: RUNS/sweep-PRESET, plus the axes' keys).
         #[arg(long)]
         dir: Option<PathBuf>,
+        /// Start no run: rewrite aggregate/ from the runs already finished.
+        #[arg(long)]
+        aggregate_only: bool,
         #[arg(long, default_value = "runs")]
         runs: PathBuf,
         #[command(flatten)]
@@ -147,6 +150,7 @@ fn main() -> std::process::ExitCode {
             set,
             axis,
             dir,
+            aggregate_only,
             runs,
             runner,
         } => {
@@ -168,6 +172,7 @@ fn main() -> std::process::ExitCode {
                 seeds,
                 bin_dir: runner.bin_dir,
                 quiet: runner.quiet,
+                aggregate_only,
             };
             outcome(hindsight::sweep::sweep(&o))
         }
@@ -186,6 +191,7 @@ fn main() -> std::process::ExitCode {
                 dir,
                 bin_dir: runner.bin_dir,
                 quiet: runner.quiet,
+                aggregate_only: false,
             };
             let r = hindsight::sweep::sweep(&o).and_then(|out| {
                 hindsight::sweep::draw_bits_figure(&o, &bits, steps_per_bit)?;

@@ -40,6 +40,8 @@ pub struct SweepOptions {
     pub dir: PathBuf,
     pub bin_dir: Option<PathBuf>,
     pub quiet: bool,
+    /// Start no run: rewrite the aggregate from the runs already finished.
+    pub aggregate_only: bool,
 }
 
 /// `key=v1,v2` into its key and values.
@@ -200,6 +202,10 @@ pub fn sweep(o: &SweepOptions) -> Result<Outcome> {
         }
     }
     std::fs::write(&manifest, serde_json::to_string_pretty(&o.plan)? + "\n")?;
+    if o.aggregate_only {
+        print!("{}", aggregate(o)?);
+        return Ok(Outcome::Finished);
+    }
 
     let total = o.seeds.len() * o.plan.variants.len();
     let mut done = 0;

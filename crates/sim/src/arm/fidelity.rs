@@ -327,4 +327,32 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn the_gripper_goes_as_far_as_the_arm_reaches_not_to_a_box() {
+        // Fetch has no workspace box. The one this arm once had stopped the
+        // gripper 0.45 m to the side of its start and 0.3 m above it.
+        let far = |dir: [f32; 3]| {
+            let mut env = Fetch::new(Task::Reach);
+            env.reset(0);
+            let g0 = env.grip();
+            for _ in 0..30 {
+                env.step(&[dir[0], dir[1], dir[2], 0.0]);
+            }
+            let g = env.grip();
+            (0..3).map(|i| (g[i] - g0[i]) * dir[i]).sum::<f32>()
+        };
+        let (side, up, ahead, back) = (
+            far([0.0, 1.0, 0.0]),
+            far([0.0, 0.0, 1.0]),
+            far([1.0, 0.0, 0.0]),
+            far([-1.0, 0.0, 0.0]),
+        );
+        eprintln!(
+            "from the start: {side:.3} m sideways, {up:.3} m up, {ahead:.3} m ahead, {back:.3} m back"
+        );
+        assert!(side > 0.6 && up > 0.5 && ahead > 0.3, "{side} {up} {ahead}");
+        // Towards the arm's base it stops 0.3 m back (the arm works in front of itself).
+        assert!((back - 0.3).abs() < 0.01, "{back}");
+    }
 }
