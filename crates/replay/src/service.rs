@@ -12,6 +12,10 @@ use rand::{SeedableRng, rngs::SmallRng};
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
+/// Batch requests replay keeps waiting at most: a learner keeps
+/// `learner.prefetch` (at most 8) in flight, a restarted one a few more.
+const MAX_PENDING: usize = 64;
+
 struct Pending {
     req: BatchRequest,
     since: Instant,
@@ -79,7 +83,9 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
         for _ in 0..n {
             let i = next_inbox;
             if local[i].is_empty() {
-                loop {
+                // Bounded: the inbox's two publishers' worth, so a flood
+                // on one inbox cannot keep replay from the rest of its work.
+                for _ in 0..2 * cfg.replay.inbox_episodes {
                     match episodes[i].receive() {
                         Ok(Some(sample)) => {
                             took_any = true;
@@ -131,11 +137,16 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
             let _ = wake_actors.notify();
         }
 
-        // Batch requests.
-        loop {
+        // Batch requests: a few a poll, and only as many waiting as a
+        // learner keeps in flight (with room), so a flood neither starves
+        // the loop nor grows the queue.
+        for _ in 0..MAX_PENDING {
             match requests.receive() {
                 Ok(Some(s)) => {
                     match protocol::validate_request(s.payload(), cfg.run.run_id, max_batch) {
+                        Ok(()) if pending.len() >= MAX_PENDING => {
+                            rejects.record("batch request", protocol::Reject::Range)
+                        }
                         Ok(()) => pending.push_back(Pending {
                             req: *s.payload(),
                             since: Instant::now(),
