@@ -32,7 +32,7 @@ type Intruder = (
     Domain,
 );
 
-/// Five malformed episodes, a malformed and a forged policy snapshot, a
+/// Six malformed episodes (one only absurd), a malformed and a forged policy snapshot, a
 /// forged batch and one absurd stats message (finite, so only a range
 /// check catches it), from outside.
 fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
@@ -88,6 +88,10 @@ fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
     );
     send_until_taken(&episodes, good, &zeros[..len - 2]);
     send_until_taken(&episodes, good, &nan);
+    // Finite but absurd: bit flipping's observations are bits.
+    let mut huge = zeros.clone();
+    huge[2] = 1e30;
+    send_until_taken(&episodes, good, &huge);
     let sizes = [30, 256, 15];
     let n = learner::nets::n_weights(&sizes);
     let policy = domain
@@ -285,7 +289,7 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
             .unwrap();
     assert_eq!(summary["outcome"], "finished");
     assert!(
-        summary["rejected_by"]["replay"].as_f64().unwrap() >= 5.0,
+        summary["rejected_by"]["replay"].as_f64().unwrap() >= 6.0,
         "each bad episode counted: {summary}"
     );
     assert!(

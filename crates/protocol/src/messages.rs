@@ -447,6 +447,18 @@ pub fn check_snapshot(
     Ok(())
 }
 
+/// An episode's observations and goals lie within the environment's bound
+/// (its spec's `value_bound`): finite but absurd values would reach the
+/// networks raw where inputs are not normalised.
+pub fn validate_values(view: &EpisodeView, bound: f32) -> Result<(), Reject> {
+    let within = |v: &[f32]| v.iter().all(|x| x.abs() <= bound);
+    if within(view.obs) && within(view.achieved) && within(view.desired) {
+        Ok(())
+    } else {
+        Err(Reject::Range)
+    }
+}
+
 pub fn validate_batch<'a>(
     h: &BatchHeader,
     payload: &'a [f32],
@@ -770,6 +782,19 @@ mod tests {
             Err(Reject::Range)
         );
         assert_eq!(check_snapshot(&h(5, 7_000), 5, None, 0.0, 52), Ok(()));
+    }
+
+    #[test]
+    fn episode_values_stay_within_the_environments_bound() {
+        let (h, mut p) = good(2);
+        let bound = p.len() as f32;
+        let view = validate_episode(&h, &p, &D, 7).unwrap();
+        assert_eq!(validate_values(&view, bound), Ok(()));
+        assert_eq!(validate_values(&view, 1.0), Err(Reject::Range));
+        p[1] = 1e30;
+        let view = validate_episode(&h, &p, &D, 7).unwrap();
+        assert_eq!(validate_values(&view, bound), Err(Reject::Range));
+        assert_eq!(validate_values(&view, f32::MAX), Ok(()));
     }
 
     #[test]

@@ -100,7 +100,9 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
                                 Ok(view) => match protocol::validate_actions(
                                     view.actions,
                                     spec.discrete_actions,
-                                ) {
+                                )
+                                .and_then(|()| protocol::validate_values(&view, spec.value_bound))
+                                {
                                     Ok(()) => local[i]
                                         .push_back((Episode::from_view(&view), Instant::now())),
                                     Err(r) => rejects.record("episode", r),

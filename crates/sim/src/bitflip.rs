@@ -31,6 +31,8 @@ impl GoalEnv for BitFlip {
             max_steps: self.n,
             // The paper counts reaching the goal at any step; the episode ends there.
             terminate_on_success: true,
+            // Bits are 0 or 1.
+            value_bound: 1.0,
         }
     }
 

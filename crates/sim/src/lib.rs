@@ -9,7 +9,7 @@ pub use arm::{Fetch, Task};
 pub use bitflip::BitFlip;
 
 /// Sizes of an environment's vectors.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EnvSpec {
     pub obs_dim: usize,
     pub goal_dim: usize,
@@ -22,6 +22,9 @@ pub struct EnvSpec {
     /// Whether reaching the goal ends the episode (then learning targets
     /// must not bootstrap past it).
     pub terminate_on_success: bool,
+    /// No observation or goal entry of a real episode is larger than this
+    /// in magnitude: replay refuses episodes that hold more.
+    pub value_bound: f32,
 }
 
 /// What the agent sees.

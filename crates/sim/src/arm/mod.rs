@@ -628,6 +628,9 @@ impl GoalEnv for Fetch {
             discrete_actions: None,
             max_steps: MAX_STEPS,
             terminate_on_success: false,
+            // Positions within a few metres (the floor, the arm's reach),
+            // angles within pi, velocities per step: far below this.
+            value_bound: 100.0,
         }
     }
 
