@@ -473,7 +473,8 @@ fn draw_mean_curves(
     out: &Path,
 ) -> Result<()> {
     let mut lines = Vec::new();
-    for (k, a) in aggs.iter().enumerate() {
+    // Configurations with no finished run yet draw nothing (and get no legend entry).
+    for (k, a) in aggs.iter().enumerate().filter(|(_, a)| !a.runs.is_empty()) {
         let mut by_epoch: BTreeMap<u64, Vec<(f64, f64)>> = BTreeMap::new();
         for r in &a.runs {
             for e in &r.evaluations {
@@ -504,10 +505,15 @@ fn draw_mean_curves(
     let title = if plan.variants.len() == 1 {
         format!("{}, seeds {}", describe(cfg), seeds.join(", "))
     } else {
+        let by: Vec<&str> = plan.variants[0]
+            .overrides
+            .iter()
+            .filter_map(|o| o.split_once('=').map(|(k, _)| k))
+            .collect();
         format!(
-            "{} ({}), seeds {}",
+            "{} by {}, seeds {}",
             cfg.env.kind,
-            plan.preset,
+            by.join(", "),
             seeds.join(", ")
         )
     };
