@@ -68,6 +68,8 @@ struct Proc {
     started: Instant,
     /// When a restart is due (after its back-off delay).
     restart_at: Option<Instant>,
+    /// It exited 0 before the run ended (restarted unless the run ends soon).
+    done_early: bool,
 }
 
 struct Spawner {
@@ -218,6 +220,7 @@ impl<'a> Supervisor<'a> {
                     in_a_row: 0,
                     started: Instant::now(),
                     restart_at: None,
+                    done_early: false,
                 },
             );
         }
@@ -276,7 +279,10 @@ impl<'a> Supervisor<'a> {
                 // be on its way. If the learner does not finish within the
                 // grace period, this was a crash and the process restarts.
                 p.restart_at = Some(Instant::now() + DONE_GRACE);
-                tracing::info!(role = %r.name(), "exited 0 before the run ended; restarting it in {DONE_GRACE:?} unless the run ends");
+                p.done_early = true;
+                // The usual case: an actor holds the final policy a moment
+                // before the launcher hears of it. Say so only if it lasts.
+                tracing::debug!(role = %r.name(), "exited 0 before the run ended");
                 continue;
             }
             if self.learner_done.is_some() {
@@ -320,6 +326,17 @@ impl<'a> Supervisor<'a> {
             p.restart_at = None;
             if self.learner_done.is_some() || self.agg.final_seen() {
                 continue;
+            }
+            if std::mem::take(&mut p.done_early) {
+                eprintln!(
+                    "{} exited 0, but the run has not ended within {} s: restarting it (see {})",
+                    r.name(),
+                    DONE_GRACE.as_secs(),
+                    self.run_dir
+                        .join("logs")
+                        .join(format!("{}.log", r.name()))
+                        .display()
+                );
             }
             p.restarts += 1;
             self.agg.count_restart(r.kind());
