@@ -122,15 +122,24 @@ impl Aggregator {
             s if s == Source::Learner as u32 => "learner".to_string(),
             _ => "replay".to_string(),
         };
-        let silent = self
-            .progress
-            .iter()
-            .filter(|(_, p)| p.2.elapsed() > self.silent_after)
-            .max_by(|a, b| a.1.2.elapsed().cmp(&b.1.2.elapsed()));
-        if let Some((k, p)) = silent {
+        // Every process the run starts, with when it last reported; one
+        // that never did counts from the start of the run, so a process
+        // frozen before its first report is named too.
+        let expected = [Source::Replay as u32, Source::Learner as u32]
+            .map(|s| (s, 0))
+            .into_iter()
+            .chain((0..self.actors as u32).map(|i| (Source::Actor as u32, i)));
+        let silent = expected
+            .map(|k| (k, self.progress.get(&k).map_or(self.start, |p| p.2)))
+            .filter(|(_, last)| last.elapsed() > self.silent_after)
+            .max_by_key(|(_, last)| last.elapsed());
+        if let Some((k, last)) = silent {
             return (
-                name(k),
-                format!("has sent no stats for {:.0} s", p.2.elapsed().as_secs_f64()),
+                name(&k),
+                format!(
+                    "has sent no stats for {:.0} s",
+                    last.elapsed().as_secs_f64()
+                ),
             );
         }
         match self
@@ -455,6 +464,27 @@ mod tests {
         agg.take(&msg(cfg.run.actors as u32, 1));
         assert_eq!(agg.latest.len(), MAX_INCARNATIONS);
         assert_eq!(agg.rejects.total(), 1000 - MAX_INCARNATIONS as u64 + 1);
+    }
+
+    #[test]
+    fn the_watchdog_names_a_process_that_never_reported() {
+        let mut cfg = RunConfig::load("bitflip15", &[]).unwrap();
+        cfg.run.run_id = 7;
+        cfg.run.actors = 2;
+        let mut agg = Aggregator::new(&cfg);
+        agg.silent_after = std::time::Duration::ZERO;
+        agg.start -= std::time::Duration::from_secs(30);
+        let report = |agg: &mut Aggregator, src: Source, id: u32| {
+            let m = protocol::transport::stats_msg(7, src, id, 1, [1.0; 16]);
+            agg.take(&m);
+        };
+        report(&mut agg, Source::Replay, 0);
+        report(&mut agg, Source::Learner, 0);
+        report(&mut agg, Source::Actor, 0);
+        // Actor 1 was started with the run and has never sent a word.
+        let (who, why) = agg.stalled();
+        assert_eq!(who, "actor-1", "{why}");
+        assert!(why.starts_with("has sent no stats for 30 s"), "{why}");
     }
 
     #[test]
