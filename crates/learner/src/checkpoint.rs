@@ -10,7 +10,7 @@
 //! where the last one left off.
 
 use anyhow::{Context, Result};
-use safetensors::tensor::{Dtype, TensorView};
+use protocol::tensorfile::{self, Dtype, Part, TensorFile};
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -27,52 +27,16 @@ pub struct Checkpoint<'a> {
     pub weights: &'a [f32],
 }
 
-fn bytes(v: &[f32]) -> Vec<u8> {
-    v.iter().flat_map(|x| x.to_le_bytes()).collect()
-}
-
-/// Writes named tensors (dtype, little-endian bytes, one dimension each)
-/// and metadata as a safetensors file: to a temporary file first, then
-/// renamed into place, so a process killed while writing leaves the
-/// previous file whole.
-fn write(
-    path: &Path,
-    parts: &[(String, Dtype, Vec<u8>)],
-    meta: HashMap<String, String>,
-) -> Result<()> {
-    let views: Vec<(&str, TensorView)> = parts
-        .iter()
-        .map(|(n, dt, b)| {
-            Ok((
-                n.as_str(),
-                TensorView::new(*dt, vec![b.len() * 8 / dt.bitsize()], b)?,
-            ))
-        })
-        .collect::<Result<_, safetensors::SafeTensorError>>()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let data = safetensors::serialize(views, Some(meta)).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir)?;
-    }
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, data).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
-}
-
-fn f32s(name: &str, v: &[f32]) -> (String, Dtype, Vec<u8>) {
-    (name.to_string(), Dtype::F32, bytes(v))
-}
-
 impl Checkpoint<'_> {
     pub fn save(&self, path: &Path) -> Result<()> {
         let o = self.obs_dim;
         let g = (self.norm.len() - 2 * o) / 2;
         let parts = [
-            f32s("weights", self.weights),
-            f32s("obs_mean", &self.norm[..o]),
-            f32s("obs_std", &self.norm[o..2 * o]),
-            f32s("goal_mean", &self.norm[2 * o..2 * o + g]),
-            f32s("goal_std", &self.norm[2 * o + g..]),
+            Part::f32s("weights", self.weights),
+            Part::f32s("obs_mean", &self.norm[..o]),
+            Part::f32s("obs_std", &self.norm[o..2 * o]),
+            Part::f32s("goal_mean", &self.norm[2 * o..2 * o + g]),
+            Part::f32s("goal_std", &self.norm[2 * o + g..]),
         ];
         let meta = HashMap::from([
             ("kind".to_string(), self.head.name().to_string()),
@@ -82,7 +46,7 @@ impl Checkpoint<'_> {
             ("env_steps".to_string(), self.env_steps.to_string()),
             ("updates".to_string(), self.updates.to_string()),
         ]);
-        write(path, &parts, meta)
+        tensorfile::save(path, &parts, meta)
     }
 }
 
@@ -101,67 +65,23 @@ pub struct Loaded {
     pub weights: Vec<f32>,
 }
 
-fn floats(st: &safetensors::SafeTensors, name: &str) -> Result<Vec<f32>> {
-    let t = st
-        .tensor(name)
-        .map_err(|e| anyhow::anyhow!("checkpoint has no tensor {name:?}: {e:?}"))?;
-    if t.dtype() != Dtype::F32 {
-        anyhow::bail!("checkpoint tensor {name:?} is {:?}, not F32", t.dtype());
-    }
-    Ok(t.data()
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect())
-}
-
-/// A safetensors file's metadata, for errors that name the file.
-struct Meta<'a> {
-    map: HashMap<String, String>,
-    path: &'a Path,
-}
-
-impl Meta<'_> {
-    fn get(&self, k: &str) -> Result<String> {
-        self.map
-            .get(k)
-            .cloned()
-            .ok_or_else(|| anyhow::anyhow!("{} lacks metadata {k:?}", self.path.display()))
-    }
-
-    fn num(&self, k: &str) -> Result<u64> {
-        self.get(k)?
-            .parse()
-            .with_context(|| format!("metadata {k} of {}", self.path.display()))
-    }
-}
-
-/// A safetensors file's bytes and metadata.
-fn read(path: &Path) -> Result<(Vec<u8>, Meta<'_>)> {
-    let data = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&data)
-        .map_err(|e| anyhow::anyhow!("{} is not a safetensors file: {e:?}", path.display()))?;
-    let map = meta.metadata().clone().unwrap_or_default();
-    Ok((data, Meta { map, path }))
-}
-
 /// Reads a checkpoint written by [`Checkpoint::save`], checking that its
 /// parts agree with each other.
 pub fn load(path: &Path) -> Result<Loaded> {
-    let (data, meta) = read(path)?;
-    let st = safetensors::SafeTensors::deserialize(&data).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let get = |k: &str| meta.get(k);
-    let kind = get("kind")?;
-    let head = crate::Head::parse(&kind)
+    let f = TensorFile::open(path)?;
+    let kind = f.meta("kind")?;
+    let head = crate::Head::parse(kind)
         .ok_or_else(|| anyhow::anyhow!("checkpoint kind {kind:?} is unknown"))?;
-    let sizes: Vec<usize> = get("sizes")?
+    let sizes: Vec<usize> = f
+        .meta("sizes")?
         .trim_matches(|c| c == '[' || c == ']')
         .split(',')
         .map(|v| v.trim().parse::<usize>())
         .collect::<Result<_, _>>()
         .context("checkpoint sizes are not a list of integers")?;
-    let weights = floats(&st, "weights")?;
-    let (om, os) = (floats(&st, "obs_mean")?, floats(&st, "obs_std")?);
-    let (gm, gs) = (floats(&st, "goal_mean")?, floats(&st, "goal_std")?);
+    let weights = f.f32s("weights")?;
+    let (om, os) = (f.f32s("obs_mean")?, f.f32s("obs_std")?);
+    let (gm, gs) = (f.f32s("goal_mean")?, f.f32s("goal_std")?);
     let (obs_dim, goal_dim) = (om.len(), gm.len());
     if sizes.len() < 2
         || sizes[0] != obs_dim + goal_dim
@@ -175,7 +95,7 @@ pub fn load(path: &Path) -> Result<Loaded> {
             weights.len()
         );
     }
-    let num = |k: &str| meta.num(k);
+    let num = |k: &str| f.num(k);
     Ok(Loaded {
         head,
         layout_hash: num("layout_hash")?,
@@ -209,10 +129,10 @@ pub struct LearnerState {
 }
 
 impl LearnerState {
-    /// Written atomically (see [`write`]): a learner killed while writing
-    /// leaves the previous state whole.
+    /// Written durably and atomically (see [`tensorfile::write_atomic`]): a
+    /// learner killed while writing leaves the previous state whole.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let mut parts = vec![f32s("norm", &self.norm)];
+        let mut parts = vec![Part::f32s("norm", &self.norm)];
         let mut meta = HashMap::from([
             ("format".to_string(), STATE_FORMAT.to_string()),
             ("algo".to_string(), self.algo.clone()),
@@ -225,29 +145,27 @@ impl LearnerState {
         let names: Vec<&str> = self.nets.iter().map(|n| n.name.as_str()).collect();
         meta.insert("nets".into(), names.join(","));
         for n in &self.nets {
-            parts.push(f32s(&format!("{}.weights", n.name), &n.weights));
+            parts.push(Part::f32s(&format!("{}.weights", n.name), &n.weights));
             if let Some(o) = &n.optim {
-                parts.push((format!("{}.optim", n.name), Dtype::U8, o.clone()));
+                parts.push(Part::raw(&format!("{}.optim", n.name), o.clone()));
             }
             let ids: Vec<String> = n.ids.iter().map(u64::to_string).collect();
             meta.insert(format!("{}.ids", n.name), ids.join(","));
         }
-        write(path, &parts, meta)
+        tensorfile::save(path, &parts, meta)
     }
 
     /// Reads a state written by [`LearnerState::save`].
     pub fn load(path: &Path) -> Result<LearnerState> {
-        let (data, meta) = read(path)?;
-        let st =
-            safetensors::SafeTensors::deserialize(&data).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let get = |k: &str| meta.get(k);
+        let f = TensorFile::open(path)?;
+        let get = |k: &str| f.meta(k).map(str::to_string);
         if get("format")? != STATE_FORMAT {
             anyhow::bail!(
                 "{} is not a learner state of this version ({STATE_FORMAT})",
                 path.display()
             );
         }
-        let num = |k: &str| meta.num(k);
+        let num = |k: &str| f.num(k);
         let mut nets = Vec::new();
         for name in get("nets")?.split(',').filter(|n| !n.is_empty()) {
             let ids = get(&format!("{name}.ids"))?
@@ -255,14 +173,12 @@ impl LearnerState {
                 .map(|v| v.parse::<u64>())
                 .collect::<Result<Vec<_>, _>>()
                 .with_context(|| format!("parameter ids of {name}"))?;
-            let optim = match st.tensor(&format!("{name}.optim")) {
-                Ok(t) if t.dtype() == Dtype::U8 => Some(t.data().to_vec()),
-                Ok(t) => anyhow::bail!("optimiser state of {name} is {:?}, not U8", t.dtype()),
-                Err(_) => None,
-            };
+            let optim = f
+                .bytes_opt(&format!("{name}.optim"), Dtype::U8)?
+                .map(<[u8]>::to_vec);
             nets.push(crate::nets::NetState {
                 name: name.to_string(),
-                weights: floats(&st, &format!("{name}.weights"))?,
+                weights: f.f32s(&format!("{name}.weights"))?,
                 ids,
                 optim,
             });
@@ -274,7 +190,7 @@ impl LearnerState {
             version: num("version")?,
             env_steps: num("env_steps")?,
             updates: num("updates")?,
-            norm: floats(&st, "norm")?,
+            norm: f.f32s("norm")?,
             nets,
         })
     }
@@ -307,7 +223,7 @@ mod tests {
         let st = safetensors::SafeTensors::deserialize(&data).unwrap();
         assert_eq!(st.tensor("weights").unwrap().shape(), &[4]);
         let gs = st.tensor("goal_std").unwrap();
-        assert_eq!(gs.data(), bytes(&[4.0, 5.0]).as_slice());
+        assert_eq!(gs.data(), Part::f32s("", &[4.0, 5.0]).bytes.as_slice());
         let (_, meta) = safetensors::SafeTensors::read_metadata(&data).unwrap();
         assert_eq!(meta.metadata().as_ref().unwrap()["version"], "4");
         assert_eq!(meta.metadata().as_ref().unwrap()["kind"], "ddpg-actor");

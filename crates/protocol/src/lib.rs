@@ -4,6 +4,7 @@
 
 pub mod config;
 pub mod messages;
+pub mod tensorfile;
 pub mod transport;
 
 pub use config::RunConfig;

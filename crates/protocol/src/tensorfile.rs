@@ -1,0 +1,252 @@
+//! Files of named tensors with string metadata, in the safetensors format
+//! (readable with `safetensors.numpy.load_file` or PyTorch): the learner's
+//! checkpoints and the replay's snapshots are such files.
+//!
+//! Writes are durable and atomic: the bytes go to a temporary file beside
+//! the target, which is fsynced, renamed into place, and the folder fsynced,
+//! so a process or machine that dies while writing leaves the previous file
+//! whole, and a file that was renamed into place survives a power cut.
+
+use anyhow::{Context, Result};
+use safetensors::tensor::TensorView;
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::Path;
+
+pub use safetensors::tensor::Dtype;
+
+/// One tensor to write: its name, element type, shape and little-endian bytes.
+pub struct Part {
+    pub name: String,
+    pub dtype: Dtype,
+    pub shape: Vec<usize>,
+    pub bytes: Vec<u8>,
+}
+
+impl Part {
+    pub fn f32s(name: &str, v: &[f32]) -> Part {
+        Self::flat(
+            name,
+            Dtype::F32,
+            v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+        )
+    }
+
+    pub fn f64s(name: &str, v: &[f64]) -> Part {
+        Self::flat(
+            name,
+            Dtype::F64,
+            v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+        )
+    }
+
+    pub fn u32s(name: &str, v: &[u32]) -> Part {
+        Self::flat(
+            name,
+            Dtype::U32,
+            v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+        )
+    }
+
+    pub fn raw(name: &str, v: Vec<u8>) -> Part {
+        Self::flat(name, Dtype::U8, v)
+    }
+
+    fn flat(name: &str, dtype: Dtype, bytes: Vec<u8>) -> Part {
+        let n = bytes.len() * 8 / dtype.bitsize();
+        Part {
+            name: name.to_string(),
+            dtype,
+            shape: vec![n],
+            bytes,
+        }
+    }
+
+    /// The same elements seen as rows of `cols` (a 2-D tensor), so that a
+    /// reader gets e.g. one observation per row.
+    pub fn rows(mut self, cols: usize) -> Part {
+        let n: usize = self.shape.iter().product();
+        if cols > 0 && n.is_multiple_of(cols) {
+            self.shape = vec![n / cols, cols];
+        }
+        self
+    }
+}
+
+/// The bytes of a safetensors file holding `parts` and `meta`.
+pub fn encode(parts: &[Part], meta: HashMap<String, String>) -> Result<Vec<u8>> {
+    let views: Vec<(&str, TensorView)> = parts
+        .iter()
+        .map(|p| TensorView::new(p.dtype, p.shape.clone(), &p.bytes).map(|v| (p.name.as_str(), v)))
+        .collect::<Result<_, _>>()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    safetensors::serialize(views, Some(meta)).map_err(|e| anyhow::anyhow!("{e:?}"))
+}
+
+/// Writes `bytes` to `path` durably and atomically (see the module's notes).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty());
+    if let Some(dir) = dir {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let tmp = path.with_extension("tmp");
+    let written = (|| -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()
+    })();
+    if let Err(e) = written {
+        // A full disk leaves no half file beside the good one.
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e).with_context(|| format!("cannot write {}", tmp.display()));
+    }
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+    if let Some(dir) = dir {
+        // The rename itself is durable once the folder is synced.
+        std::fs::File::open(dir)
+            .and_then(|d| d.sync_all())
+            .with_context(|| format!("cannot sync {}", dir.display()))?;
+    }
+    Ok(())
+}
+
+/// Encodes and writes in one go.
+pub fn save(path: &Path, parts: &[Part], meta: HashMap<String, String>) -> Result<()> {
+    write_atomic(path, &encode(parts, meta)?)
+}
+
+/// A safetensors file read whole, with errors that name it.
+pub struct TensorFile {
+    data: Vec<u8>,
+    meta: HashMap<String, String>,
+    path: std::path::PathBuf,
+}
+
+impl TensorFile {
+    pub fn open(path: &Path) -> Result<TensorFile> {
+        let data =
+            std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        Self::from_bytes(path, data)
+    }
+
+    pub fn from_bytes(path: &Path, data: Vec<u8>) -> Result<TensorFile> {
+        let (_, meta) = safetensors::SafeTensors::read_metadata(&data)
+            .map_err(|e| anyhow::anyhow!("{} is not a safetensors file: {e:?}", path.display()))?;
+        let meta = meta.metadata().clone().unwrap_or_default();
+        // Checks every tensor's extent once, so later reads cannot fail on it.
+        safetensors::SafeTensors::deserialize(&data)
+            .map_err(|e| anyhow::anyhow!("{} is damaged: {e:?}", path.display()))?;
+        Ok(TensorFile {
+            data,
+            meta,
+            path: path.to_path_buf(),
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub fn meta(&self, k: &str) -> Result<&str> {
+        self.meta
+            .get(k)
+            .map(String::as_str)
+            .ok_or_else(|| anyhow::anyhow!("{} lacks metadata {k:?}", self.path.display()))
+    }
+
+    pub fn num(&self, k: &str) -> Result<u64> {
+        self.meta(k)?
+            .parse()
+            .with_context(|| format!("metadata {k} of {}", self.path.display()))
+    }
+
+    pub fn real(&self, k: &str) -> Result<f64> {
+        self.meta(k)?
+            .parse()
+            .with_context(|| format!("metadata {k} of {}", self.path.display()))
+    }
+
+    /// A tensor's bytes, checked to be of `dtype`; `None` when it is absent.
+    pub fn bytes_opt(&self, name: &str, dtype: Dtype) -> Result<Option<&[u8]>> {
+        let st = safetensors::SafeTensors::deserialize(&self.data)
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let Ok(t) = st.tensor(name) else {
+            return Ok(None);
+        };
+        if t.dtype() != dtype {
+            anyhow::bail!(
+                "tensor {name:?} of {} is {:?}, not {dtype:?}",
+                self.path.display(),
+                t.dtype()
+            );
+        }
+        // Borrow from our own buffer rather than the view's lifetime.
+        let start = t.data().as_ptr() as usize - self.data.as_ptr() as usize;
+        Ok(Some(&self.data[start..start + t.data().len()]))
+    }
+
+    pub fn bytes(&self, name: &str, dtype: Dtype) -> Result<&[u8]> {
+        self.bytes_opt(name, dtype)?
+            .ok_or_else(|| anyhow::anyhow!("{} has no tensor {name:?}", self.path.display()))
+    }
+
+    pub fn f32s(&self, name: &str) -> Result<Vec<f32>> {
+        Ok(self
+            .bytes(name, Dtype::F32)?
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect())
+    }
+
+    pub fn f64s(&self, name: &str) -> Result<Vec<f64>> {
+        Ok(self
+            .bytes(name, Dtype::F64)?
+            .chunks_exact(8)
+            .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")))
+            .collect())
+    }
+
+    pub fn u32s(&self, name: &str) -> Result<Vec<u32>> {
+        Ok(self
+            .bytes(name, Dtype::U32)?
+            .chunks_exact(4)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tensors_and_metadata_read_back_and_a_damaged_file_is_refused() {
+        let dir = std::env::temp_dir().join(format!("hs-tensorfile-{}", std::process::id()));
+        let path = dir.join("t.safetensors");
+        let meta = HashMap::from([("n".to_string(), "7".to_string())]);
+        let parts = [
+            Part::f32s("a", &[1.0, 2.0, 3.0, 4.0]).rows(2),
+            Part::f64s("b", &[0.5]),
+            Part::u32s("c", &[9, 10]),
+            Part::raw("d", vec![1, 2, 3]),
+        ];
+        save(&path, &parts, meta).unwrap();
+        assert!(!path.with_extension("tmp").exists());
+        let f = TensorFile::open(&path).unwrap();
+        assert_eq!(f.num("n").unwrap(), 7);
+        assert!(f.num("m").unwrap_err().to_string().contains("\"m\""));
+        assert_eq!(f.f32s("a").unwrap(), [1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(f.f64s("b").unwrap(), [0.5]);
+        assert_eq!(f.u32s("c").unwrap(), [9, 10]);
+        assert_eq!(f.bytes("d", Dtype::U8).unwrap(), [1, 2, 3]);
+        assert!(f.f32s("b").is_err(), "wrong dtype");
+        assert!(f.bytes_opt("e", Dtype::U8).unwrap().is_none());
+        let st_data = std::fs::read(&path).unwrap();
+        let st = safetensors::SafeTensors::deserialize(&st_data).unwrap();
+        assert_eq!(st.tensor("a").unwrap().shape(), &[2, 2]);
+        // Cut short, as a disk fault would leave it.
+        std::fs::write(&path, &st_data[..st_data.len() - 3]).unwrap();
+        assert!(TensorFile::open(&path).is_err());
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}
