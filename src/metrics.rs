@@ -71,6 +71,9 @@ pub struct Aggregator {
     /// Per live process (source, id): its progress counter, when that last
     /// moved, and when its last message came (for the watchdog).
     progress: HashMap<(u32, u32), (f64, Instant, Instant)>,
+    /// Per process (source, id): the pid of its live incarnation, the one
+    /// that reported last.
+    newest: HashMap<(u32, u32), u32>,
     /// A process that sends no stats for this long is taken as hung.
     silent_after: std::time::Duration,
     rejects: RejectCounter,
@@ -88,6 +91,7 @@ impl Aggregator {
             final_seen: false,
             restarts: BTreeMap::new(),
             progress: HashMap::new(),
+            newest: HashMap::new(),
             silent_after: std::time::Duration::from_millis(
                 (4 * cfg.run.stats_interval_ms).max(1000),
             ),
@@ -178,6 +182,15 @@ impl Aggregator {
             .unwrap_or(0.0)
     }
 
+    /// A value of the live incarnation of (src, 0): what a restarted
+    /// replay holds now, not what its predecessor held when it died.
+    fn live(&self, src: Source, i: usize) -> f64 {
+        self.newest
+            .get(&(src as u32, 0))
+            .and_then(|pid| self.latest.get(&(src as u32, 0, *pid)))
+            .map_or(0.0, |m| m.values[i])
+    }
+
     fn one(&self, src: Source, i: usize) -> f64 {
         self.latest
             .values()
@@ -223,6 +236,7 @@ impl Aggregator {
             return None;
         }
         self.latest.insert(key, *m);
+        self.newest.insert((m.source, m.source_id), m.pid);
         let counter = match src {
             Source::Actor => Some(m.values[ac::ENV_STEPS]),
             Source::Learner => Some(m.values[ls::UPDATES]),
@@ -299,7 +313,7 @@ impl Aggregator {
                 .sum::<f64>()
                 / per_actor.len() as f64
         };
-        let rejected = self.one(Source::Replay, rs::REJECTED)
+        let rejected = self.sum(Source::Replay, rs::REJECTED)
             + self.one(Source::Learner, ls::REJECTED)
             + self.sum(Source::Actor, ac::REJECTED)
             + self.one(Source::Evaluator, ev::REJECTED)
@@ -318,7 +332,7 @@ impl Aggregator {
         let j = json!({
             "epoch": e.values[ev::EPOCH] as u64,
             "env_steps": env_steps as u64,
-            "episodes": self.one(Source::Replay, rs::INSERTED_EPISODES) as u64,
+            "episodes": self.live(Source::Replay, rs::INSERTED_EPISODES) as u64,
             "updates": e.values[ev::UPDATES] as u64,
             "wall_s": (wall * 1000.0).round() / 1000.0,
             "test_success": test,
@@ -330,17 +344,19 @@ impl Aggregator {
             "policy_lag": lag,
             "steps_per_s": steps_per_s,
             "updates_per_s": updates_per_s,
-            "replay_size": self.one(Source::Replay, rs::STORED_TRANSITIONS) as u64,
-            "replay_inserted": self.one(Source::Replay, rs::INSERTED_TRANSITIONS) as u64,
-            "sampled_transitions": self.one(Source::Replay, rs::SAMPLED_TRANSITIONS) as u64,
-            "evicted_episodes": self.one(Source::Replay, rs::EVICTED_EPISODES) as u64,
+            "replay_size": self.live(Source::Replay, rs::STORED_TRANSITIONS) as u64,
+            "replay_inserted": self.live(Source::Replay, rs::INSERTED_TRANSITIONS) as u64,
+            "sampled_transitions": self.live(Source::Replay, rs::SAMPLED_TRANSITIONS) as u64,
+            "evicted_episodes": self.live(Source::Replay, rs::EVICTED_EPISODES) as u64,
             "rejected": rejected as u64,
             "actor_restarts": self.restarts_of("actor"),
             "learner_restarts": self.restarts_of("learner"),
             "replay_restarts": self.restarts_of("replay"),
             "evaluator_restarts": self.restarts_of("evaluator"),
-            "insert_wait_s": self.one(Source::Replay, rs::INSERT_WAIT_S),
-            "sample_wait_s": self.one(Source::Replay, rs::SAMPLE_WAIT_S),
+            "replay_restored": self.live(Source::Replay, rs::RESTORED_TRANSITIONS) as u64,
+            "replay_snapshots": self.sum(Source::Replay, rs::SNAPSHOTS) as u64,
+            "insert_wait_s": self.sum(Source::Replay, rs::INSERT_WAIT_S),
+            "sample_wait_s": self.sum(Source::Replay, rs::SAMPLE_WAIT_S),
             "actor_blocked_s": self.sum(Source::Actor, ac::BLOCKED_S),
             "learner_wait_s": self.one(Source::Learner, ls::WAIT_S),
             "policy_latency_ms": if per_actor.is_empty() { 0.0 } else { per_actor.values().map(|m| m.values[ac::POLICY_LATENCY_MS]).sum::<f64>() / per_actor.len() as f64 },
@@ -372,7 +388,7 @@ impl Aggregator {
     /// Totals over the whole run, from every process's last counters.
     pub fn totals(&self, outcome: &str) -> serde_json::Value {
         let rejected_by = json!({
-            "replay": self.one(Source::Replay, rs::REJECTED),
+            "replay": self.sum(Source::Replay, rs::REJECTED),
             "learner": self.one(Source::Learner, ls::REJECTED),
             "actors": self.sum(Source::Actor, ac::REJECTED),
             "evaluator": self.one(Source::Evaluator, ev::REJECTED),
@@ -381,12 +397,16 @@ impl Aggregator {
         json!({
             "outcome": outcome,
             "wall_s": self.start.elapsed().as_secs_f64(),
-            "env_steps": self.one(Source::Replay, rs::INSERTED_TRANSITIONS) as u64,
-            "episodes": self.one(Source::Replay, rs::INSERTED_EPISODES) as u64,
+            "env_steps": self.live(Source::Replay, rs::INSERTED_TRANSITIONS) as u64,
+            "episodes": self.live(Source::Replay, rs::INSERTED_EPISODES) as u64,
             "updates": self.one(Source::Learner, ls::UPDATES) as u64,
-            "sampled_transitions": self.one(Source::Replay, rs::SAMPLED_TRANSITIONS) as u64,
-            "evicted_episodes": self.one(Source::Replay, rs::EVICTED_EPISODES) as u64,
-            "dropped_batches": self.one(Source::Replay, rs::DROPPED_BATCHES) as u64,
+            "sampled_transitions": self.live(Source::Replay, rs::SAMPLED_TRANSITIONS) as u64,
+            "evicted_episodes": self.live(Source::Replay, rs::EVICTED_EPISODES) as u64,
+            "dropped_batches": self.live(Source::Replay, rs::DROPPED_BATCHES) as u64,
+            "actor_env_steps": self.env_steps() as u64,
+            "published_episodes": self.sum(Source::Actor, ac::PUBLISHED) as u64,
+            "replay_snapshots": self.sum(Source::Replay, rs::SNAPSHOTS) as u64,
+            "replay_snapshot_failures": self.sum(Source::Replay, rs::SNAPSHOT_FAILURES) as u64,
             "rejected": rejected_by.as_object().map(|o| o.values().filter_map(|v| v.as_f64()).sum::<f64>()).unwrap_or(0.0) as u64,
             "rejected_by": rejected_by,
             "actor_restarts": self.restarts_of("actor"),

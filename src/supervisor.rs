@@ -83,7 +83,13 @@ impl Spawner {
     /// `incarnation`: how often this role was restarted before.
     fn spawn(&self, role: Role, incarnation: u32) -> Result<Child> {
         let (bin, extra): (&str, Vec<String>) = match role {
-            Role::Replay => ("replay", vec![]),
+            Role::Replay => (
+                "replay",
+                vec![
+                    "--snapshot-dir".into(),
+                    self.run_dir.join("checkpoints").display().to_string(),
+                ],
+            ),
             Role::Learner => (
                 "learner",
                 vec![
@@ -150,7 +156,8 @@ fn stop_all(procs: &mut HashMap<Role, Proc>) {
             unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
         }
     }
-    let deadline = Instant::now() + Duration::from_secs(5);
+    // Room for the replay's last snapshot of a large store.
+    let deadline = Instant::now() + Duration::from_secs(20);
     loop {
         let mut alive = 0;
         for p in procs.values_mut() {

@@ -166,25 +166,6 @@ fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
     (policy, episodes, stats, batches, domain)
 }
 
-/// SIGKILLs the run's process `role` and waits for the launcher to start
-/// its successor; returns the successor's pid.
-fn kill_and_await_restart(run_dir: &std::path::Path, role: &str) -> i32 {
-    let victim = pid_of(run_dir, role);
-    // SAFETY: kill(2) on a process of this test's run.
-    unsafe { libc::kill(victim, libc::SIGKILL) };
-    let t = Instant::now();
-    while pid_of(run_dir, role) == victim {
-        assert!(
-            t.elapsed() < Duration::from_secs(30),
-            "{role} was not restarted"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let pid = pid_of(run_dir, role);
-    assert!(alive(pid), "restarted {role} runs");
-    pid
-}
-
 #[test]
 fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
     let dir = TempDir::new("faults");

@@ -166,3 +166,22 @@ pub fn best_success(lines: &[serde_json::Value]) -> f64 {
         .map(|l| l["test_success"].as_f64().unwrap())
         .fold(0.0, f64::max)
 }
+
+/// SIGKILLs the run's process `role` and waits for the launcher to start
+/// its successor; returns the successor's pid.
+pub fn kill_and_await_restart(run_dir: &Path, role: &str) -> i32 {
+    let victim = pid_of(run_dir, role);
+    // SAFETY: kill(2) on a process of this test's run.
+    unsafe { libc::kill(victim, libc::SIGKILL) };
+    let t = Instant::now();
+    while pid_of(run_dir, role) == victim {
+        assert!(
+            t.elapsed() < Duration::from_secs(30),
+            "{role} was not restarted"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let pid = pid_of(run_dir, role);
+    assert!(alive(pid), "restarted {role} runs");
+    pid
+}

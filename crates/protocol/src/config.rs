@@ -89,6 +89,10 @@ pub struct ReplaySection {
     /// Normaliser: the floor of every standard deviation.
     #[serde(default = "default_norm_eps")]
     pub norm_eps: f64,
+    /// Seconds between two snapshots of the store to the run folder: what
+    /// a replay that dies can lose.
+    #[serde(default = "default_snapshot_every_s")]
+    pub snapshot_every_s: f64,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -212,6 +216,9 @@ fn default_norm_clip_obs() -> f32 {
 }
 fn default_norm_eps() -> f64 {
     0.01
+}
+fn default_snapshot_every_s() -> f64 {
+    60.0
 }
 fn one_f32() -> f32 {
     1.0
@@ -364,6 +371,12 @@ impl RunConfig {
             Closed(1e9),
         )?;
         real("replay.norm_eps", rp.norm_eps, Open(0.0), Closed(1e3))?;
+        real(
+            "replay.snapshot_every_s",
+            rp.snapshot_every_s,
+            Closed(0.1),
+            Closed(86_400.0),
+        )?;
         let max_episode = self.max_episode_steps() as f64;
         let need = l.batch_size as f64 + max_episode * rp.samples_per_insert;
         if rp.error_band < need {

@@ -224,6 +224,11 @@ pub mod replay_stats {
     pub const SAMPLE_WAIT_S: usize = 9;
     pub const PENDING_REQUESTS: usize = 10;
     pub const DROPPED_BATCHES: usize = 11;
+    /// Snapshots of the store written to the run folder, and failed.
+    pub const SNAPSHOTS: usize = 12;
+    pub const SNAPSHOT_FAILURES: usize = 13;
+    /// Transitions this replay found in its snapshot when it started.
+    pub const RESTORED_TRANSITIONS: usize = 14;
 }
 
 pub mod learner_stats {

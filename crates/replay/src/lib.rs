@@ -5,6 +5,7 @@
 pub mod limiter;
 pub mod normalizer;
 pub mod service;
+pub mod snapshot;
 pub mod store;
 
 pub use limiter::RateLimiter;

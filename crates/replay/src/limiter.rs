@@ -40,6 +40,17 @@ impl RateLimiter {
         self.inserted >= self.min_size && self.diff() - n as f64 >= self.min_diff
     }
 
+    /// (inserted, sampled), for a snapshot.
+    pub fn counters(&self) -> (f64, f64) {
+        (self.inserted, self.sampled)
+    }
+
+    /// Goes on from counters a snapshot kept.
+    pub fn restore(&mut self, inserted: f64, sampled: f64) {
+        self.inserted = inserted;
+        self.sampled = sampled;
+    }
+
     pub fn inserted(&mut self, n: usize) {
         self.inserted += n as f64;
     }

@@ -6,6 +6,10 @@ use clap::Parser;
 struct Args {
     #[command(flatten)]
     common: protocol::config::ProcessArgs,
+    /// Folder for the store's snapshots (safetensors): written every
+    /// `replay.snapshot_every_s` and on the way out, read back at start.
+    #[arg(long)]
+    snapshot_dir: Option<std::path::PathBuf>,
 }
 
 fn main() -> std::process::ExitCode {
@@ -15,6 +19,6 @@ fn main() -> std::process::ExitCode {
         "replay",
         args.common
             .load()
-            .and_then(|cfg| replay::service::run(&cfg)),
+            .and_then(|cfg| replay::service::run(&cfg, args.snapshot_dir.as_deref())),
     )
 }

@@ -27,6 +27,30 @@ impl RunningStats {
         self.count += 1.0;
     }
 
+    pub fn sum(&self) -> &[f64] {
+        &self.sum
+    }
+
+    pub fn sumsq(&self) -> &[f64] {
+        &self.sumsq
+    }
+
+    pub fn count(&self) -> f64 {
+        self.count
+    }
+
+    /// Puts back sums a snapshot kept; false (and nothing changed) when
+    /// they are of another dimension.
+    pub fn set(&mut self, sum: &[f64], sumsq: &[f64], count: f64) -> bool {
+        if sum.len() != self.sum.len() || sumsq.len() != self.sum.len() {
+            return false;
+        }
+        self.sum.copy_from_slice(sum);
+        self.sumsq.copy_from_slice(sumsq);
+        self.count = count;
+        true
+    }
+
     /// Writes means then standard deviations.
     pub fn write(&self, mean: &mut [f32], std: &mut [f32], eps: f64) {
         let n = self.count.max(1.0);

@@ -1,6 +1,7 @@
 //! The replay process: takes episodes from actors, answers the learner's
 //! batch requests as the rate limiter allows, publishes its counters.
 
+use crate::snapshot::{self, Counters, Snapshotter};
 use crate::{Normalizer, RateLimiter, Relabel, Store, store::BatchOut, store::Episode};
 use anyhow::Result;
 use protocol::transport::{self, Delivery, Domain};
@@ -21,7 +22,10 @@ struct Pending {
     since: Instant,
 }
 
-pub fn run(cfg: &RunConfig) -> Result<()> {
+/// Serves the run until it stops; with `snapshot_dir`, snapshots the store
+/// there every `replay.snapshot_every_s` (and on the way out), and starts
+/// from the snapshot it finds there.
+pub fn run(cfg: &RunConfig, snapshot_dir: Option<&std::path::Path>) -> Result<()> {
     let env = sim::make_env(&cfg.env.kind, cfg.env.bits)?;
     let spec = env.spec();
     let dims = Dims {
@@ -62,6 +66,41 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
     let mut sampled: u64 = 0;
     let mut served: u64 = 0;
     let mut dropped_batches: u64 = 0;
+    let snapshot_path = snapshot_dir.map(|d| d.join(snapshot::SNAPSHOT_FILE));
+    let mut restored_transitions = 0u64;
+    if let Some(path) = snapshot_path.as_deref().filter(|p| p.exists()) {
+        // A snapshot that is not this run's, or damaged, stops the replay
+        // with a message naming it, rather than a run that silently starts over.
+        let r = snapshot::load(
+            path,
+            &snapshot::Expect {
+                run_id: cfg.run.run_id,
+                dims,
+                value_bound: spec.value_bound,
+                discrete_actions: spec.discrete_actions,
+                capacity: rp.capacity,
+                norm: &norm,
+            },
+        )?;
+        store = r.store;
+        norm = r.norm;
+        limiter.restore(r.limiter.0, r.limiter.1);
+        (sampled, served, dropped_batches) = (
+            r.counters.sampled,
+            r.counters.served,
+            r.counters.dropped_batches,
+        );
+        restored_transitions = store.len() as u64;
+        tracing::info!(
+            path = %path.display(),
+            episodes = store.episodes(),
+            transitions = store.len(),
+            inserted = store.inserted_transitions(),
+            "replay snapshot restored"
+        );
+    }
+    let mut snapshots =
+        snapshot_path.map(|p| Snapshotter::new(p, Duration::from_secs_f64(rp.snapshot_every_s)));
     let mut insert_wait = Duration::ZERO;
     let mut sample_wait = Duration::ZERO;
     let mut last_stats = Instant::now();
@@ -220,11 +259,30 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
             v[rs::SAMPLE_WAIT_S] = sample_wait.as_secs_f64();
             v[rs::PENDING_REQUESTS] = pending.len() as f64;
             v[rs::DROPPED_BATCHES] = dropped_batches as f64;
+            if let Some(s) = &snapshots {
+                v[rs::SNAPSHOTS] = s.written as f64;
+                v[rs::SNAPSHOT_FAILURES] = s.failed as f64;
+            }
+            v[rs::RESTORED_TRANSITIONS] = restored_transitions as f64;
             seq += 1;
             let _ = transport::send_value(
                 &stats,
                 transport::stats_msg(cfg.run.run_id, Source::Replay, 0, seq, v),
             );
+        }
+
+        let counters = Counters {
+            sampled,
+            served,
+            dropped_batches,
+        };
+        let encode = || snapshot::encode(cfg.run.run_id, &store, &norm, &limiter, &counters);
+        if let Some(s) = &mut snapshots {
+            if running {
+                s.tick(encode);
+            } else {
+                s.finish(encode)?;
+            }
         }
 
         if !progressed && running {

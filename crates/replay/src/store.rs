@@ -102,8 +102,35 @@ impl Store {
         }
     }
 
+    /// A store as a snapshot left it: `episodes` oldest first, and the
+    /// counters of everything ever inserted and evicted. Episodes beyond
+    /// `capacity` (a smaller capacity than the snapshot's) are evicted.
+    pub fn restore(
+        dims: Dims,
+        capacity: usize,
+        episodes: Vec<Episode>,
+        inserted_transitions: u64,
+        inserted_episodes: u64,
+        evicted_episodes: u64,
+    ) -> Self {
+        let held: u64 = episodes.iter().map(|e| e.steps as u64).sum();
+        let mut s = Store::new(dims, capacity);
+        s.next_start = inserted_transitions.saturating_sub(held);
+        for e in episodes {
+            s.insert(e);
+        }
+        s.next_start = s.next_start.max(inserted_transitions);
+        s.inserted_episodes = inserted_episodes.max(s.inserted_episodes);
+        s.evicted_episodes += evicted_episodes;
+        s
+    }
+
     pub fn dims(&self) -> Dims {
         self.dims
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.capacity
     }
 
     /// Transitions stored now.
