@@ -7,11 +7,20 @@
 # runs it finished, and rerunning the same line goes on from there).
 #   deploy/results.sh reach             # one row
 #   deploy/results.sh reach bitflip15   # several, one after another
+# With HINDSIGHT_BIN_DIR set, the binaries there run the sweep and nothing is
+# built: a copy of target/release keeps a sweep of hours safe from rebuilds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export RAYON_NUM_THREADS="${RAYON_NUM_THREADS:-1}"
-cargo build --release --workspace --bins --quiet
 hs=target/release/hindsight
+bin=()
+if [ -n "${HINDSIGHT_BIN_DIR:-}" ]; then
+    bin=(--bin-dir "$HINDSIGHT_BIN_DIR")
+    run_hs="$HINDSIGHT_BIN_DIR/hindsight"
+else
+    cargo build --release --workspace --bins --quiet
+    run_hs=$hs
+fi
 
 # name -> sweep arguments
 declare -A ROWS=(
@@ -49,7 +58,9 @@ for name in "$@"; do
     fi
     echo "== $name: $cmd"
     status=0
-    $cmd || status=$?
+    # Published as the command above; run from wherever the binaries are.
+    # shellcheck disable=SC2086
+    "$run_hs" ${cmd#"$hs" } "${bin[@]}" || status=$?
     # An interrupted sweep still publishes the runs it finished.
     publish "$name" "$cmd"
     [ "$status" -eq 0 ] || exit "$status"
