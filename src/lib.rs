@@ -19,6 +19,8 @@ pub const CONFIG: &str = "config.toml";
 pub const METRICS: &str = "metrics.jsonl";
 pub const SUMMARY: &str = "summary.json";
 pub const CURVE: &str = "curve.png";
+/// One JSON line per launch of a run: the first, then each `--resume`.
+pub const LAUNCHES: &str = "launches.jsonl";
 
 /// How a launch ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -35,6 +37,113 @@ pub struct LaunchOptions {
     pub runs_root: PathBuf,
     pub bin_dir: Option<PathBuf>,
     pub quiet: bool,
+    /// Go on with the run in `run_dir` (its config, checkpoints, replay
+    /// snapshot and metrics) instead of starting one from `preset`.
+    pub resume: bool,
+}
+
+/// The settings a resumed run may change: its budget, to go on further.
+const RESUMABLE_KEYS: [&str; 1] = ["run.total_env_steps"];
+
+/// Reads what a run folder needs to go on: its configuration (with the
+/// budget overridden, if asked), its metrics lines, and which launch this
+/// is. Refuses a folder that is no run, a run still going, and a finished
+/// one whose budget was not raised.
+fn resumable(
+    run_dir: &std::path::Path,
+    overrides: &[String],
+) -> Result<(RunConfig, supervisor::Earlier)> {
+    let config = run_dir.join(CONFIG);
+    if !config.is_file() {
+        bail!(
+            "{} has no {CONFIG}: not a run folder to resume",
+            run_dir.display()
+        );
+    }
+    for o in overrides {
+        let key = o.split('=').next().unwrap_or_default().trim();
+        if !RESUMABLE_KEYS.contains(&key) {
+            bail!(
+                "--set {key}: a resumed run keeps its settings; only {} may change",
+                RESUMABLE_KEYS.join(", ")
+            );
+        }
+    }
+    let cfg = RunConfig::load(&config.display().to_string(), overrides)
+        .with_context(|| format!("cannot resume {}", run_dir.display()))?;
+    if !transport::domain_shm_files(&cfg.domain()).is_empty() {
+        bail!(
+            "the run in {} is still going (its processes are alive): stop it first",
+            run_dir.display()
+        );
+    }
+    if let Ok(text) = std::fs::read_to_string(run_dir.join(SUMMARY))
+        && let Ok(summary) = serde_json::from_str::<serde_json::Value>(&text)
+        && summary["outcome"] == "finished"
+        && summary["env_steps"].as_u64().unwrap_or(0) >= cfg.run.total_env_steps
+    {
+        bail!(
+            "the run in {} has finished its budget of {} env steps; raise it to go on (--set run.total_env_steps=N)",
+            run_dir.display(),
+            cfg.run.total_env_steps
+        );
+    }
+    // A launcher killed mid-write may have left a cut last line: keep the
+    // whole lines and write them back, so appended lines start clean.
+    let metrics = run_dir.join(METRICS);
+    let text = std::fs::read_to_string(&metrics).unwrap_or_default();
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    if lines.len() != text.lines().count() {
+        eprintln!(
+            "{}: {} line(s) cut short by the end of the last launch are dropped",
+            metrics.display(),
+            text.lines().count() - lines.len()
+        );
+    }
+    let mut kept = String::new();
+    for l in &lines {
+        kept += &format!("{l}\n");
+    }
+    protocol::tensorfile::write_atomic(&metrics, kept.as_bytes())?;
+    let launches = std::fs::read_to_string(run_dir.join(LAUNCHES))
+        .map(|t| t.lines().count())
+        .unwrap_or(0)
+        .max(1);
+    Ok((
+        cfg,
+        supervisor::Earlier {
+            launch: launches as u32,
+            lines,
+        },
+    ))
+}
+
+/// Adds this launch to the run's `launches.jsonl`.
+fn record_launch(run_dir: &std::path::Path, earlier: &supervisor::Earlier) -> Result<()> {
+    use std::io::Write;
+    let unix_s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let line = serde_json::json!({
+        "launch": earlier.launch,
+        "unix_s": unix_s,
+        "from_epoch": earlier.lines.last().map(|l| l["epoch"].clone()),
+        "from_env_steps": earlier.lines.last().map(|l| l["env_steps"].clone()),
+    });
+    let path = run_dir.join(LAUNCHES);
+    let mut f = if earlier.launch == 0 {
+        File::create(&path)?
+    } else {
+        std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)?
+    };
+    writeln!(f, "{line}").with_context(|| format!("cannot write {}", path.display()))
 }
 
 fn random_run_id() -> u64 {
@@ -82,7 +191,6 @@ fn timestamp() -> String {
 
 /// Runs one training run to its end. Returns how it ended and its folder.
 pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
-    let mut cfg = RunConfig::load(&opts.preset, &opts.overrides)?;
     // A run killed outright (launcher included) could not clean up: do it now.
     for d in transport::remove_stale_domains() {
         eprintln!(
@@ -90,19 +198,35 @@ pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
             d.trim_end_matches('_')
         );
     }
-    cfg.run.run_id = random_run_id();
-    // The learner this run's actors take snapshots from (see PolicyHeader).
-    cfg.run.learner_id = random_run_id() | 1;
-    let run_dir = match &opts.run_dir {
-        Some(d) => d.clone(),
-        None => opts
-            .runs_root
-            .join(format!("{}-{}", cfg.run.name, timestamp())),
+    let (cfg, run_dir, earlier) = if opts.resume {
+        let run_dir = opts
+            .run_dir
+            .clone()
+            .context("resuming needs the run's folder")?;
+        let (cfg, earlier) = resumable(&run_dir, &opts.overrides)?;
+        (cfg, run_dir, earlier)
+    } else {
+        let mut cfg = RunConfig::load(&opts.preset, &opts.overrides)?;
+        cfg.run.run_id = random_run_id();
+        // The learner this run's actors take snapshots from (see PolicyHeader).
+        cfg.run.learner_id = random_run_id() | 1;
+        let run_dir = match &opts.run_dir {
+            Some(d) => d.clone(),
+            None => opts
+                .runs_root
+                .join(format!("{}-{}", cfg.run.name, timestamp())),
+        };
+        let first = supervisor::Earlier {
+            launch: 0,
+            lines: Vec::new(),
+        };
+        (cfg, run_dir, first)
     };
     std::fs::create_dir_all(run_dir.join("logs"))?;
     std::fs::create_dir_all(run_dir.join("pids"))?;
     let config_path = run_dir.join(CONFIG);
     std::fs::write(&config_path, cfg.to_toml())?;
+    record_launch(&run_dir, &earlier)?;
     let bin_dir = match &opts.bin_dir {
         Some(d) => d.clone(),
         None => default_bin_dir()?,
@@ -116,7 +240,8 @@ pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
         }
     }
     let domain_name = cfg.domain();
-    let result = supervisor::supervise(&cfg, &run_dir, &config_path, &bin_dir, opts.quiet);
+    let result =
+        supervisor::supervise(&cfg, &run_dir, &config_path, &bin_dir, opts.quiet, &earlier);
     // Whatever happened, leave nothing of this run in shared memory.
     let removed = transport::remove_domain_files(&domain_name);
     if removed > 0 {

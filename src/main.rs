@@ -24,15 +24,21 @@ struct Runner {
 enum Cmd {
     /// Start a run: replay, learner, actors and evaluator, until the budget is spent.
     Launch {
-        /// Preset name (deploy/presets/NAME.toml) or path.
-        #[arg(long, default_value = "reach")]
-        preset: String,
-        /// `section.key=value` overrides, e.g. `--set replay.strategy=none`.
+        /// Preset name (deploy/presets/NAME.toml) or path [default: reach].
+        #[arg(long, conflicts_with = "resume")]
+        preset: Option<String>,
+        /// `section.key=value` overrides, e.g. `--set replay.strategy=none`
+        /// (with --resume, only `run.total_env_steps`).
         #[arg(long = "set")]
         set: Vec<String>,
         /// Run folder (default: RUNS/NAME-DATE-TIME).
-        #[arg(long)]
+        #[arg(long, conflicts_with = "resume")]
         run_dir: Option<PathBuf>,
+        /// Go on with the run in RUN_DIR after its launcher or machine went
+        /// down: same run id, learner state, replay snapshot, counters, and
+        /// metrics.jsonl appended, until its budget is spent.
+        #[arg(long, value_name = "RUN_DIR")]
+        resume: Option<PathBuf>,
         #[arg(long, default_value = "runs")]
         runs: PathBuf,
         #[command(flatten)]
@@ -131,16 +137,18 @@ fn main() -> std::process::ExitCode {
             preset,
             set,
             run_dir,
+            resume,
             runs,
             runner,
         } => {
             let opts = hindsight::LaunchOptions {
-                preset,
+                preset: preset.unwrap_or_else(|| "reach".into()),
                 overrides: set,
-                run_dir,
+                run_dir: resume.clone().or(run_dir),
                 runs_root: runs,
                 bin_dir: runner.bin_dir,
                 quiet: runner.quiet,
+                resume: resume.is_some(),
             };
             outcome(hindsight::launch(&opts).map(|(o, _)| o))
         }

@@ -78,7 +78,13 @@ pub struct Aggregator {
     silent_after: std::time::Duration,
     rejects: RejectCounter,
     evals: Vec<Evaluation>,
+    /// What earlier launches of a resumed run had counted: wall seconds,
+    /// actor env steps, published episodes. Zero for a new run.
+    before: (f64, f64, f64),
 }
+
+/// The restart counters a metrics line carries, by process kind.
+const RESTART_KINDS: [&str; 4] = ["actor", "learner", "replay", "evaluator"];
 
 impl Aggregator {
     pub fn new(cfg: &RunConfig) -> Self {
@@ -97,7 +103,47 @@ impl Aggregator {
             ),
             rejects: RejectCounter::default(),
             evals: Vec::new(),
+            before: (0.0, 0.0, 0.0),
         }
+    }
+
+    /// Goes on from the metrics lines earlier launches of this run wrote
+    /// (`hindsight launch --resume`): their evaluations count towards the
+    /// headline figures, wall clock and restart counts go on from the last
+    /// line, and epochs already reported are not reported again.
+    pub fn resume(&mut self, lines: &[serde_json::Value]) {
+        let num = |l: &serde_json::Value, k: &str| l[k].as_f64().unwrap_or(0.0);
+        for l in lines {
+            self.evals.push(Evaluation {
+                epoch: num(l, "epoch") as u64,
+                env_steps: num(l, "env_steps") as u64,
+                updates: num(l, "updates") as u64,
+                wall_s: num(l, "wall_s"),
+                test_success: num(l, "test_success"),
+            });
+        }
+        let Some(last) = lines.last() else { return };
+        for kind in RESTART_KINDS {
+            self.restarts
+                .insert(kind, num(last, &format!("{kind}_restarts")) as u64);
+        }
+        self.before = (
+            num(last, "wall_s"),
+            num(last, "actor_env_steps"),
+            num(last, "published_episodes"),
+        );
+        self.last = Mark {
+            wall: self.before.0,
+            inserted: num(last, "env_steps"),
+            updates: num(last, "updates"),
+            episodes: 0.0,
+            successes: 0.0,
+        };
+    }
+
+    /// Seconds of the run so far, earlier launches included.
+    fn wall(&self) -> f64 {
+        self.before.0 + self.start.elapsed().as_secs_f64()
     }
 
     pub fn final_seen(&self) -> bool {
@@ -161,6 +207,15 @@ impl Aggregator {
             ),
             None => ("replay".into(), "no process has reported at all".into()),
         }
+    }
+
+    /// Env steps the actors took over the whole run, earlier launches included.
+    fn actor_env_steps(&self) -> f64 {
+        self.before.1 + self.env_steps()
+    }
+
+    fn published(&self) -> f64 {
+        self.before.2 + self.sum(Source::Actor, ac::PUBLISHED)
     }
 
     fn sum(&self, src: Source, i: usize) -> f64 {
@@ -235,6 +290,17 @@ impl Aggregator {
         if self.latest.get(&key).is_some_and(|old| old.seq >= m.seq) {
             return None;
         }
+        if src == Source::Evaluator
+            && m.values[ev::FINAL] == 0.0
+            && self
+                .evals
+                .last()
+                .is_some_and(|e| m.values[ev::EPOCH] as u64 <= e.epoch)
+        {
+            // A restarted evaluator (or a resumed run's) evaluates the
+            // policy it finds at once, maybe an epoch already reported.
+            return None;
+        }
         self.latest.insert(key, *m);
         self.newest.insert((m.source, m.source_id), m.pid);
         let counter = match src {
@@ -258,7 +324,7 @@ impl Aggregator {
     }
 
     fn line(&mut self, e: &StatsMsg) -> Line {
-        let wall = self.start.elapsed().as_secs_f64();
+        let wall = self.wall();
         // Rates from the evaluated snapshot's own counters: stats messages
         // may be older than a short epoch.
         let inserted = e.values[ev::ENV_STEPS];
@@ -354,6 +420,8 @@ impl Aggregator {
             "replay_restarts": self.restarts_of("replay"),
             "evaluator_restarts": self.restarts_of("evaluator"),
             "replay_restored": self.live(Source::Replay, rs::RESTORED_TRANSITIONS) as u64,
+            "actor_env_steps": self.actor_env_steps() as u64,
+            "published_episodes": self.published() as u64,
             "replay_snapshots": self.sum(Source::Replay, rs::SNAPSHOTS) as u64,
             "insert_wait_s": self.sum(Source::Replay, rs::INSERT_WAIT_S),
             "sample_wait_s": self.sum(Source::Replay, rs::SAMPLE_WAIT_S),
@@ -396,15 +464,15 @@ impl Aggregator {
         });
         json!({
             "outcome": outcome,
-            "wall_s": self.start.elapsed().as_secs_f64(),
+            "wall_s": self.wall(),
             "env_steps": self.live(Source::Replay, rs::INSERTED_TRANSITIONS) as u64,
             "episodes": self.live(Source::Replay, rs::INSERTED_EPISODES) as u64,
             "updates": self.one(Source::Learner, ls::UPDATES) as u64,
             "sampled_transitions": self.live(Source::Replay, rs::SAMPLED_TRANSITIONS) as u64,
             "evicted_episodes": self.live(Source::Replay, rs::EVICTED_EPISODES) as u64,
             "dropped_batches": self.live(Source::Replay, rs::DROPPED_BATCHES) as u64,
-            "actor_env_steps": self.env_steps() as u64,
-            "published_episodes": self.sum(Source::Actor, ac::PUBLISHED) as u64,
+            "actor_env_steps": self.actor_env_steps() as u64,
+            "published_episodes": self.published() as u64,
             "replay_snapshots": self.sum(Source::Replay, rs::SNAPSHOTS) as u64,
             "replay_snapshot_failures": self.sum(Source::Replay, rs::SNAPSHOT_FAILURES) as u64,
             "rejected": rejected_by.as_object().map(|o| o.values().filter_map(|v| v.as_f64()).sum::<f64>()).unwrap_or(0.0) as u64,

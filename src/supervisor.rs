@@ -77,11 +77,18 @@ struct Spawner {
     run_dir: PathBuf,
     config: PathBuf,
     learner_threads: usize,
+    /// Added to every actor's incarnation: launch number × 1024, so that a
+    /// resumed run's actors draw episodes no earlier launch drew.
+    incarnation_base: u32,
 }
+
+/// Incarnations one launch may use (20 restarts, with room).
+const INCARNATIONS_PER_LAUNCH: u32 = 1024;
 
 impl Spawner {
     /// `incarnation`: how often this role was restarted before.
     fn spawn(&self, role: Role, incarnation: u32) -> Result<Child> {
+        let incarnation = self.incarnation_base.saturating_add(incarnation);
         let (bin, extra): (&str, Vec<String>) = match role {
             Role::Replay => (
                 "replay",
@@ -425,12 +432,20 @@ impl<'a> Supervisor<'a> {
     }
 }
 
+/// What a resumed run goes on from: which launch of the run this is (0 for
+/// the first), and the metrics lines the earlier ones wrote.
+pub(crate) struct Earlier {
+    pub launch: u32,
+    pub lines: Vec<serde_json::Value>,
+}
+
 pub(crate) fn supervise(
     cfg: &RunConfig,
     run_dir: &Path,
     config: &Path,
     bin_dir: &Path,
     quiet: bool,
+    earlier: &Earlier,
 ) -> Result<Outcome> {
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "launcher")?;
     let stats = domain.stats_subscriber()?;
@@ -445,16 +460,37 @@ pub(crate) fn supervise(
             run_dir: run_dir.to_path_buf(),
             config: config.to_path_buf(),
             learner_threads: cfg.learner.threads,
+            incarnation_base: earlier.launch.saturating_mul(INCARNATIONS_PER_LAUNCH),
         },
         roles,
         procs: HashMap::new(),
         agg: Aggregator::new(cfg),
-        metrics: File::create(run_dir.join(METRICS))?,
-        curve: Vec::new(),
+        // A resumed run appends to the lines its earlier launches wrote; a
+        // new one starts the file afresh.
+        metrics: if earlier.launch > 0 {
+            OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(run_dir.join(METRICS))?
+        } else {
+            File::create(run_dir.join(METRICS))?
+        },
+        curve: earlier
+            .lines
+            .iter()
+            .map(|l| {
+                (
+                    l["env_steps"].as_f64().unwrap_or(0.0),
+                    l["test_success"].as_f64().unwrap_or(0.0),
+                    l["train_success"].as_f64(),
+                )
+            })
+            .collect(),
         quiet,
         learner_done: None,
         progress: (0.0, Instant::now()),
     };
+    s.agg.resume(&earlier.lines);
     // Whatever goes wrong inside, every process is stopped and the summary written.
     let run = s.start_all().and_then(|()| {
         if !quiet {

@@ -175,6 +175,22 @@ pub fn read_run(run_dir: &Path, seed: u64) -> Result<Option<RunResult>> {
     }))
 }
 
+/// Whether a run folder holds a run that was stopped (interrupted, or its
+/// launcher or machine went down) after saving its learner's state: such a
+/// run goes on with `--resume` rather than from scratch.
+fn resumable(run_dir: &Path) -> bool {
+    let outcome = std::fs::read_to_string(run_dir.join(crate::SUMMARY))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .map(|s| s["outcome"].as_str().unwrap_or_default().to_string());
+    run_dir.join(crate::CONFIG).is_file()
+        && run_dir
+            .join("checkpoints")
+            .join("learner-state.safetensors")
+            .is_file()
+        && matches!(outcome.as_deref(), None | Some("interrupted"))
+}
+
 /// Runs every (seed, variant) not yet finished, then writes the aggregate.
 pub fn sweep(o: &SweepOptions) -> Result<Outcome> {
     if o.seeds.is_empty() {
@@ -219,19 +235,31 @@ pub fn sweep(o: &SweepOptions) -> Result<Outcome> {
                 println!("[{done}/{total}] {name}: finished before, skipped");
                 continue;
             }
-            if run_dir.exists() {
-                // What an interrupted run left: start that run afresh.
+            let resume = resumable(&run_dir);
+            if run_dir.exists() && !resume {
+                // What a failed run, or one stopped before it saved
+                // anything, left: start that run afresh.
                 std::fs::remove_dir_all(&run_dir)
                     .with_context(|| format!("cannot clear {}", run_dir.display()))?;
             }
-            println!("[{done}/{total}] {name}: {}", run_dir.display());
+            println!(
+                "[{done}/{total}] {name}: {}{}",
+                run_dir.display(),
+                if resume { " (resumed)" } else { "" }
+            );
             let launch = LaunchOptions {
                 preset: o.plan.preset.clone(),
-                overrides: o.plan.overrides(v, seed),
+                // A resumed run keeps the settings in its folder (this plan's).
+                overrides: if resume {
+                    Vec::new()
+                } else {
+                    o.plan.overrides(v, seed)
+                },
                 run_dir: Some(run_dir.clone()),
                 runs_root: o.dir.clone(),
                 bin_dir: o.bin_dir.clone(),
                 quiet: o.quiet,
+                resume,
             };
             match crate::launch(&launch)?.0 {
                 Outcome::Finished => {}

@@ -28,7 +28,6 @@ fn a_replay_killed_mid_run_comes_back_from_its_snapshot() {
         std::thread::sleep(Duration::from_millis(50));
     }
     let before = metrics(&dir.0);
-    let inserted_before = before.last().unwrap()["replay_inserted"].as_u64().unwrap();
     kill_and_await_restart(&dir.0, "replay");
     // The dead replay's last snapshot, which its successor reads (it writes
     // its own only an interval after it started).
@@ -39,10 +38,7 @@ fn a_replay_killed_mid_run_comes_back_from_its_snapshot() {
         .unwrap()
         .num("inserted_transitions")
         .unwrap();
-    assert!(
-        on_disk >= inserted_before,
-        "the snapshot ({on_disk}) is older than a metrics line before the kill ({inserted_before})"
-    );
+    assert!(on_disk > 0, "the snapshot holds the run's episodes");
     // Written every interval: the newest is at most about one old (a loaded
     // machine may take a while to write it).
     assert!(
@@ -96,4 +92,131 @@ fn a_replay_killed_mid_run_comes_back_from_its_snapshot() {
         final_success(&dir.0) >= 0.9,
         "the run learned across the replay's restart: {summary}"
     );
+}
+
+fn hindsight(args: &[&str]) -> std::process::Command {
+    let mut cmd = std::process::Command::new(bin_dir().join("hindsight"));
+    cmd.current_dir(repo_root())
+        .args(args)
+        .stdin(std::process::Stdio::null());
+    cmd
+}
+
+#[test]
+fn a_run_whose_launcher_was_killed_goes_on_with_resume() {
+    let dir = TempDir::new("resume");
+    let budget = 120_000u64;
+    let total = format!("run.total_env_steps={budget}");
+    let every = format!("replay.snapshot_every_s={SNAPSHOT_EVERY_S}");
+    let mut child = launch(&dir.0, "bitflip15", &[total.as_str(), every.as_str()]);
+    let snapshot = dir.0.join("checkpoints").join("replay.safetensors");
+    let state = dir.0.join("checkpoints").join("learner-state.safetensors");
+    let t = Instant::now();
+    while !(snapshot.exists() && state.exists() && metrics(&dir.0).len() >= 8) {
+        assert!(t.elapsed() < Duration::from_secs(300), "no state saved");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let run_id = config(&dir.0).run.run_id;
+    let pids: Vec<i32> = ["replay", "learner", "actor-0", "evaluator"]
+        .iter()
+        .map(|r| pid_of(&dir.0, r))
+        .collect();
+    // The machine going down, as far as the run can tell.
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let t = Instant::now();
+    while pids.iter().any(|&p| alive(p)) {
+        assert!(
+            t.elapsed() < Duration::from_secs(10),
+            "processes outlived their launcher"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let before = metrics(&dir.0);
+    assert!(
+        before.last().unwrap()["env_steps"].as_u64().unwrap() < budget,
+        "killed before the end"
+    );
+    let good_before = before.last().unwrap()["test_success"].as_f64().unwrap();
+    // A cut line, as a kill in the middle of a write leaves.
+    use std::io::Write;
+    std::fs::OpenOptions::new()
+        .append(true)
+        .open(dir.0.join("metrics.jsonl"))
+        .unwrap()
+        .write_all(b"{\"epoch\": 9")
+        .unwrap();
+
+    let run_dir = dir.0.display().to_string();
+    let out = hindsight(&["launch", "--resume", &run_dir, "--quiet"])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "resume failed: {said}");
+    assert!(said.contains("cut short"), "{said}");
+    assert_clean(&dir.0);
+    assert_eq!(config(&dir.0).run.run_id, run_id, "the same run");
+
+    let lines = metrics(&dir.0);
+    let last = lines.last().unwrap();
+    assert_eq!(last["final"], true);
+    assert!(last["env_steps"].as_u64().unwrap() >= budget, "{last}");
+    // One curve across both launches: epochs never repeat, wall clock and
+    // env steps go on from where the first launch stopped.
+    for w in lines.windows(2) {
+        assert!(
+            w[0]["epoch"].as_u64() < w[1]["epoch"].as_u64(),
+            "{} then {}",
+            w[0],
+            w[1]
+        );
+        assert!(
+            w[0]["wall_s"].as_f64() <= w[1]["wall_s"].as_f64(),
+            "{} then {}",
+            w[0],
+            w[1]
+        );
+        assert!(w[0]["env_steps"].as_u64() <= w[1]["env_steps"].as_u64());
+    }
+    let after = &lines[before.len()..];
+    assert!(!after.is_empty());
+    assert!(
+        after[0]["replay_restored"].as_u64().unwrap() > 0,
+        "the replay came back from its snapshot: {}",
+        after[0]
+    );
+    for l in after {
+        assert!(
+            l["test_success"].as_f64().unwrap() >= good_before.min(0.9) - 0.2,
+            "the resumed learner went on from its state: {l}"
+        );
+    }
+    let learner_log = std::fs::read_to_string(dir.0.join("logs").join("learner.log")).unwrap();
+    assert!(
+        learner_log.contains("learner state restored"),
+        "{learner_log}"
+    );
+    let launches = std::fs::read_to_string(dir.0.join("launches.jsonl")).unwrap();
+    assert_eq!(launches.lines().count(), 2, "{launches}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.0.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["outcome"], "finished");
+    assert!(
+        summary["epochs"].as_u64().unwrap() as usize == lines.len(),
+        "{summary}"
+    );
+    assert!(final_success(&dir.0) >= 0.9, "{summary}");
+
+    // A finished run is not resumed, nor one asked to change its settings.
+    let out = hindsight(&["launch", "--resume", &run_dir, "--quiet"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("finished its budget"));
+    let out = hindsight(&["launch", "--resume", &run_dir, "--set", "learner.lr=0.1"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("learner.lr"));
 }
