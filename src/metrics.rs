@@ -475,6 +475,8 @@ impl Aggregator {
             "published_episodes": self.published() as u64,
             "replay_snapshots": self.sum(Source::Replay, rs::SNAPSHOTS) as u64,
             "replay_snapshot_failures": self.sum(Source::Replay, rs::SNAPSHOT_FAILURES) as u64,
+            "learner_nonfinite_skipped": self.sum(Source::Learner, ls::NONFINITE_SKIPPED) as u64,
+            "learner_rollbacks": self.sum(Source::Learner, ls::ROLLBACKS) as u64,
             "rejected": rejected_by.as_object().map(|o| o.values().filter_map(|v| v.as_f64()).sum::<f64>()).unwrap_or(0.0) as u64,
             "rejected_by": rejected_by,
             "actor_restarts": self.restarts_of("actor"),

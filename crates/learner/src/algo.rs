@@ -13,10 +13,12 @@ pub struct UpdateStats {
     /// DDPG's actor loss; 0 for DQN.
     pub actor_loss: f32,
     pub mean_q: f32,
+    /// A loss was not finite: no weight moved and the update was not counted.
+    pub skipped: bool,
 }
 
 pub trait Algorithm {
-    /// One gradient step on a batch.
+    /// One gradient step on a batch; none where a loss is not finite.
     fn update(&mut self, batch: &BatchView) -> UpdateStats;
     /// One Polyak step of the target networks.
     fn update_target(&mut self);

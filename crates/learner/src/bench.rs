@@ -13,15 +13,15 @@ pub struct LearnerBench {
     pub updates_per_s: f64,
 }
 
-pub fn run(cfg: &RunConfig, seconds: f64) -> Result<LearnerBench> {
-    let (dims, spec) = crate::service::dims(cfg)?;
-    let mut algo = crate::algo::build(cfg, &dims, &spec, crate::service::device(cfg)?)?;
-    let b = cfg.learner.batch_size;
+/// A minibatch payload of the run's shapes: random observations and goals
+/// in [-1, 1], valid actions, rewards of 0 or -1, no dones, and normaliser
+/// means and stds of 1.
+pub fn synthetic_batch(dims: &protocol::Dims, spec: &sim::EnvSpec, b: usize) -> Vec<f32> {
     let mut rng = SmallRng::seed_from_u64(7);
-    let mut p: Vec<f32> = (0..protocol::batch_len(&dims, b))
+    let mut p: Vec<f32> = (0..protocol::batch_len(dims, b))
         .map(|_| rng.random_range(-1.0..1.0))
         .collect();
-    let [o, g, a, r, o2, dn] = protocol::batch_columns(&dims, b);
+    let [o, g, a, r, o2, dn] = protocol::batch_columns(dims, b);
     let discrete = spec.discrete_actions;
     for (i, v) in p.iter_mut().enumerate() {
         if (o + g..o + g + a).contains(&i) {
@@ -36,6 +36,14 @@ pub fn run(cfg: &RunConfig, seconds: f64) -> Result<LearnerBench> {
             *v = 1.0; // normaliser: means and stds of 1, harmless
         }
     }
+    p
+}
+
+pub fn run(cfg: &RunConfig, seconds: f64) -> Result<LearnerBench> {
+    let (dims, spec) = crate::service::dims(cfg)?;
+    let mut algo = crate::algo::build(cfg, &dims, &spec, crate::service::device(cfg)?)?;
+    let b = cfg.learner.batch_size;
+    let p = synthetic_batch(&dims, &spec, b);
     let view = BatchView::split(&dims, b, &p);
     let every = cfg.learner.target_update_every;
     let step = |algo: &mut Box<dyn crate::Algorithm>| {

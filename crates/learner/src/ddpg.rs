@@ -110,19 +110,16 @@ struct Inputs {
     not_done: Tensor<2>,
 }
 
-/// The critic's half of an update: targets from the target networks
-/// (constants for the gradient), then one Adam step on the squared error.
-#[allow(clippy::too_many_arguments)]
-fn critic_step(
-    critic: Mlp,
-    optim: &mut ModuleOptimizer,
+/// The critic's loss: TD error against the target networks' bootstrapped
+/// value (clipped to the return's range), with its value and mean Q.
+fn critic_loss(
+    critic: &Mlp,
     actor_target: &Mlp,
     critic_target: &Mlp,
     inp: &Inputs,
     gamma: f32,
     clip: bool,
-    lr: f64,
-) -> (Mlp, f32, f32) {
+) -> (Tensor<1>, f32, f32) {
     let a2 = tanh(actor_target.forward(inp.x2.clone()));
     let q2 = critic_target.forward(Tensor::cat(vec![inp.x2.clone(), a2], 1));
     let mut y = q2
@@ -135,28 +132,24 @@ fn critic_step(
     let q = critic.forward(Tensor::cat(vec![inp.x.clone(), inp.act.clone()], 1));
     let mean_q = q.clone().mean().into_scalar::<f32>();
     let loss = (q - y).square().mean();
-    let loss_value = loss.clone().into_scalar::<f32>();
-    let grads = GradientsParams::from_grads(loss.backward(), &critic);
-    (optim.step(lr, critic, grads), loss_value, mean_q)
+    let value = loss.clone().into_scalar::<f32>();
+    (loss, value, mean_q)
 }
 
-/// The actor's half: `-mean Q(s, π(s)) + l2 · mean π²` through a critic
+/// The actor's loss: `-mean Q(s, π(s)) + l2 · mean π²` through a critic
 /// whose parameters are constants, so the gradient reaches the actor only
 /// and no work is spent on the critic's weights.
-fn actor_step(
-    actor: Mlp,
-    optim: &mut ModuleOptimizer,
-    frozen_critic: &Mlp,
-    x: &Tensor<2>,
-    action_l2: f32,
-    lr: f64,
-) -> (Mlp, f32) {
+fn actor_loss(actor: &Mlp, frozen_critic: &Mlp, x: &Tensor<2>, action_l2: f32) -> (Tensor<1>, f32) {
     let pi = tanh(actor.forward(x.clone()));
     let q_pi = frozen_critic.forward(Tensor::cat(vec![x.clone(), pi.clone()], 1));
     let loss = q_pi.mean().neg() + pi.square().mean().mul_scalar(action_l2);
-    let loss_value = loss.clone().into_scalar::<f32>();
-    let grads = GradientsParams::from_grads(loss.backward(), &actor);
-    (optim.step(lr, actor, grads), loss_value)
+    let value = loss.clone().into_scalar::<f32>();
+    (loss, value)
+}
+
+fn step(net: Mlp, optim: &mut ModuleOptimizer, loss: Tensor<1>, lr: f64) -> Mlp {
+    let grads = GradientsParams::from_grads(loss.backward(), &net);
+    optim.step(lr, net, grads)
 }
 
 impl Algorithm for Ddpg {
@@ -180,23 +173,30 @@ impl Algorithm for Ddpg {
             reward: self.rows(batch.reward, 1, &self.plain),
             not_done: self.rows(batch.done, 1, &self.plain).neg().add_scalar(1.0),
         };
-        let critic = std::mem::replace(&mut self.critic, Mlp::empty());
-        let actor = std::mem::replace(&mut self.actor, Mlp::empty());
-        let frozen = critic.clone().no_grad();
-        let (c_optim, a_optim) = (&mut self.critic_optim, &mut self.actor_optim);
+        let frozen = self.critic.clone().no_grad();
         let (at, ct) = (&self.actor_target, &self.critic_target);
         let (gamma, clip, lr, l2) = (self.gamma, self.clip_target, self.lr, self.action_l2);
-        let ((critic, loss, mean_q), (actor, actor_loss)) = rayon::join(
-            || critic_step(critic, c_optim, at, ct, &inp, gamma, clip, lr),
-            || actor_step(actor, a_optim, &frozen, &inp.x, l2, lr),
+        // Both losses first: if either is not finite, neither network moves.
+        let ((c_loss, loss, mean_q), (a_loss, actor_loss)) = rayon::join(
+            || critic_loss(&self.critic, at, ct, &inp, gamma, clip),
+            || actor_loss(&self.actor, &frozen, &inp.x, l2),
         );
-        self.critic = critic;
-        self.actor = actor;
-        self.updates += 1;
+        let skipped = !(loss.is_finite() && actor_loss.is_finite() && mean_q.is_finite());
+        if !skipped {
+            let critic = std::mem::replace(&mut self.critic, Mlp::empty());
+            let actor = std::mem::replace(&mut self.actor, Mlp::empty());
+            let (c_optim, a_optim) = (&mut self.critic_optim, &mut self.actor_optim);
+            (self.critic, self.actor) = rayon::join(
+                || step(critic, c_optim, c_loss, lr),
+                || step(actor, a_optim, a_loss, lr),
+            );
+            self.updates += 1;
+        }
         UpdateStats {
             loss,
             actor_loss,
             mean_q,
+            skipped,
         }
     }
 

@@ -126,14 +126,18 @@ impl Algorithm for Dqn {
         let mean_q = q_a.clone().mean().into_scalar::<f32>();
         let loss = (q_a - y).square().mean();
         let loss_value = loss.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(loss.backward(), &self.online);
-        let online = std::mem::replace(&mut self.online, Mlp::empty());
-        self.online = self.optim.step(self.lr, online, grads);
-        self.updates += 1;
+        let skipped = !(loss_value.is_finite() && mean_q.is_finite());
+        if !skipped {
+            let grads = GradientsParams::from_grads(loss.backward(), &self.online);
+            let online = std::mem::replace(&mut self.online, Mlp::empty());
+            self.online = self.optim.step(self.lr, online, grads);
+            self.updates += 1;
+        }
         UpdateStats {
             loss: loss_value,
             actor_loss: 0.0,
             mean_q,
+            skipped,
         }
     }
 

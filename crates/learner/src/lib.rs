@@ -5,6 +5,7 @@ pub mod bench;
 pub mod checkpoint;
 pub mod ddpg;
 pub mod dqn;
+pub mod guard;
 pub mod nets;
 pub mod service;
 

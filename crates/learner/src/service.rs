@@ -196,23 +196,28 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
         version,
         "learner ready, policy published"
     );
-    let save_state =
-        |algo: &dyn crate::Algorithm, version, env_steps, norm: &[f32]| -> Result<()> {
-            let Some(path) = &state_path else {
-                return Ok(());
-            };
-            crate::checkpoint::LearnerState {
-                algo: l.algo.clone(),
-                run_id: cfg.run.run_id,
-                layout_hash: layout,
-                version,
-                env_steps,
-                updates: algo.updates(),
-                norm: norm.to_vec(),
-                nets: algo.state(),
-            }
-            .save(path)
+    let save_state = |nets: Vec<crate::nets::NetState>,
+                      updates,
+                      version,
+                      env_steps,
+                      norm: &[f32]|
+     -> Result<()> {
+        let Some(path) = &state_path else {
+            return Ok(());
         };
+        crate::checkpoint::LearnerState {
+            algo: l.algo.clone(),
+            run_id: cfg.run.run_id,
+            layout_hash: layout,
+            version,
+            env_steps,
+            updates,
+            norm: norm.to_vec(),
+            nets,
+        }
+        .save(path)
+    };
+    let mut guard = crate::guard::Guard::new(algo.as_ref())?;
 
     // Where the env-step count stood when this learner began, and how many
     // transitions replay has sampled for it since (a restored learner's
@@ -296,6 +301,12 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
             norm.copy_from_slice(view.norm);
             env_steps = env_steps.max(h.env_steps);
             let s = algo.update(&view);
+            if s.skipped {
+                // No weight moved; the schedule below waits for a real update.
+                guard.skipped_update(algo.as_mut())?;
+                continue;
+            }
+            guard.good_update();
             loss_sum += s.loss as f64;
             actor_loss_sum += s.actor_loss as f64;
             q_sum += s.mean_q as f64;
@@ -307,13 +318,17 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
             // versions start above every one sent after the state.
             // A state that cannot be written costs a restart its progress,
             // not the run: warn and train on.
-            if l.checkpoint_every > 0
-                && algo.updates().is_multiple_of(l.checkpoint_every)
-                && let Err(e) = save_state(algo.as_ref(), version, env_steps, &norm)
-            {
-                tracing::warn!("learner state not saved: {e:#}");
+            // Only a finite state is kept, in memory as the good one to go
+            // back to and on disk.
+            if l.checkpoint_every > 0 && algo.updates().is_multiple_of(l.checkpoint_every) {
+                let (nets, updates) = (algo.state(), algo.updates());
+                if guard.checkpoint(algo.as_mut(), &nets, updates)?
+                    && let Err(e) = save_state(nets, updates, version, env_steps, &norm)
+                {
+                    tracing::warn!("learner state not saved: {e:#}");
+                }
             }
-            if algo.updates().is_multiple_of(l.publish_every) {
+            if algo.updates().is_multiple_of(l.publish_every) && guard.policy_ok(algo.as_mut())? {
                 version += 1;
                 policy.send(
                     version,
@@ -361,6 +376,8 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
             v[ls::WAIT_S] = waited.as_secs_f64();
             v[ls::BATCH_LATENCY_P50_MS] = percentile(&sorted, 0.5);
             v[ls::BATCH_LATENCY_P99_MS] = percentile(&sorted, 0.99);
+            v[ls::NONFINITE_SKIPPED] = guard.skipped as f64;
+            v[ls::ROLLBACKS] = guard.rollbacks as f64;
             stats_seq += 1;
             let _ = transport::send_value(
                 &stats,
@@ -381,6 +398,8 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
     }
 
     if finished {
+        // The final policy and state are finite: the last good ones if need be.
+        guard.policy_ok(algo.as_mut())?;
         version += 1;
         policy.send(
             version,
@@ -397,7 +416,10 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
             version,
             "budget spent, final policy published"
         );
-        if let Err(e) = save_state(algo.as_ref(), version, env_steps, &norm) {
+        let (nets, updates) = (algo.state(), algo.updates());
+        if guard.checkpoint(algo.as_mut(), &nets, updates)?
+            && let Err(e) = save_state(nets, updates, version, env_steps, &norm)
+        {
             tracing::warn!("learner state not saved: {e:#}");
         }
         if let Some(dir) = checkpoints {

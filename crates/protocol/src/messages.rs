@@ -243,6 +243,10 @@ pub mod learner_stats {
     pub const BATCH_LATENCY_P99_MS: usize = 8;
     /// DDPG actor loss (0 for DQN).
     pub const ACTOR_LOSS: usize = 9;
+    /// Updates skipped for a non-finite loss, and rollbacks to the last
+    /// good state after several in a row or non-finite weights.
+    pub const NONFINITE_SKIPPED: usize = 10;
+    pub const ROLLBACKS: usize = 11;
 }
 
 pub mod actor_stats {
