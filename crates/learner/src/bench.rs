@@ -13,6 +13,34 @@ pub struct LearnerBench {
     pub updates_per_s: f64,
 }
 
+/// The matrix-product kernels the flex backend runs on this CPU: gemm picks
+/// them at run time among those this build holds.
+pub fn gemm_kernels() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if cfg!(feature = "avx512") && std::arch::is_x86_feature_detected!("avx512f") {
+            return "avx512f";
+        }
+        if std::arch::is_x86_feature_detected!("fma") {
+            return "avx2+fma";
+        }
+    }
+    "portable"
+}
+
+/// The CPU's model name, as `/proc/cpuinfo` gives it.
+pub fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into())
+}
+
 /// A minibatch payload of the run's shapes: random observations and goals
 /// in [-1, 1], valid actions, rewards of 0 or -1, no dones, and normaliser
 /// means and stds of 1.

@@ -25,13 +25,15 @@ fn main() -> std::process::ExitCode {
             Some(seconds) => {
                 let r = learner::bench::run(&cfg, seconds)?;
                 println!(
-                    "{} {} backend={} batch={} hidden={:?} threads={}: {} updates in {:.1} s = {:.1} updates/s",
+                    "{} {} backend={} batch={} hidden={:?} threads={} kernels={} cpu={:?}: {} updates in {:.1} s = {:.1} updates/s",
                     cfg.env.kind,
                     cfg.learner.algo,
                     cfg.learner.backend,
                     cfg.learner.batch_size,
                     cfg.learner.hidden,
                     std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into()),
+                    learner::bench::gemm_kernels(),
+                    learner::bench::cpu_model(),
                     r.updates,
                     r.seconds,
                     r.updates_per_s
