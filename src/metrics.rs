@@ -5,7 +5,7 @@ use protocol::{
     learner_stats as ls, replay_stats as rs,
 };
 use serde_json::json;
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::time::Instant;
 
 pub struct Line {
@@ -16,8 +16,8 @@ pub struct Line {
     pub point: (f64, f64, Option<f64>),
 }
 
-/// Entries kept per process: its first start and every restart the
-/// launcher allows (20), with room to spare.
+/// Entries kept per process: its newest incarnations; older ones' counters
+/// are folded into one sum, so totals never go back and the table stays small.
 const MAX_INCARNATIONS: usize = 32;
 
 /// Epochs whose test success is averaged into a run's headline figure.
@@ -74,6 +74,15 @@ pub struct Aggregator {
     /// Per process (source, id): the pid of its live incarnation, the one
     /// that reported last.
     newest: HashMap<(u32, u32), u32>,
+    /// The pids the launcher started, per process, oldest first: stats
+    /// from any other pid are refused.
+    started: HashMap<(u32, u32), VecDeque<u32>>,
+    allowed: HashSet<(u32, u32, u32)>,
+    /// Summed counters of incarnations dropped from `latest`, per source.
+    retired: HashMap<u32, [f64; protocol::STATS_VALUES]>,
+    /// Episodes and transitions dead replays held beyond their successors'
+    /// snapshots (at least: counted at each successor's first report).
+    replay_lost: (f64, f64),
     /// A process that sends no stats for this long is taken as hung.
     silent_after: std::time::Duration,
     rejects: RejectCounter,
@@ -98,6 +107,10 @@ impl Aggregator {
             restarts: BTreeMap::new(),
             progress: HashMap::new(),
             newest: HashMap::new(),
+            started: HashMap::new(),
+            allowed: HashSet::new(),
+            retired: HashMap::new(),
+            replay_lost: (0.0, 0.0),
             silent_after: std::time::Duration::from_millis(
                 (4 * cfg.run.stats_interval_ms).max(1000),
             ),
@@ -156,6 +169,12 @@ impl Aggregator {
 
     fn restarts_of(&self, kind: &str) -> u64 {
         self.restarts.get(kind).copied().unwrap_or(0)
+    }
+
+    /// Transitions the live replay reports it has taken in: what a learner
+    /// started now may see batches claim.
+    pub fn replay_inserted(&self) -> u64 {
+        self.live(Source::Replay, rs::INSERTED_TRANSITIONS) as u64
     }
 
     /// Env steps the actors have taken (every actor's newest counters;
@@ -219,11 +238,14 @@ impl Aggregator {
     }
 
     fn sum(&self, src: Source, i: usize) -> f64 {
-        self.latest
-            .values()
-            .filter(|m| m.source == src as u32)
-            .map(|m| m.values[i])
-            .sum()
+        let retired = self.retired.get(&(src as u32)).map_or(0.0, |r| r[i]);
+        retired
+            + self
+                .latest
+                .values()
+                .filter(|m| m.source == src as u32)
+                .map(|m| m.values[i])
+                .sum::<f64>()
     }
 
     /// A learner value that may be negative (losses, Q values), from the
@@ -254,20 +276,27 @@ impl Aggregator {
             .fold(0.0, f64::max)
     }
 
-    /// Whether a process (source, id) not seen under this pid before may get
-    /// an entry: its id exists in this run, and it has had fewer
-    /// incarnations than the launcher ever starts of one process.
-    fn may_add(&self, src: Source, id: u32) -> bool {
-        let id_ok = match src {
-            Source::Actor => (id as usize) < self.actors,
-            _ => id == 0,
-        };
-        let incarnations = self
-            .latest
-            .keys()
-            .filter(|k| k.0 == src as u32 && k.1 == id)
-            .count();
-        id_ok && incarnations < MAX_INCARNATIONS
+    /// The launcher started process (src, id) as `pid`: its stats count.
+    /// Beyond `MAX_INCARNATIONS` of one process, the oldest's last counters
+    /// are folded into the retired sums and its entry goes.
+    pub fn started(&mut self, src: Source, id: u32, pid: u32) {
+        let key = (src as u32, id);
+        let pids = self.started.entry(key).or_default();
+        pids.push_back(pid);
+        self.allowed.insert((key.0, key.1, pid));
+        while pids.len() > MAX_INCARNATIONS {
+            let old = pids.pop_front().expect("more than one");
+            self.allowed.remove(&(key.0, key.1, old));
+            if let Some(m) = self.latest.remove(&(key.0, key.1, old)) {
+                let r = self
+                    .retired
+                    .entry(key.0)
+                    .or_insert([0.0; protocol::STATS_VALUES]);
+                for (acc, v) in r.iter_mut().zip(m.values) {
+                    *acc += v;
+                }
+            }
+        }
     }
 
     /// Records one message; returns a metrics line when it is an evaluation report.
@@ -280,11 +309,11 @@ impl Aggregator {
             }
         };
         let key = (m.source, m.source_id, m.pid);
-        if !self.latest.contains_key(&key) && !self.may_add(src, m.source_id) {
-            // No such process in this run, or more incarnations of one than
-            // the launcher ever starts: the table stays bounded.
+        if !self.allowed.contains(&key) {
+            // Not a process this launcher started: its numbers do not count,
+            // and the table stays bounded by what the launcher started.
             self.rejects
-                .record("stats message", protocol::Reject::Range);
+                .record("stats message", protocol::Reject::Identity);
             return None;
         }
         if self.latest.get(&key).is_some_and(|old| old.seq >= m.seq) {
@@ -300,6 +329,17 @@ impl Aggregator {
             // A restarted evaluator (or a resumed run's) evaluates the
             // policy it finds at once, maybe an epoch already reported.
             return None;
+        }
+        if src == Source::Replay
+            && let Some(prev) = self.newest.get(&(m.source, m.source_id))
+            && *prev != m.pid
+            && let Some(old) = self.latest.get(&(m.source, m.source_id, *prev))
+        {
+            // A new replay's first word: what its predecessor had stored
+            // beyond what the new one started from died with it.
+            let lost = |i: usize| (old.values[i] - m.values[i]).max(0.0);
+            self.replay_lost.0 += lost(rs::INSERTED_EPISODES);
+            self.replay_lost.1 += lost(rs::INSERTED_TRANSITIONS);
         }
         self.latest.insert(key, *m);
         self.newest.insert((m.source, m.source_id), m.pid);
@@ -475,6 +515,8 @@ impl Aggregator {
             "published_episodes": self.published() as u64,
             "replay_snapshots": self.sum(Source::Replay, rs::SNAPSHOTS) as u64,
             "replay_snapshot_failures": self.sum(Source::Replay, rs::SNAPSHOT_FAILURES) as u64,
+            "replay_lost_episodes": self.replay_lost.0 as u64,
+            "replay_lost_transitions": self.replay_lost.1 as u64,
             "learner_nonfinite_skipped": self.sum(Source::Learner, ls::NONFINITE_SKIPPED) as u64,
             "learner_rollbacks": self.sum(Source::Learner, ls::ROLLBACKS) as u64,
             "rejected": rejected_by.as_object().map(|o| o.values().filter_map(|v| v.as_f64()).sum::<f64>()).unwrap_or(0.0) as u64,
@@ -538,22 +580,33 @@ mod tests {
     }
 
     #[test]
-    fn the_table_of_processes_stays_bounded_whatever_peers_claim() {
+    fn only_started_processes_count_and_the_table_stays_bounded() {
         let mut cfg = RunConfig::load("bitflip15", &[]).unwrap();
         cfg.run.run_id = 7;
         let mut agg = Aggregator::new(&cfg);
         let msg = |id: u32, pid: u32| {
-            let mut m = protocol::transport::stats_msg(7, Source::Actor, id, 1, [0.0; 16]);
+            let mut v = [0.0; 16];
+            v[ac::ENV_STEPS] = 10.0;
+            let mut m = protocol::transport::stats_msg(7, Source::Actor, id, 1, v);
             m.pid = pid;
             m
         };
+        // A thousand restarts of actor 0, each reporting its 10 steps.
         for pid in 0..1000 {
+            agg.started(Source::Actor, 0, pid);
             agg.take(&msg(0, pid));
         }
-        // An actor id this run does not have.
-        agg.take(&msg(cfg.run.actors as u32, 1));
         assert_eq!(agg.latest.len(), MAX_INCARNATIONS);
-        assert_eq!(agg.rejects.total(), 1000 - MAX_INCARNATIONS as u64 + 1);
+        assert_eq!(
+            agg.env_steps(),
+            10_000.0,
+            "the dropped incarnations still count"
+        );
+        // A pid the launcher never started, and an actor id the run lacks.
+        agg.take(&msg(0, 5000));
+        agg.take(&msg(cfg.run.actors as u32, 1));
+        assert_eq!(agg.rejects.total(), 2);
+        assert_eq!(agg.env_steps(), 10_000.0);
     }
 
     #[test]
@@ -566,6 +619,7 @@ mod tests {
         agg.start -= std::time::Duration::from_secs(30);
         let report = |agg: &mut Aggregator, src: Source, id: u32| {
             let m = protocol::transport::stats_msg(7, src, id, 1, [1.0; 16]);
+            agg.started(src, id, m.pid);
             agg.take(&m);
         };
         report(&mut agg, Source::Replay, 0);

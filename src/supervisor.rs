@@ -39,6 +39,16 @@ enum Role {
 }
 
 impl Role {
+    /// Who the role's stats messages say they are from.
+    fn source(self) -> (protocol::Source, u32) {
+        match self {
+            Role::Replay => (protocol::Source::Replay, 0),
+            Role::Learner => (protocol::Source::Learner, 0),
+            Role::Actor(i) => (protocol::Source::Actor, i),
+            Role::Evaluator => (protocol::Source::Evaluator, 0),
+        }
+    }
+
     /// What restarts are counted under.
     fn kind(self) -> &'static str {
         match self {
@@ -82,12 +92,14 @@ struct Spawner {
     incarnation_base: u32,
 }
 
-/// Incarnations one launch may use (20 restarts, with room).
-const INCARNATIONS_PER_LAUNCH: u32 = 1024;
+/// Incarnations one launch may use: restarts are bounded only by the
+/// crash-loop rule (20 in a row), so leave room for a long run's.
+const INCARNATIONS_PER_LAUNCH: u32 = 1 << 20;
 
 impl Spawner {
     /// `incarnation`: how often this role was restarted before.
-    fn spawn(&self, role: Role, incarnation: u32) -> Result<Child> {
+    /// `env_steps_seen`: the replay's last reported count, for a learner.
+    fn spawn(&self, role: Role, incarnation: u32, env_steps_seen: u64) -> Result<Child> {
         let incarnation = self.incarnation_base.saturating_add(incarnation);
         let (bin, extra): (&str, Vec<String>) = match role {
             Role::Replay => (
@@ -102,6 +114,8 @@ impl Spawner {
                 vec![
                     "--checkpoint-dir".into(),
                     self.run_dir.join("checkpoints").display().to_string(),
+                    "--env-steps-seen".into(),
+                    env_steps_seen.to_string(),
                 ],
             ),
             Role::Actor(i) => (
@@ -225,7 +239,9 @@ impl<'a> Supervisor<'a> {
 
     fn start_all(&mut self) -> Result<()> {
         for &r in &self.roles.clone() {
-            let child = self.spawner.spawn(r, 0)?;
+            let child = self.spawner.spawn(r, 0, 0)?;
+            let (src, id) = r.source();
+            self.agg.started(src, id, child.id());
             self.procs.insert(
                 r,
                 Proc {
@@ -305,9 +321,9 @@ impl<'a> Supervisor<'a> {
             if lived >= HEALTHY {
                 p.in_a_row = 0;
             }
-            if p.restarts >= MAX_RESTARTS {
+            if p.in_a_row >= MAX_RESTARTS {
                 eprintln!(
-                    "{} keeps failing ({status}); giving up after {MAX_RESTARTS} restarts; see {}",
+                    "{} keeps failing ({status}); giving up after {MAX_RESTARTS} restarts in a row; see {}",
                     r.name(),
                     self.log_of(r).display()
                 );
@@ -354,7 +370,11 @@ impl<'a> Supervisor<'a> {
             }
             p.restarts += 1;
             self.agg.count_restart(r.kind());
-            p.child = Some(self.spawner.spawn(r, p.restarts)?);
+            let seen = self.agg.replay_inserted();
+            let child = self.spawner.spawn(r, p.restarts, seen)?;
+            let (src, id) = r.source();
+            self.agg.started(src, id, child.id());
+            p.child = Some(child);
             p.started = Instant::now();
         }
         Ok(())

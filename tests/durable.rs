@@ -82,6 +82,9 @@ fn a_replay_killed_mid_run_comes_back_from_its_snapshot() {
             .unwrap();
     assert_eq!(summary["outcome"], "finished");
     assert_eq!(summary["replay_snapshot_failures"], 0, "{summary}");
+    // What died with the replay is counted: what it had counted beyond
+    // the snapshot its successor started from.
+    assert!(summary["replay_lost_transitions"].is_u64(), "{summary}");
     // Env steps the actors took are at least the replay's: the difference
     // is what died with the replay (and what was in flight at the end).
     assert!(

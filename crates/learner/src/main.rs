@@ -10,6 +10,11 @@ struct Args {
     /// training state, which a learner started again on the same run goes on from.
     #[arg(long)]
     checkpoint_dir: Option<std::path::PathBuf>,
+    /// Env steps the run's replay had reached when this learner started (a
+    /// learner joining a run under way; the launcher passes it): batches may
+    /// claim up to this plus what this learner's sampling lets replay add.
+    #[arg(long, default_value_t = 0)]
+    env_steps_seen: u64,
     /// Instead of joining a run: time SECONDS of updates on synthetic
     /// minibatches of the preset's shapes and print updates/s.
     #[arg(long, value_name = "SECONDS")]
@@ -40,7 +45,7 @@ fn main() -> std::process::ExitCode {
                 );
                 Ok(())
             }
-            None => learner::service::run(&cfg, args.checkpoint_dir.as_deref()),
+            None => learner::service::run(&cfg, args.checkpoint_dir.as_deref(), args.env_steps_seen),
         }),
     )
 }

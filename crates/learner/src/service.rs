@@ -136,7 +136,17 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 /// policy there as `policy-final.safetensors`, keeps the training state
 /// there (every `learner.checkpoint_every` updates and at the end), and
 /// goes on from that state when it finds one of this run at start.
-pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()> {
+///
+/// `env_steps_seen`: the env steps the run's replay had reached when this
+/// learner was started, as far as its starter knows (the launcher passes
+/// the replay's last report); a batch may claim up to the larger of that
+/// and the restored state's count, plus what this learner's own sampling
+/// lets the replay add.
+pub fn run(
+    cfg: &RunConfig,
+    checkpoints: Option<&std::path::Path>,
+    env_steps_seen: u64,
+) -> Result<()> {
     let (dims, spec) = dims(cfg)?;
     let l = &cfg.learner;
     let mut algo = crate::algo::build(cfg, &dims, &spec, device(cfg)?)?;
@@ -223,8 +233,8 @@ pub fn run(cfg: &RunConfig, checkpoints: Option<&std::path::Path>) -> Result<()>
     // transitions replay has sampled for it since (a restored learner's
     // predecessor may have taken one checkpoint interval of batches more):
     // together they bound the env steps a batch can truthfully claim.
-    let env_steps_base = env_steps;
-    let mut sampled = if env_steps > 0 {
+    let env_steps_base = env_steps.max(env_steps_seen);
+    let mut sampled = if env_steps_base > 0 {
         l.checkpoint_every * l.batch_size as u64
     } else {
         0
