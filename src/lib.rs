@@ -5,6 +5,7 @@
 pub mod bench;
 pub mod curve;
 pub mod metrics;
+pub mod soak;
 mod supervisor;
 pub mod sweep;
 
@@ -157,7 +158,8 @@ fn random_run_id() -> u64 {
         & (i64::MAX as u64)
 }
 
-fn default_bin_dir() -> Result<PathBuf> {
+/// Where the run's binaries are: `HINDSIGHT_BIN_DIR`, else beside this one.
+pub fn default_bin_dir() -> Result<PathBuf> {
     if let Ok(d) = std::env::var("HINDSIGHT_BIN_DIR") {
         return Ok(d.into());
     }

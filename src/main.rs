@@ -69,6 +69,32 @@ enum Cmd {
         #[command(flatten)]
         runner: Runner,
     },
+    /// A run while random processes of it are killed with SIGKILL: reports
+    /// restarts, rejects, lost episodes and peak memory per process kind.
+    Soak {
+        /// Minutes of kills.
+        #[arg(long, default_value_t = 30.0)]
+        minutes: f64,
+        /// Mean seconds between two kills (exponential gaps).
+        #[arg(long, default_value_t = 20.0)]
+        kill_every_s: f64,
+        /// Minutes the run may take after the kills to finish its budget.
+        #[arg(long, default_value_t = 10.0)]
+        finish_minutes: f64,
+        #[arg(long, default_value = "bitflip15")]
+        preset: String,
+        /// `section.key=value` overrides (e.g. a budget that lasts the soak).
+        #[arg(long = "set")]
+        set: Vec<String>,
+        /// The soak's run folder (new).
+        #[arg(long, default_value = "runs/soak")]
+        run_dir: PathBuf,
+        /// Seed of the kill schedule.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[command(flatten)]
+        runner: Runner,
+    },
     /// The HER paper's Fig. 1: bit flipping, DQN with and without HER,
     /// final test success against the number of bits.
     BitsFigure {
@@ -183,6 +209,43 @@ fn main() -> std::process::ExitCode {
                 aggregate_only,
             };
             outcome(hindsight::sweep::sweep(&o))
+        }
+        Cmd::Soak {
+            minutes,
+            kill_every_s,
+            finish_minutes,
+            preset,
+            set,
+            run_dir,
+            seed,
+            runner,
+        } => {
+            let bin_dir = match runner
+                .bin_dir
+                .map(Ok)
+                .unwrap_or_else(hindsight::default_bin_dir)
+            {
+                Ok(d) => d,
+                Err(e) => return outcome(Err(e)),
+            };
+            let o = hindsight::soak::SoakOptions {
+                preset,
+                overrides: set,
+                run_dir,
+                duration: std::time::Duration::from_secs_f64(minutes.max(0.0) * 60.0),
+                kill_every_s,
+                finish_within: std::time::Duration::from_secs_f64(finish_minutes.max(0.0) * 60.0),
+                seed,
+                bin_dir,
+            };
+            outcome(hindsight::soak::soak(&o).map(|r| {
+                println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
+                if r["outcome"] == "finished" {
+                    hindsight::Outcome::Finished
+                } else {
+                    hindsight::Outcome::Failed
+                }
+            }))
         }
         Cmd::BitsFigure {
             bits,
