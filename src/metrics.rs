@@ -171,6 +171,14 @@ impl Aggregator {
         self.restarts.get(kind).copied().unwrap_or(0)
     }
 
+    /// How long the learner's update count has stood still, and where (from
+    /// its first report; None before it).
+    pub fn updates_still(&self) -> Option<(std::time::Duration, f64)> {
+        self.progress
+            .get(&(Source::Learner as u32, 0))
+            .map(|p| (p.1.elapsed(), p.0))
+    }
+
     /// Transitions the live replay reports it has taken in: what a learner
     /// started now may see batches claim.
     pub fn replay_inserted(&self) -> u64 {

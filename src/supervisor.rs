@@ -383,13 +383,27 @@ impl<'a> Supervisor<'a> {
     /// Fails the run when its env steps have not moved for `run.watchdog_s`,
     /// naming the process that stalled.
     fn watchdog(&mut self) -> Option<Outcome> {
+        let limit = Duration::from_secs(self.cfg.run.watchdog_s);
+        if self.learner_done.is_some() {
+            return None;
+        }
         let steps = self.agg.env_steps();
         if steps > self.progress.0 {
             self.progress = (steps, Instant::now());
-            return None;
         }
-        let limit = Duration::from_secs(self.cfg.run.watchdog_s);
-        if self.learner_done.is_some() || self.progress.1.elapsed() < limit {
+        if self.progress.1.elapsed() < limit {
+            // Actors step; is anything learning from what they send?
+            if let Some((still, updates)) = self.agg.updates_still()
+                && still >= limit
+            {
+                eprintln!(
+                    "no learner updates for {} s (stuck at {}) while actors step; see {}",
+                    self.cfg.run.watchdog_s,
+                    updates as u64,
+                    self.log_of(Role::Learner).display()
+                );
+                return Some(Outcome::Failed);
+            }
             return None;
         }
         let (who, why) = self.agg.stalled();
