@@ -38,8 +38,14 @@ publish() { # name command...
     shift
     rm -rf "$dst"
     mkdir -p "$dst"
+    # Finished runs only: an interrupted one's files stay in runs/ until
+    # a rerun of the row finishes it.
     (cd "$src" && find . -name config.toml -o -name metrics.jsonl -o -name summary.json -o -path './aggregate/*' -type f) |
         while read -r f; do
+            run=$(dirname "$f")
+            if [ "${f#./aggregate/}" = "$f" ] && ! grep -q '"outcome": "finished"' "$src/$run/summary.json" 2>/dev/null; then
+                continue
+            fi
             mkdir -p "$dst/$(dirname "$f")"
             cp "$src/$f" "$dst/$f"
         done
