@@ -266,8 +266,11 @@ impl<'a> Supervisor<'a> {
             let Some(line) = self.agg.take(s.payload()) else {
                 continue;
             };
-            writeln!(self.metrics, "{}", line.json)?;
-            self.metrics.flush()?;
+            writeln!(self.metrics, "{}", line.json)
+                .and_then(|()| self.metrics.flush())
+                .with_context(|| {
+                    format!("cannot write {}", self.run_dir.join(METRICS).display())
+                })?;
             self.curve.push(line.point);
             if let Err(e) = curve::draw(self.cfg, &self.curve, &self.run_dir.join(CURVE)) {
                 // A missing picture must not end a run.
@@ -454,6 +457,16 @@ impl<'a> Supervisor<'a> {
             self.agg.take(s.payload());
         }
         let totals = self.agg.totals(&format!("{outcome:?}").to_lowercase());
+        if let Some(n) = totals["replay_snapshot_failures"]
+            .as_u64()
+            .filter(|&n| n > 0)
+        {
+            // The run may have finished, but a replay dying now would lose more.
+            eprintln!(
+                "the replay could not write {n} of its snapshots (a full disk?); see {}",
+                self.log_of(Role::Replay).display()
+            );
+        }
         std::fs::write(
             self.run_dir.join(SUMMARY),
             serde_json::to_string_pretty(&totals)? + "\n",

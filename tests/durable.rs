@@ -223,3 +223,76 @@ fn a_run_whose_launcher_was_killed_goes_on_with_resume() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("learner.lr"));
 }
+
+/// A small tmpfs as the run folder; None (with the reason printed) where
+/// this machine cannot mount one (not root).
+struct SmallDisk(std::path::PathBuf);
+
+impl SmallDisk {
+    fn new(dir: &std::path::Path, size: &str) -> Option<SmallDisk> {
+        std::fs::create_dir_all(dir).unwrap();
+        let ok = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(dir)
+            .stderr(std::process::Stdio::piped())
+            .output()
+            .map(|o| {
+                if !o.status.success() {
+                    eprintln!(
+                        "skipped: cannot mount a tmpfs ({})",
+                        String::from_utf8_lossy(&o.stderr).trim()
+                    );
+                }
+                o.status.success()
+            })
+            .unwrap_or(false);
+        ok.then(|| SmallDisk(dir.to_path_buf()))
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg(&self.0).status();
+    }
+}
+
+#[test]
+fn a_full_disk_is_said_and_leaves_the_last_snapshot_and_state_loadable() {
+    let dir = TempDir::new("fulldisk");
+    let Some(disk) = SmallDisk::new(&dir.0.join("disk"), "4m") else {
+        return;
+    };
+    let run_dir = disk.0.join("run");
+    let mut child = launch(
+        &run_dir,
+        "bitflip15",
+        &["run.total_env_steps=300000", "replay.snapshot_every_s=1"],
+    );
+    let status = wait_timeout(&mut child, Duration::from_secs(600)).expect("run ended in time");
+    assert_clean(&run_dir);
+    let log = std::fs::read_to_string(run_dir.join("logs").join("replay.log")).unwrap();
+    assert!(
+        log.contains("No space left on device"),
+        "replay log:\n{log}"
+    );
+    // Whatever the run's end, what is on disk is whole: the snapshot and
+    // the state written before the disk filled, no half-written files.
+    let ck = run_dir.join("checkpoints");
+    let snap = TensorFile::open(&ck.join("replay.safetensors")).unwrap();
+    assert!(snap.num("inserted_transitions").unwrap() > 0);
+    learner::checkpoint::LearnerState::load(&ck.join("learner-state.safetensors")).unwrap();
+    for e in std::fs::read_dir(&ck).unwrap().flatten() {
+        assert!(
+            !e.file_name().to_string_lossy().ends_with(".tmp"),
+            "a temporary file stayed: {:?}",
+            e.file_name()
+        );
+    }
+    if let Ok(text) = std::fs::read_to_string(run_dir.join("summary.json")) {
+        let summary: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert!(
+            summary["replay_snapshot_failures"].as_u64().unwrap() > 0,
+            "{status}: {summary}"
+        );
+    }
+}
