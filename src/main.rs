@@ -69,6 +69,22 @@ enum Cmd {
         #[command(flatten)]
         runner: Runner,
     },
+    /// Learning curves of several sources on one figure (mean and band
+    /// across seeds), with a table of their headline figures beside it.
+    Compare {
+        /// `LABEL=FILE[,FILE…]`: one JSON-lines file per seed (a run's
+        /// metrics.jsonl, or a reference script's output with its keys).
+        #[arg(long = "series", required = true)]
+        series: Vec<String>,
+        #[arg(long)]
+        title: String,
+        /// Where the x axis ends (env steps).
+        #[arg(long)]
+        budget: u64,
+        /// The figure (PNG); the table is written beside it as .md.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// A run while random processes of it are killed with SIGKILL: reports
     /// restarts, rejects, lost episodes and peak memory per process kind.
     Soak {
@@ -209,6 +225,31 @@ fn main() -> std::process::ExitCode {
                 aggregate_only,
             };
             outcome(hindsight::sweep::sweep(&o))
+        }
+        Cmd::Compare {
+            series,
+            title,
+            budget,
+            out,
+        } => {
+            let series = match series
+                .iter()
+                .map(|s| hindsight::compare::parse_series(s))
+                .collect::<anyhow::Result<Vec<_>>>()
+            {
+                Ok(s) => s,
+                Err(e) => return outcome(Err(e)),
+            };
+            let o = hindsight::compare::CompareOptions {
+                series,
+                title,
+                budget,
+                out,
+            };
+            outcome(hindsight::compare::compare(&o).map(|t| {
+                print!("{t}");
+                hindsight::Outcome::Finished
+            }))
         }
         Cmd::Soak {
             minutes,

@@ -144,6 +144,30 @@ pub struct RunResult {
     pub evaluations: Vec<Evaluation>,
 }
 
+/// The evaluations in a `metrics.jsonl` (or any file of JSON lines with its
+/// `epoch`, `env_steps`, `updates`, `wall_s`, `test_success` keys).
+pub fn read_evaluations(path: &Path) -> Result<Vec<Evaluation>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut evaluations = Vec::new();
+    for (i, line) in text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+    {
+        let m: serde_json::Value = serde_json::from_str(line)
+            .with_context(|| format!("line {} of {} is not JSON", i + 1, path.display()))?;
+        evaluations.push(Evaluation {
+            epoch: m["epoch"].as_u64().unwrap_or(0),
+            env_steps: m["env_steps"].as_u64().unwrap_or(0),
+            updates: m["updates"].as_u64().unwrap_or(0),
+            wall_s: m["wall_s"].as_f64().unwrap_or(0.0),
+            test_success: m["test_success"].as_f64().unwrap_or(0.0),
+        });
+    }
+    Ok(evaluations)
+}
+
 /// Reads a finished run's folder; `None` while it has not finished.
 pub fn read_run(run_dir: &Path, seed: u64) -> Result<Option<RunResult>> {
     let Ok(text) = std::fs::read_to_string(run_dir.join(crate::SUMMARY)) else {
@@ -154,19 +178,7 @@ pub fn read_run(run_dir: &Path, seed: u64) -> Result<Option<RunResult>> {
     if summary["outcome"] != "finished" {
         return Ok(None);
     }
-    let metrics = std::fs::read_to_string(run_dir.join(crate::METRICS))
-        .with_context(|| format!("cannot read {}", run_dir.join(crate::METRICS).display()))?;
-    let mut evaluations = Vec::new();
-    for line in metrics.lines().filter(|l| !l.trim().is_empty()) {
-        let m: serde_json::Value = serde_json::from_str(line)?;
-        evaluations.push(Evaluation {
-            epoch: m["epoch"].as_u64().unwrap_or(0),
-            env_steps: m["env_steps"].as_u64().unwrap_or(0),
-            updates: m["updates"].as_u64().unwrap_or(0),
-            wall_s: m["wall_s"].as_f64().unwrap_or(0.0),
-            test_success: m["test_success"].as_f64().unwrap_or(0.0),
-        });
-    }
+    let evaluations = read_evaluations(&run_dir.join(crate::METRICS))?;
     Ok(Some(RunResult {
         seed,
         final_test_success: crate::metrics::final_test_success(&evaluations).unwrap_or(0.0),
@@ -493,6 +505,29 @@ pub fn aggregate(o: &SweepOptions) -> Result<String> {
 
 /// Mean test success per epoch across seeds, a band from the lowest to the
 /// highest seed, one line per configuration.
+/// One line of mean test success per epoch across seeds, with a band from
+/// the lowest to the highest seed.
+pub fn seed_curve(label: String, colour_index: usize, runs: &[&[Evaluation]]) -> Line {
+    let mut by_epoch: BTreeMap<u64, Vec<(f64, f64)>> = BTreeMap::new();
+    for evals in runs {
+        for e in evals.iter() {
+            by_epoch
+                .entry(e.epoch)
+                .or_default()
+                .push((e.env_steps as f64, e.test_success));
+        }
+    }
+    let mut line = Line::new(label, PALETTE[colour_index % PALETTE.len()], Vec::new());
+    for v in by_epoch.values() {
+        let x = mean(&v.iter().map(|p| p.0).collect::<Vec<_>>());
+        let ys: Vec<f64> = v.iter().map(|p| p.1).collect();
+        line.points.push((x, mean(&ys)));
+        let (lo, hi) = range(&ys);
+        line.band.push((x, lo, hi));
+    }
+    line
+}
+
 fn draw_mean_curves(
     aggs: &[Aggregate],
     cfg: &RunConfig,
@@ -503,32 +538,13 @@ fn draw_mean_curves(
     let mut lines = Vec::new();
     // Configurations with no finished run yet draw nothing (and get no legend entry).
     for (k, a) in aggs.iter().enumerate().filter(|(_, a)| !a.runs.is_empty()) {
-        let mut by_epoch: BTreeMap<u64, Vec<(f64, f64)>> = BTreeMap::new();
-        for r in &a.runs {
-            for e in &r.evaluations {
-                by_epoch
-                    .entry(e.epoch)
-                    .or_default()
-                    .push((e.env_steps as f64, e.test_success));
-            }
-        }
-        let mut line = Line::new(
-            if plan.variants.len() == 1 {
-                describe(cfg)
-            } else {
-                a.label.clone()
-            },
-            PALETTE[k % PALETTE.len()],
-            Vec::new(),
-        );
-        for v in by_epoch.values() {
-            let x = mean(&v.iter().map(|p| p.0).collect::<Vec<_>>());
-            let ys: Vec<f64> = v.iter().map(|p| p.1).collect();
-            line.points.push((x, mean(&ys)));
-            let (lo, hi) = range(&ys);
-            line.band.push((x, lo, hi));
-        }
-        lines.push(line);
+        let label = if plan.variants.len() == 1 {
+            describe(cfg)
+        } else {
+            a.label.clone()
+        };
+        let runs: Vec<&[Evaluation]> = a.runs.iter().map(|r| r.evaluations.as_slice()).collect();
+        lines.push(seed_curve(label, k, &runs));
     }
     let title = if plan.variants.len() == 1 {
         format!("{}, seeds {}", describe(cfg), seeds.join(", "))
