@@ -163,6 +163,19 @@ fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
         transport::send_slice(&batches, forged, &payload).unwrap();
         std::thread::sleep(Duration::from_millis(5));
     }
+    // A batch whose env steps are plausible but which holds a reward no
+    // environment gives (and an action outside the action space).
+    let [o, g, a, ..] = protocol::batch_columns(&d, batch);
+    payload[o + g] = 99.0;
+    payload[o + g + a] = 7.0;
+    let implausible = protocol::BatchHeader {
+        env_steps: 0,
+        ..forged
+    };
+    for _ in 0..5 {
+        transport::send_slice(&batches, implausible, &payload).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
     (policy, episodes, stats, batches, domain)
 }
 
@@ -282,8 +295,8 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
         "absurd stats counted: {summary}"
     );
     assert!(
-        summary["rejected_by"]["learner"].as_f64().unwrap() >= 1.0,
-        "forged batch counted: {summary}"
+        summary["rejected_by"]["learner"].as_f64().unwrap() >= 2.0,
+        "forged and implausible batches counted: {summary}"
     );
     assert!(
         last["env_steps"].as_u64().unwrap() >= 100_000,

@@ -228,6 +228,11 @@ pub fn run(
         .save(path)
     };
     let mut guard = crate::guard::Guard::new(algo.as_ref())?;
+    let bounds = protocol::BatchBounds {
+        discrete_actions: spec.discrete_actions,
+        reward_range: spec.reward_range,
+        value_bound: spec.value_bound,
+    };
 
     // Where the env-step count stood when this learner began, and how many
     // transitions replay has sampled for it since (a restored learner's
@@ -297,6 +302,10 @@ pub fn run(
                     continue;
                 }
             };
+            if let Err(r) = protocol::validate_batch_values(&view, &bounds) {
+                rejects.record("batch", r);
+                continue;
+            }
             // The env-step count replay can have reached by now; past it the
             // batch would end the run early (or never).
             if h.env_steps > env_steps_base + cfg.env_step_reach(sampled) {

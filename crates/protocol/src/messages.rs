@@ -506,6 +506,33 @@ pub fn validate_batch<'a>(
     Ok(view)
 }
 
+/// What a batch's columns can truthfully hold, from the environment's spec.
+#[derive(Debug, Clone, Copy)]
+pub struct BatchBounds {
+    /// `Some(n)`: actions are indices in `0..n`; else each in [-1, 1].
+    pub discrete_actions: Option<usize>,
+    /// Every reward lies in this closed range (`compute_reward`'s values).
+    pub reward_range: (f32, f32),
+    /// Observations, goals and the normaliser's means and stds lie within ±this.
+    pub value_bound: f32,
+}
+
+/// Beside [`validate_batch`]'s shape checks: actions in the action space,
+/// rewards in their range, dones 0 or 1, values within the bound. A batch
+/// that fails would teach the learner something no environment can do.
+pub fn validate_batch_values(v: &BatchView, b: &BatchBounds) -> Result<(), Reject> {
+    validate_actions(v.act, b.discrete_actions)?;
+    let (lo, hi) = b.reward_range;
+    let bounded = |x: &[f32]| x.iter().all(|v| v.abs() <= b.value_bound);
+    if !v.reward.iter().all(|r| (lo..=hi).contains(r))
+        || !v.done.iter().all(|&d| d == 0.0 || d == 1.0)
+        || !(bounded(v.obs) && bounded(v.goal) && bounded(v.next_obs) && bounded(v.norm))
+    {
+        return Err(Reject::Range);
+    }
+    Ok(())
+}
+
 pub fn validate_request(r: &BatchRequest, run_id: u64, max_batch: usize) -> Result<(), Reject> {
     if r.protocol_version != PROTOCOL_VERSION {
         return Err(Reject::Version);

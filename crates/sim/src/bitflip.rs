@@ -33,6 +33,8 @@ impl GoalEnv for BitFlip {
             terminate_on_success: true,
             // Bits are 0 or 1.
             value_bound: 1.0,
+            // Sparse: 0 on reaching the goal, -1 otherwise.
+            reward_range: (-1.0, 0.0),
         }
     }
 

@@ -25,6 +25,8 @@ pub struct EnvSpec {
     /// No observation or goal entry of a real episode is larger than this
     /// in magnitude: replay refuses episodes that hold more.
     pub value_bound: f32,
+    /// Every reward `compute_reward` gives lies in this closed range.
+    pub reward_range: (f32, f32),
 }
 
 /// What the agent sees.

@@ -631,6 +631,8 @@ impl GoalEnv for Fetch {
             // Positions within a few metres (the floor, the arm's reach),
             // angles within pi, velocities per step: far below this.
             value_bound: 100.0,
+            // Sparse: 0 on reaching the goal, -1 otherwise.
+            reward_range: (-1.0, 0.0),
         }
     }
 
