@@ -69,6 +69,7 @@ pub fn run(cfg: &RunConfig, snapshot_dir: Option<&std::path::Path>) -> Result<()
     let snapshot_path = snapshot_dir.map(|d| d.join(snapshot::SNAPSHOT_FILE));
     let mut restored_transitions = 0u64;
     if let Some(path) = snapshot_path.as_deref().filter(|p| p.exists()) {
+        let t = Instant::now();
         // A snapshot that is not this run's, or damaged, stops the replay
         // with a message naming it, rather than a run that silently starts over.
         let r = snapshot::load(
@@ -96,6 +97,7 @@ pub fn run(cfg: &RunConfig, snapshot_dir: Option<&std::path::Path>) -> Result<()
             episodes = store.episodes(),
             transitions = store.len(),
             inserted = store.inserted_transitions(),
+            ms = t.elapsed().as_millis() as u64,
             "replay snapshot restored"
         );
     }

@@ -320,8 +320,14 @@ impl Snapshotter {
             return;
         }
         self.last = Instant::now();
+        let t = Instant::now();
         match encode() {
             Ok(bytes) => {
+                // The loop's share of a snapshot: the copy into bytes.
+                tracing::debug!(
+                    ms = t.elapsed().as_millis() as u64,
+                    "replay snapshot encoded"
+                );
                 if let Some(jobs) = &self.jobs
                     && jobs.send(bytes).is_ok()
                 {
@@ -338,10 +344,21 @@ impl Snapshotter {
     /// Writes one last snapshot and waits for it: the replay is stopping.
     pub fn finish(&mut self, encode: impl FnOnce() -> Result<Vec<u8>>) -> Result<()> {
         self.collect(true);
+        let t = Instant::now();
         let bytes = encode()?;
+        let encoded = t.elapsed();
         let r = tensorfile::write_atomic(&self.path, &bytes);
         match &r {
-            Ok(()) => self.written += 1,
+            Ok(()) => {
+                self.written += 1;
+                tracing::info!(
+                    path = %self.path.display(),
+                    mib = bytes.len() as u64 >> 20,
+                    encode_ms = encoded.as_millis() as u64,
+                    write_ms = (t.elapsed() - encoded).as_millis() as u64,
+                    "last replay snapshot written"
+                );
+            }
             Err(_) => self.failed += 1,
         }
         r.with_context(|| "the replay's last snapshot".to_string())
