@@ -5,6 +5,9 @@
 pub mod config;
 pub mod messages;
 pub mod tensorfile;
+
+#[cfg(test)]
+mod proptests;
 pub mod transport;
 
 pub use config::RunConfig;
