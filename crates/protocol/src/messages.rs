@@ -524,10 +524,13 @@ pub fn validate_batch_values(v: &BatchView, b: &BatchBounds) -> Result<(), Rejec
     validate_actions(v.act, b.discrete_actions)?;
     let (lo, hi) = b.reward_range;
     let bounded = |x: &[f32]| x.iter().all(|v| v.abs() <= b.value_bound);
-    if !v.reward.iter().all(|r| (lo..=hi).contains(r))
-        || !v.done.iter().all(|&d| d == 0.0 || d == 1.0)
-        || !(bounded(v.obs) && bounded(v.goal) && bounded(v.next_obs) && bounded(v.norm))
-    {
+    let plausible = v.reward.iter().all(|r| (lo..=hi).contains(r))
+        && v.done.iter().all(|&d| d == 0.0 || d == 1.0)
+        && bounded(v.obs)
+        && bounded(v.goal)
+        && bounded(v.next_obs)
+        && bounded(v.norm);
+    if !plausible {
         return Err(Reject::Range);
     }
     Ok(())

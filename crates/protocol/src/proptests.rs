@@ -159,7 +159,7 @@ proptest! {
     fn requests_are_answered(size in any::<u32>(), run in prop_oneof![Just(7u64), any::<u64>()]) {
         let r = BatchRequest { protocol_version: PROTOCOL_VERSION, batch_size: size, run_id: run, ..Default::default() };
         if validate_request(&r, 7, 256).is_ok() {
-            prop_assert!(size >= 1 && size <= 256 && run == 7);
+            prop_assert!((1..=256).contains(&size) && run == 7);
         }
     }
 }
