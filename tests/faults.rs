@@ -22,6 +22,9 @@ fn send_until_taken(p: &transport::SlicePublisher<EpisodeHeader>, h: EpisodeHead
     panic!("replay never took the injected episode");
 }
 
+/// Episodes of the intruder's flood that reached replay's inbox.
+static FLOODED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
 /// The intruder's ports: kept open until the run ends, since samples of a
 /// publisher that has gone may never be read.
 type Intruder = (
@@ -35,7 +38,7 @@ type Intruder = (
 /// Six malformed episodes (one only absurd), a malformed and a forged policy snapshot, a
 /// forged batch and one absurd stats message (finite, so only a range
 /// check catches it), from outside.
-fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
+fn inject_garbage(cfg: &protocol::RunConfig, run_dir: &std::path::Path) -> Intruder {
     let d = Dims {
         obs: 15,
         goal: 15,
@@ -92,6 +95,21 @@ fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
     let mut huge = zeros.clone();
     huge[2] = 1e30;
     send_until_taken(&episodes, good, &huge);
+    // A flood of well-formed episodes of another run, as fast as the inbox
+    // takes them for 3 s: replay drains a bounded number a poll and goes on
+    // serving the learner.
+    let t = Instant::now();
+    let mut flood = 0u64;
+    while t.elapsed() < Duration::from_secs(3) {
+        let foreign = EpisodeHeader {
+            run_id: cfg.run.run_id ^ 2,
+            ..good
+        };
+        if let Delivery::Delivered(_) = transport::send_slice(&episodes, foreign, &zeros).unwrap() {
+            flood += 1;
+        }
+    }
+    FLOODED.store(flood, std::sync::atomic::Ordering::Relaxed);
     let sizes = [30, 256, 15];
     let n = learner::nets::n_weights(&sizes);
     let policy = domain
@@ -159,23 +177,37 @@ fn inject_garbage(cfg: &protocol::RunConfig) -> Intruder {
         payload_len: len as u32,
         ..Default::default()
     };
-    for _ in 0..20 {
-        transport::send_slice(&batches, forged, &payload).unwrap();
-        std::thread::sleep(Duration::from_millis(5));
-    }
     // A batch whose env steps are plausible but which holds a reward no
     // environment gives (and an action outside the action space).
+    let mut implausible_payload = payload.clone();
     let [o, g, a, ..] = protocol::batch_columns(&d, batch);
-    payload[o + g] = 99.0;
-    payload[o + g + a] = 7.0;
+    implausible_payload[o + g] = 99.0;
+    implausible_payload[o + g + a] = 7.0;
     let implausible = protocol::BatchHeader {
         env_steps: 0,
         ..forged
     };
-    for _ in 0..5 {
-        transport::send_slice(&batches, implausible, &payload).unwrap();
-        std::thread::sleep(Duration::from_millis(5));
+    // The learner's inbox overwrites its oldest batch when full, so a forged
+    // one may be lost among replay's: send both kinds until the learner's
+    // log shows it refused them (it logs the first of every reason).
+    let log = run_dir.join("logs").join("learner.log");
+    let t = Instant::now();
+    loop {
+        transport::send_slice(&batches, forged, &payload).unwrap();
+        transport::send_slice(&batches, implausible, &implausible_payload).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        if text.matches("rejected batch").count() >= 2 {
+            break;
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(60),
+            "the learner never refused the forged batches:\n{text}"
+        );
     }
+    // Until its next stats message the count lives only in the learner,
+    // which this test kills next.
+    std::thread::sleep(Duration::from_millis(3 * cfg.run.stats_interval_ms));
     (policy, episodes, stats, batches, domain)
 }
 
@@ -191,7 +223,7 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
     let replay_pid = pid_of(&dir.0, "replay");
     let before = metrics(&dir.0).len();
     kill_and_await_restart(&dir.0, "actor-0");
-    let intruder = inject_garbage(&cfg);
+    let intruder = inject_garbage(&cfg, &dir.0);
     assert!(alive(replay_pid), "replay survived the garbage");
 
     // Once the policy is good and a training state is saved, kill the
@@ -282,9 +314,11 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
         serde_json::from_str(&std::fs::read_to_string(dir.0.join("summary.json")).unwrap())
             .unwrap();
     assert_eq!(summary["outcome"], "finished");
+    let flooded = FLOODED.load(std::sync::atomic::Ordering::Relaxed);
+    assert!(flooded >= 100, "the flood reached replay: {flooded}");
     assert!(
-        summary["rejected_by"]["replay"].as_f64().unwrap() >= 6.0,
-        "each bad episode counted: {summary}"
+        summary["rejected_by"]["replay"].as_f64().unwrap() >= 6.0 + flooded as f64,
+        "each bad episode counted, the {flooded} of the flood too: {summary}"
     );
     assert!(
         summary["rejected_by"]["actors"].as_f64().unwrap() >= 2.0,
