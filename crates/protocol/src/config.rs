@@ -316,7 +316,8 @@ impl RunConfig {
             r.epoch_env_steps,
             1,
             r.total_env_steps,
-        )?;
+        )
+        .context("run.epoch_env_steps may not exceed run.total_env_steps")?;
         int("run.actors", r.actors, 1, 32)?;
         int("run.envs_per_actor", r.envs_per_actor, 1, 256)?;
         int("run.eval_episodes", r.eval_episodes, 1, 100_000)?;
@@ -349,7 +350,8 @@ impl RunConfig {
             );
         }
         int("replay.capacity", rp.capacity, 1, 1_000_000_000)?;
-        int("replay.min_size", rp.min_size, 1, rp.capacity)?;
+        int("replay.min_size", rp.min_size, 1, rp.capacity)
+            .context("replay.min_size may not exceed replay.capacity")?;
         int("replay.inbox_episodes", rp.inbox_episodes, 1, 1024)?;
         real("replay.k", rp.k, Closed(0.0), Closed(1000.0))?;
         real(
@@ -381,10 +383,15 @@ impl RunConfig {
         let need = l.batch_size as f64 + max_episode * rp.samples_per_insert;
         if rp.error_band < need {
             bail!(
-                "replay.error_band {} is too small: it must hold one batch plus one episode's worth of samples ({} + {} x {} = {}), or actors and learner wait on each other forever",
+                "replay.error_band {} is too small: it must hold one batch plus one episode's worth of samples (learner.batch_size {} + {} steps{} x replay.samples_per_insert {} = {}), or actors and learner wait on each other forever",
                 rp.error_band,
                 l.batch_size,
                 max_episode,
+                if self.env.kind == "bitflip" {
+                    " (env.bits)"
+                } else {
+                    ""
+                },
                 rp.samples_per_insert,
                 need
             );
