@@ -183,10 +183,11 @@ fn a_run_whose_launcher_was_killed_goes_on_with_resume() {
     }
     let after = &lines[before.len()..];
     assert!(!after.is_empty());
+    // (The first line after the resume may come before the new replay's
+    // first stats message; the last has them.)
     assert!(
-        after[0]["replay_restored"].as_u64().unwrap() > 0,
-        "the replay came back from its snapshot: {}",
-        after[0]
+        last["replay_restored"].as_u64().unwrap() > 0,
+        "the replay came back from its snapshot: {last}"
     );
     for l in after {
         assert!(
