@@ -115,10 +115,12 @@ pub fn save(path: &Path, parts: &[Part], meta: HashMap<String, String>) -> Resul
     write_atomic(path, &encode(parts, meta)?)
 }
 
-/// A safetensors file read whole, with errors that name it.
+/// A safetensors file read whole, with errors that name it. Its header is
+/// parsed once, on opening: every tensor's type and place in the bytes.
 pub struct TensorFile {
     data: Vec<u8>,
     meta: HashMap<String, String>,
+    tensors: HashMap<String, (Dtype, std::ops::Range<usize>)>,
     path: std::path::PathBuf,
 }
 
@@ -133,18 +135,23 @@ impl TensorFile {
         let (_, meta) = safetensors::SafeTensors::read_metadata(&data)
             .map_err(|e| anyhow::anyhow!("{} is not a safetensors file: {e:?}", path.display()))?;
         let meta = meta.metadata().clone().unwrap_or_default();
-        // Checks every tensor's extent once, so later reads cannot fail on it.
-        safetensors::SafeTensors::deserialize(&data)
+        // Checks every tensor's extent, so later reads cannot fail on it.
+        let st = safetensors::SafeTensors::deserialize(&data)
             .map_err(|e| anyhow::anyhow!("{} is damaged: {e:?}", path.display()))?;
+        let tensors = st
+            .tensors()
+            .into_iter()
+            .map(|(name, t)| {
+                let start = t.data().as_ptr() as usize - data.as_ptr() as usize;
+                (name, (t.dtype(), start..start + t.data().len()))
+            })
+            .collect();
         Ok(TensorFile {
             data,
             meta,
+            tensors,
             path: path.to_path_buf(),
         })
-    }
-
-    pub fn path(&self) -> &Path {
-        &self.path
     }
 
     pub fn meta(&self, k: &str) -> Result<&str> {
@@ -168,21 +175,16 @@ impl TensorFile {
 
     /// A tensor's bytes, checked to be of `dtype`; `None` when it is absent.
     pub fn bytes_opt(&self, name: &str, dtype: Dtype) -> Result<Option<&[u8]>> {
-        let st = safetensors::SafeTensors::deserialize(&self.data)
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let Ok(t) = st.tensor(name) else {
+        let Some((found, range)) = self.tensors.get(name) else {
             return Ok(None);
         };
-        if t.dtype() != dtype {
+        if *found != dtype {
             anyhow::bail!(
-                "tensor {name:?} of {} is {:?}, not {dtype:?}",
-                self.path.display(),
-                t.dtype()
+                "tensor {name:?} of {} is {found:?}, not {dtype:?}",
+                self.path.display()
             );
         }
-        // Borrow from our own buffer rather than the view's lifetime.
-        let start = t.data().as_ptr() as usize - self.data.as_ptr() as usize;
-        Ok(Some(&self.data[start..start + t.data().len()]))
+        Ok(Some(&self.data[range.clone()]))
     }
 
     pub fn bytes(&self, name: &str, dtype: Dtype) -> Result<&[u8]> {

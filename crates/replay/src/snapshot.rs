@@ -277,10 +277,6 @@ impl Snapshotter {
         }
     }
 
-    pub fn path(&self) -> &Path {
-        &self.path
-    }
-
     fn collect(&mut self, block: bool) {
         while self.busy {
             let r = if block {
