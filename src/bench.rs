@@ -51,6 +51,7 @@ fn start_replay(bin_dir: &Path, bits: usize, id: u64) -> Result<Child> {
     for s in &sets {
         cmd.arg("--set").arg(s);
     }
+    crate::supervisor::dies_with_parent(&mut cmd, libc::SIGKILL);
     cmd.spawn().context("start replay")
 }
 
@@ -159,6 +160,8 @@ fn replay_bench(o: &BenchOptions, bits: usize) -> Result<ReplayFigures> {
                     protocol_version: PROTOCOL_VERSION,
                     batch_size: b as u32,
                     run_id: id,
+                    // The replay was started by hand, as its learner would be.
+                    learner_id: 0,
                     seq,
                     sent_ns,
                 };
@@ -209,20 +212,20 @@ fn policy_bench(o: &BenchOptions, n: usize, n_weights: usize) -> Result<(f64, f6
     let me = std::env::current_exe()?;
     let mut kids = Vec::new();
     for _ in 0..n {
-        kids.push(
-            Command::new(&me)
-                .args([
-                    "bench-listen",
-                    "--run-id",
-                    &id.to_string(),
-                    "--count",
-                    &count.to_string(),
-                ])
-                .stdin(Stdio::null())
-                .stdout(Stdio::piped())
-                .stderr(Stdio::null())
-                .spawn()?,
-        );
+        let mut listener = Command::new(&me);
+        listener
+            .args([
+                "bench-listen",
+                "--run-id",
+                &id.to_string(),
+                "--count",
+                &count.to_string(),
+            ])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null());
+        crate::supervisor::dies_with_parent(&mut listener, libc::SIGKILL);
+        kids.push(listener.spawn()?);
     }
     domain.sleep(Duration::from_millis(500));
     let weights = vec![0.25f32; n_weights];

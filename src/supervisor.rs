@@ -6,7 +6,7 @@ use crate::metrics::Aggregator;
 use crate::{CURVE, METRICS, Outcome, SUMMARY, curve};
 use anyhow::{Context, Result};
 use protocol::RunConfig;
-use protocol::transport::Domain;
+use protocol::transport::{self, Domain};
 use std::collections::HashMap;
 use std::fs::{File, OpenOptions};
 use std::io::Write;
@@ -151,14 +151,9 @@ impl Spawner {
             // over the cores: one each, learner.threads for the learner.
             .env("RAYON_NUM_THREADS", threads.to_string())
             .env("MATMUL_NUM_THREADS", "1");
-        // SAFETY: prctl is async-signal-safe; it makes the child die with us,
-        // so no process outlives the launcher, even after a kill -9.
-        unsafe {
-            cmd.pre_exec(|| {
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-                Ok(())
-            });
-        }
+        // The child dies with us, so no process outlives the launcher, even
+        // after a kill -9.
+        dies_with_parent(&mut cmd, libc::SIGKILL);
         let child = cmd
             .spawn()
             .with_context(|| format!("cannot start {}", exe.display()))?;
@@ -167,6 +162,23 @@ impl Spawner {
             child.id().to_string(),
         )?;
         Ok(child)
+    }
+}
+
+/// Makes the child get `signal` when this process dies, however it dies:
+/// SIGKILL for a run's services, SIGTERM for a launcher started by a
+/// command such as `soak`, so that it stops its run cleanly.
+pub(crate) fn dies_with_parent(cmd: &mut Command, signal: libc::c_int) {
+    // SAFETY: prctl and getppid are async-signal-safe.
+    unsafe {
+        cmd.pre_exec(move || {
+            libc::prctl(libc::PR_SET_PDEATHSIG, signal);
+            // The parent may have died before prctl took effect.
+            if libc::getppid() == 1 {
+                libc::raise(signal);
+            }
+            Ok(())
+        });
     }
 }
 
@@ -230,6 +242,8 @@ struct Supervisor<'a> {
     learner_done: Option<Instant>,
     /// The run's progress (env steps the replay took in) and when it last moved.
     progress: (f64, Instant),
+    /// Foreign processes already told to leave the run's domain.
+    stopped_foreign: std::collections::HashSet<u32>,
 }
 
 impl<'a> Supervisor<'a> {
@@ -321,6 +335,10 @@ impl<'a> Supervisor<'a> {
             if self.learner_done.is_some() {
                 continue;
             }
+            if status.code() == Some(transport::PORTS_TAKEN_EXIT.into()) {
+                self.stop_port_holders(r);
+            }
+            let p = self.procs.get_mut(&r).expect("every role has a slot");
             if lived >= HEALTHY {
                 p.in_a_row = 0;
             }
@@ -346,6 +364,31 @@ impl<'a> Supervisor<'a> {
             );
         }
         outcome
+    }
+
+    /// `r` could not open its ports: every spare is held by live processes
+    /// that are not of this run, although they sit in the run's own domain.
+    /// They are stopped, SIGTERM first and SIGKILL if they are still there
+    /// at the next lock-out, so that `r`'s restart gets its ports.
+    fn stop_port_holders(&mut self, r: Role) {
+        let mut ours: Vec<u32> = self
+            .procs
+            .values()
+            .filter_map(|p| p.child.as_ref().map(Child::id))
+            .collect();
+        ours.push(std::process::id());
+        for (pid, node) in transport::foreign_nodes(&self.cfg.domain(), &ours) {
+            let again = !self.stopped_foreign.insert(pid);
+            eprintln!(
+                "{} found every port it needs taken; process {pid} (node {node:?}) is not of this run and holds ports in its domain: {} it",
+                r.name(),
+                if again { "killing" } else { "stopping" }
+            );
+            let sig = if again { libc::SIGKILL } else { libc::SIGTERM };
+            // SAFETY: kill(2); the pid is a live process with a node in this
+            // run's domain, which only processes of this user can open.
+            unsafe { libc::kill(pid as i32, sig) };
+        }
     }
 
     /// Starts the processes whose restart time has come.
@@ -536,6 +579,7 @@ pub(crate) fn supervise(
         quiet,
         learner_done: None,
         progress: (0.0, Instant::now()),
+        stopped_foreign: Default::default(),
     };
     s.agg.resume(&earlier.lines);
     // Whatever goes wrong inside, every process is stopped and the summary written.

@@ -24,6 +24,9 @@ fn send_until_taken(p: &transport::SlicePublisher<EpisodeHeader>, h: EpisodeHead
 
 /// Episodes of the intruder's flood that reached replay's inbox.
 static FLOODED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+/// Batch requests and stats messages of its floods that were delivered.
+static REQUESTS_FLOODED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+static STATS_FLOODED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
 /// The intruder's ports: kept open until the run ends, since samples of a
 /// publisher that has gone may never be read.
@@ -32,6 +35,7 @@ type Intruder = (
     transport::SlicePublisher<EpisodeHeader>,
     transport::Publisher<protocol::StatsMsg>,
     transport::SlicePublisher<protocol::BatchHeader>,
+    transport::Publisher<protocol::BatchRequest>,
     Domain,
 );
 
@@ -110,6 +114,28 @@ fn inject_garbage(cfg: &protocol::RunConfig, run_dir: &std::path::Path) -> Intru
         }
     }
     FLOODED.store(flood, std::sync::atomic::Ordering::Relaxed);
+    // Well-formed batch requests, as the run's learner would send them but
+    // for its identity, for 3 s: replay serves none of them, so they take
+    // nothing of the rate limiter's budget.
+    let requests = domain.request_publisher().unwrap();
+    let wake_replay = domain.notifier(transport::REPLAY_WAKE).unwrap();
+    let t = Instant::now();
+    let mut asked = 0u64;
+    while t.elapsed() < Duration::from_secs(3) {
+        let req = protocol::BatchRequest {
+            protocol_version: PROTOCOL_VERSION,
+            batch_size: 128,
+            run_id: cfg.run.run_id,
+            learner_id: cfg.run.learner_id ^ 1,
+            seq: asked,
+            sent_ns: protocol::now_ns(),
+        };
+        if let Delivery::Delivered(_) = transport::send_value(&requests, req).unwrap() {
+            asked += 1;
+            let _ = wake_replay.notify();
+        }
+    }
+    REQUESTS_FLOODED.store(asked, std::sync::atomic::Ordering::Relaxed);
     let sizes = [30, 256, 15];
     let n = learner::nets::n_weights(&sizes);
     let policy = domain
@@ -159,6 +185,24 @@ fn inject_garbage(cfg: &protocol::RunConfig, run_dir: &std::path::Path) -> Intru
         transport::stats_msg(cfg.run.run_id, protocol::Source::Actor, 9, 1, absurd),
     )
     .unwrap();
+    // Plausible stats posing as actor 0, from this process, which the
+    // launcher did not start, for 3 s: counted, never an entry of the run.
+    let mut plausible = [0.0; protocol::STATS_VALUES];
+    plausible[protocol::actor_stats::ENV_STEPS] = 1e6;
+    let t = Instant::now();
+    let mut told = 0u64;
+    while t.elapsed() < Duration::from_secs(3) {
+        let msg = transport::stats_msg(cfg.run.run_id, protocol::Source::Actor, 0, told, plausible);
+        if let Delivery::Delivered(_) = transport::send_value(&stats, msg).unwrap() {
+            told += 1;
+        }
+        // As fast as the launcher reads: its inbox overwrites the oldest,
+        // and the run's own reports must still get through.
+        if told.is_multiple_of(256) {
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+    STATS_FLOODED.store(told, std::sync::atomic::Ordering::Relaxed);
     // A well-formed batch claiming u64::MAX env steps: taken, it would tell
     // the learner the budget is spent and end the run at once.
     let batch = 128;
@@ -208,13 +252,13 @@ fn inject_garbage(cfg: &protocol::RunConfig, run_dir: &std::path::Path) -> Intru
     // Until its next stats message the count lives only in the learner,
     // which this test kills next.
     std::thread::sleep(Duration::from_millis(3 * cfg.run.stats_interval_ms));
-    (policy, episodes, stats, batches, domain)
+    (policy, episodes, stats, batches, requests, domain)
 }
 
 #[test]
 fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
     let dir = TempDir::new("faults");
-    let mut child = launch(&dir.0, "bitflip15", &["run.total_env_steps=100000"]);
+    let mut child = launch(&dir.0, "bitflip15", &["run.total_env_steps=200000"]);
     assert!(
         wait_for_lines(&dir.0, 2, Duration::from_secs(300)),
         "run made no progress"
@@ -316,24 +360,30 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
     assert_eq!(summary["outcome"], "finished");
     let flooded = FLOODED.load(std::sync::atomic::Ordering::Relaxed);
     assert!(flooded >= 100, "the flood reached replay: {flooded}");
+    // Requests wait in an inbox of 16 that overwrites the oldest, so some
+    // of the flood's are never read; a good share of them is.
+    let asked = REQUESTS_FLOODED.load(std::sync::atomic::Ordering::Relaxed);
+    assert!(asked >= 1000, "the request flood reached replay: {asked}");
     assert!(
-        summary["rejected_by"]["replay"].as_f64().unwrap() >= 6.0 + flooded as f64,
-        "each bad episode counted, the {flooded} of the flood too: {summary}"
+        summary["rejected_by"]["replay"].as_f64().unwrap() >= 6.0 + flooded as f64 + 100.0,
+        "each bad episode counted, the {flooded} of the flood and the stranger's requests too: {summary}"
     );
     assert!(
         summary["rejected_by"]["actors"].as_f64().unwrap() >= 2.0,
         "bad and forged snapshots counted: {summary}"
     );
+    let told = STATS_FLOODED.load(std::sync::atomic::Ordering::Relaxed);
+    assert!(told >= 1000, "the stats flood reached the launcher: {told}");
     assert!(
-        summary["rejected_by"]["launcher"].as_f64().unwrap() >= 1.0,
-        "absurd stats counted: {summary}"
+        summary["rejected_by"]["launcher"].as_f64().unwrap() >= 1.0 + told as f64 / 2.0,
+        "absurd stats counted, and the {told} of the flood: {summary}"
     );
     assert!(
         summary["rejected_by"]["learner"].as_f64().unwrap() >= 2.0,
         "forged and implausible batches counted: {summary}"
     );
     assert!(
-        last["env_steps"].as_u64().unwrap() >= 100_000,
+        last["env_steps"].as_u64().unwrap() >= 200_000,
         "the run went on to its budget: {last}"
     );
     // The store only grew: nothing of what replay held was lost.
@@ -474,5 +524,90 @@ fn killing_the_launcher_takes_its_processes_and_the_next_launch_cleans_up() {
     // What the next launch does first.
     let removed = transport::remove_stale_domains();
     assert!(removed.contains(&domain), "{removed:?}");
+    assert_clean(&dir.0);
+}
+
+/// Only as the child of the test below (it returns at once without
+/// `HS_HOG_DOMAIN`): joins a run's domain, takes every free publisher of
+/// actor 1's episode inbox, says how many, and goes on taking any that a
+/// dead process frees until a signal stops it.
+#[test]
+#[ignore = "started by a_stranger_holding_every_spare_port_is_stopped_when_it_locks_a_restart_out"]
+fn port_hog() {
+    let Ok(domain_name) = std::env::var("HS_HOG_DOMAIN") else {
+        return;
+    };
+    let var = |k: &str| std::env::var(k).unwrap().parse::<u64>().unwrap();
+    let inbox = var("HS_HOG_INBOX") as usize;
+    let domain = Domain::join(&domain_name, var("HS_HOG_RUN"), "hog").unwrap();
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Fatal);
+    let mut held = Vec::new();
+    let mut said = false;
+    while domain.sleep(Duration::from_millis(5)) {
+        // A killed process's ports go back to the service once its node is
+        // cleaned up; whoever looks first gets them.
+        let _ = domain.node().try_cleanup_dead_nodes();
+        while let Ok(p) = domain.episode_publisher(1, inbox, 4096) {
+            held.push(p);
+        }
+        if !said {
+            println!("holding {}", held.len());
+            said = true;
+        }
+    }
+}
+
+#[test]
+fn a_stranger_holding_every_spare_port_is_stopped_when_it_locks_a_restart_out() {
+    let dir = TempDir::new("hog");
+    let mut child = launch(&dir.0, "bitflip15", &["run.total_env_steps=150000"]);
+    assert!(
+        wait_for_lines(&dir.0, 1, Duration::from_secs(300)),
+        "run made no progress"
+    );
+    let cfg = config(&dir.0);
+    let mut hog = Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "port_hog", "--ignored", "--nocapture"])
+        .env("HS_HOG_DOMAIN", cfg.domain())
+        .env("HS_HOG_RUN", cfg.run.run_id.to_string())
+        .env("HS_HOG_INBOX", cfg.replay.inbox_episodes.to_string())
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let out = hog.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+            if line.starts_with("holding") {
+                let _ = tx.send(line);
+            }
+        }
+    });
+    let said = rx
+        .recv_timeout(Duration::from_secs(30))
+        .expect("the hog joined the run's domain");
+    // Four publishers per inbox: actor 1 holds one, the hog the other three.
+    assert_eq!(said, "holding 3");
+    let victim = pid_of(&dir.0, "actor-1");
+    // SAFETY: kill(2) on a process of this test's run.
+    unsafe { libc::kill(victim, libc::SIGKILL) };
+    let stopped = wait_timeout(&mut hog, Duration::from_secs(60));
+    assert!(
+        stopped.is_some(),
+        "the launcher did not stop the process holding actor 1's ports"
+    );
+    let status = wait_timeout(&mut child, Duration::from_secs(600)).expect("run finished in time");
+    assert!(status.success(), "launcher exit: {status}");
+    let log = std::fs::read_to_string(dir.0.join("logs").join("actor-1.log")).unwrap();
+    assert!(
+        log.contains("every port of the service is taken"),
+        "actor 1 was locked out before the hog was stopped:\n{log}"
+    );
+    let last = metrics(&dir.0).pop().unwrap();
+    assert_eq!(last["final"], true);
+    assert!(last["env_steps"].as_u64().unwrap() >= 150_000, "{last}");
     assert_clean(&dir.0);
 }

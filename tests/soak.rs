@@ -4,6 +4,7 @@
 
 mod common;
 use common::*;
+use std::time::Duration;
 
 #[test]
 fn a_soaked_run_finishes_learned_and_its_report_counts_the_kills() {
@@ -61,4 +62,63 @@ fn a_soaked_run_finishes_learned_and_its_report_counts_the_kills() {
             "{kind}: {r}"
         );
     }
+}
+
+#[test]
+fn stopping_a_soak_stops_its_run() {
+    let dir = TempDir::new("soak-stop");
+    let run_dir = dir.0.join("run");
+    let mut soak = std::process::Command::new(bin_dir().join("hindsight"))
+        .current_dir(repo_root())
+        .args(["soak", "--minutes", "5", "--kill-every-s", "60"])
+        .args(["--set", "run.total_env_steps=50000000"])
+        .arg("--run-dir")
+        .arg(&run_dir)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    assert!(
+        wait_for_lines(&run_dir, 1, Duration::from_secs(120)),
+        "the soak's run never reported an epoch"
+    );
+    // SAFETY: kill(2) on a child this test started.
+    unsafe { libc::kill(soak.id() as i32, libc::SIGTERM) };
+    wait_timeout(&mut soak, Duration::from_secs(10)).expect("the soak did not stop");
+    // The launcher is told by the kernel that its parent is gone and stops
+    // the run as on Ctrl-C.
+    let t = std::time::Instant::now();
+    while !processes_naming(&run_dir).is_empty() && t.elapsed() < Duration::from_secs(40) {
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    assert_eq!(
+        processes_naming(&run_dir),
+        Vec::<String>::new(),
+        "outlived the soak"
+    );
+    let summary = std::fs::read_to_string(run_dir.join("summary.json")).unwrap();
+    assert!(
+        summary.contains("\"outcome\": \"interrupted\""),
+        "{summary}"
+    );
+    assert_clean(&run_dir);
+}
+
+/// The command lines of the live processes that name `dir`.
+fn processes_naming(dir: &std::path::Path) -> Vec<String> {
+    let dir = dir.to_string_lossy().to_string();
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .flatten()
+        .filter(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .parse::<i32>()
+                .is_ok_and(alive)
+        })
+        .filter_map(|e| std::fs::read(e.path().join("cmdline")).ok())
+        .map(|c| String::from_utf8_lossy(&c).replace('\0', " "))
+        .filter(|c| c.contains(&dir))
+        .collect()
 }

@@ -263,6 +263,7 @@ pub fn run(
                 protocol_version: PROTOCOL_VERSION,
                 batch_size: l.batch_size as u32,
                 run_id: cfg.run.run_id,
+                learner_id: cfg.run.learner_id,
                 seq,
                 sent_ns: protocol::now_ns(),
             };

@@ -768,7 +768,12 @@ pub fn exit_with(name: &str, result: Result<()>) -> std::process::ExitCode {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("{name}: {e:#}");
-            std::process::ExitCode::FAILURE
+            if e.chain().any(|c| c.is::<crate::transport::PortsTaken>()) {
+                // The launcher then stops whoever holds the run's ports.
+                std::process::ExitCode::from(crate::transport::PORTS_TAKEN_EXIT)
+            } else {
+                std::process::ExitCode::FAILURE
+            }
         }
     }
 }

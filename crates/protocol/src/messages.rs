@@ -102,6 +102,10 @@ pub struct BatchRequest {
     pub protocol_version: u32,
     pub batch_size: u32,
     pub run_id: u64,
+    /// The run's learner (`run.learner_id`): replay serves no one else, so
+    /// that a stranger's requests can neither take the rate limiter's
+    /// budget nor crowd the learner's out of the queue.
+    pub learner_id: u64,
     pub seq: u64,
     pub sent_ns: u64,
 }
@@ -315,7 +319,9 @@ impl Reject {
             Reject::Flags => "unknown flags",
             Reject::Action => "action outside the action space",
             Reject::Range => "a value no process of this kind can report",
-            Reject::Identity => "not from the run's learner",
+            Reject::Identity => {
+                "sender is not the run's (learner id, or a pid the launcher did not start)"
+            }
         }
     }
 }
@@ -536,12 +542,20 @@ pub fn validate_batch_values(v: &BatchView, b: &BatchBounds) -> Result<(), Rejec
     Ok(())
 }
 
-pub fn validate_request(r: &BatchRequest, run_id: u64, max_batch: usize) -> Result<(), Reject> {
+pub fn validate_request(
+    r: &BatchRequest,
+    run_id: u64,
+    learner_id: u64,
+    max_batch: usize,
+) -> Result<(), Reject> {
     if r.protocol_version != PROTOCOL_VERSION {
         return Err(Reject::Version);
     }
     if r.run_id != run_id {
         return Err(Reject::Run);
+    }
+    if r.learner_id != learner_id {
+        return Err(Reject::Identity);
     }
     if r.batch_size == 0 || r.batch_size as usize > max_batch {
         return Err(Reject::Steps);
@@ -768,15 +782,25 @@ mod tests {
             protocol_version: PROTOCOL_VERSION,
             batch_size: 0,
             run_id: 7,
+            learner_id: 3,
             seq: 0,
             sent_ns: 0,
         };
-        assert_eq!(validate_request(&r, 7, 256).unwrap_err(), Reject::Steps);
+        assert_eq!(validate_request(&r, 7, 3, 256).unwrap_err(), Reject::Steps);
         let r = BatchRequest {
             batch_size: 1000,
             ..r
         };
-        assert_eq!(validate_request(&r, 7, 256).unwrap_err(), Reject::Steps);
+        assert_eq!(validate_request(&r, 7, 3, 256).unwrap_err(), Reject::Steps);
+        let r = BatchRequest {
+            batch_size: 256,
+            ..r
+        };
+        assert_eq!(validate_request(&r, 7, 3, 256), Ok(()));
+        assert_eq!(
+            validate_request(&r, 7, 2, 256).unwrap_err(),
+            Reject::Identity
+        );
 
         let mut s = StatsMsg {
             protocol_version: PROTOCOL_VERSION,

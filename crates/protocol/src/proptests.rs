@@ -156,10 +156,20 @@ proptest! {
     }
 
     #[test]
-    fn requests_are_answered(size in any::<u32>(), run in prop_oneof![Just(7u64), any::<u64>()]) {
-        let r = BatchRequest { protocol_version: PROTOCOL_VERSION, batch_size: size, run_id: run, ..Default::default() };
-        if validate_request(&r, 7, 256).is_ok() {
-            prop_assert!((1..=256).contains(&size) && run == 7);
+    fn requests_are_answered(
+        size in any::<u32>(),
+        run in prop_oneof![Just(7u64), any::<u64>()],
+        learner in prop_oneof![Just(3u64), any::<u64>()],
+    ) {
+        let r = BatchRequest {
+            protocol_version: PROTOCOL_VERSION,
+            batch_size: size,
+            run_id: run,
+            learner_id: learner,
+            ..Default::default()
+        };
+        if validate_request(&r, 7, 3, 256).is_ok() {
+            prop_assert!((1..=256).contains(&size) && run == 7 && learner == 3);
         }
     }
 }

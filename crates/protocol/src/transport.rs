@@ -55,6 +55,61 @@ const MAX_PORTS: usize = 64;
 pub const BATCH_INBOX: usize = 8;
 const STATS_INBOX: usize = 512;
 
+/// The exit status of a process that could not open a port of its run
+/// because every one of them is taken (EX_TEMPFAIL): by a process that is
+/// not of the run, since the run's own never use them all.
+pub const PORTS_TAKEN_EXIT: u8 = 75;
+
+/// Every port (or node place) of a service is taken.
+#[derive(Debug)]
+pub struct PortsTaken(pub String);
+
+impl std::fmt::Display for PortsTaken {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: every port of the service is taken", self.0)
+    }
+}
+
+impl std::error::Error for PortsTaken {}
+
+/// A port-creation failure; [`PortsTaken`] when the service is full.
+fn port_error(what: impl std::fmt::Display, e: impl std::fmt::Debug) -> anyhow::Error {
+    let e = format!("{e:?}");
+    // iceoryx2 spells "full" as an `ExceedsMax...` variant in each of a
+    // dozen error enums (publishers, subscribers, notifiers, listeners,
+    // nodes), some nested in others.
+    if e.contains("ExceedsMaxSupported") || e.contains("ExceedsMaxNumberOfNodes") {
+        anyhow::Error::new(PortsTaken(format!("{what} ({e})")))
+    } else {
+        anyhow!("{what}: {e}")
+    }
+}
+
+/// Live processes with a node in `domain` that are not among `ours`:
+/// (pid, node name).
+pub fn foreign_nodes(domain: &str, ours: &[u32]) -> Vec<(u32, String)> {
+    let mut cfg = Config::default();
+    let Ok(prefix) = FileName::new(domain.as_bytes()) else {
+        return Vec::new();
+    };
+    cfg.global.prefix = prefix;
+    let mut found = Vec::new();
+    let _ = Node::<Ipc>::list(&cfg, |state| {
+        if let NodeState::Alive(view) = state
+            && let Some(d) = iceoryx2::node::NodeView::details(&view)
+        {
+            let pid = d.process_id().value() as u32;
+            if !ours.contains(&pid) {
+                found.push((pid, d.name().to_string()));
+            }
+        }
+        CallbackProgression::Continue
+    });
+    found.sort();
+    found.dedup();
+    found
+}
+
 /// Result of offering a message to its receivers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Delivery {
@@ -101,7 +156,7 @@ impl Domain {
             .name(&NodeName::new(node_name).map_err(|e| anyhow!("bad node name: {e:?}"))?)
             .config(&cfg)
             .create::<Ipc>()
-            .map_err(|e| anyhow!("cannot create iceoryx2 node: {e:?}"))?;
+            .map_err(|e| port_error("cannot create iceoryx2 node", e))?;
         Ok(Domain {
             node: Some(node),
             run_id,
@@ -141,21 +196,21 @@ impl Domain {
             .max_listeners(MAX_PORTS)
             .max_notifiers(MAX_PORTS)
             .open_or_create()
-            .map_err(|e| anyhow!("cannot open event service {name}: {e:?}"))
+            .map_err(|e| port_error(format!("cannot open event service {name}"), e))
     }
 
     pub fn listener(&self, name: &str) -> Result<Listener> {
         self.event(name)?
             .listener_builder()
             .create()
-            .map_err(|e| anyhow!("cannot create listener on {name}: {e:?}"))
+            .map_err(|e| port_error(format!("cannot create listener on {name}"), e))
     }
 
     pub fn notifier(&self, name: &str) -> Result<Notifier> {
         self.event(name)?
             .notifier_builder()
             .create()
-            .map_err(|e| anyhow!("cannot create notifier on {name}: {e:?}"))
+            .map_err(|e| port_error(format!("cannot create notifier on {name}"), e))
     }
 
     fn episodes(
@@ -178,7 +233,7 @@ impl Domain {
             .max_subscribers(4)
             .max_nodes(MAX_NODES)
             .open_or_create()
-            .map_err(|e| anyhow!("cannot open {EPISODES}/{actor}: {e:?}"))
+            .map_err(|e| port_error(format!("cannot open {EPISODES}/{actor}"), e))
     }
 
     pub fn episode_publisher(
@@ -195,7 +250,7 @@ impl Domain {
             // episode and waits for the replay's wake-up to try again.
             .set_backpressure_handler(|_| BackpressureAction::DiscardDataAndFail)
             .create()
-            .map_err(|e| anyhow!("cannot create episode publisher: {e:?}"))
+            .map_err(|e| port_error("cannot create episode publisher", e))
     }
 
     pub fn episode_subscriber(
@@ -207,7 +262,7 @@ impl Domain {
             .subscriber_builder()
             .buffer_size(inbox)
             .create()
-            .map_err(|e| anyhow!("cannot create episode subscriber: {e:?}"))
+            .map_err(|e| port_error("cannot create episode subscriber", e))
     }
 
     fn policy(
@@ -228,7 +283,7 @@ impl Domain {
             .max_subscribers(MAX_PORTS)
             .max_nodes(MAX_NODES)
             .open_or_create()
-            .map_err(|e| anyhow!("cannot open {POLICY}: {e:?}"))
+            .map_err(|e| port_error(format!("cannot open {POLICY}"), e))
     }
 
     pub fn policy_publisher(&self, max_len: usize) -> Result<SlicePublisher<PolicyHeader>> {
@@ -237,7 +292,7 @@ impl Domain {
             .initial_max_slice_len(max_len)
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .create()
-            .map_err(|e| anyhow!("cannot create policy publisher: {e:?}"))
+            .map_err(|e| port_error("cannot create policy publisher", e))
     }
 
     pub fn policy_subscriber(&self) -> Result<SliceSubscriber<PolicyHeader>> {
@@ -246,7 +301,7 @@ impl Domain {
             .buffer_size(1)
             .history_request(1)
             .create()
-            .map_err(|e| anyhow!("cannot create policy subscriber: {e:?}"))
+            .map_err(|e| port_error("cannot create policy subscriber", e))
     }
 
     fn requests(
@@ -264,14 +319,14 @@ impl Domain {
             .max_subscribers(4)
             .max_nodes(MAX_NODES)
             .open_or_create()
-            .map_err(|e| anyhow!("cannot open {BATCH_REQUESTS}: {e:?}"))
+            .map_err(|e| port_error(format!("cannot open {BATCH_REQUESTS}"), e))
     }
 
     pub fn request_publisher(&self) -> Result<Publisher<BatchRequest>> {
         self.requests()?
             .publisher_builder()
             .create()
-            .map_err(|e| anyhow!("cannot create request publisher: {e:?}"))
+            .map_err(|e| port_error("cannot create request publisher", e))
     }
 
     pub fn request_subscriber(&self) -> Result<Subscriber<BatchRequest>> {
@@ -279,7 +334,7 @@ impl Domain {
             .subscriber_builder()
             .buffer_size(16)
             .create()
-            .map_err(|e| anyhow!("cannot create request subscriber: {e:?}"))
+            .map_err(|e| port_error("cannot create request subscriber", e))
     }
 
     fn batches(
@@ -299,7 +354,7 @@ impl Domain {
             .max_subscribers(4)
             .max_nodes(MAX_NODES)
             .open_or_create()
-            .map_err(|e| anyhow!("cannot open {BATCHES}: {e:?}"))
+            .map_err(|e| port_error(format!("cannot open {BATCHES}"), e))
     }
 
     pub fn batch_publisher(&self, max_len: usize) -> Result<SlicePublisher<BatchHeader>> {
@@ -308,7 +363,7 @@ impl Domain {
             .initial_max_slice_len(max_len)
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .create()
-            .map_err(|e| anyhow!("cannot create batch publisher: {e:?}"))
+            .map_err(|e| port_error("cannot create batch publisher", e))
     }
 
     pub fn batch_subscriber(&self) -> Result<SliceSubscriber<BatchHeader>> {
@@ -316,7 +371,7 @@ impl Domain {
             .subscriber_builder()
             .buffer_size(BATCH_INBOX)
             .create()
-            .map_err(|e| anyhow!("cannot create batch subscriber: {e:?}"))
+            .map_err(|e| port_error("cannot create batch subscriber", e))
     }
 
     fn stats(
@@ -333,14 +388,14 @@ impl Domain {
             .max_subscribers(8)
             .max_nodes(MAX_NODES)
             .open_or_create()
-            .map_err(|e| anyhow!("cannot open {STATS}: {e:?}"))
+            .map_err(|e| port_error(format!("cannot open {STATS}"), e))
     }
 
     pub fn stats_publisher(&self) -> Result<Publisher<StatsMsg>> {
         self.stats()?
             .publisher_builder()
             .create()
-            .map_err(|e| anyhow!("cannot create stats publisher: {e:?}"))
+            .map_err(|e| port_error("cannot create stats publisher", e))
     }
 
     pub fn stats_subscriber(&self) -> Result<Subscriber<StatsMsg>> {
@@ -348,7 +403,7 @@ impl Domain {
             .subscriber_builder()
             .buffer_size(STATS_INBOX)
             .create()
-            .map_err(|e| anyhow!("cannot create stats subscriber: {e:?}"))
+            .map_err(|e| port_error("cannot create stats subscriber", e))
     }
 }
 

@@ -186,7 +186,12 @@ pub fn run(cfg: &RunConfig, snapshot_dir: Option<&std::path::Path>) -> Result<()
         for _ in 0..MAX_PENDING {
             match requests.receive() {
                 Ok(Some(s)) => {
-                    match protocol::validate_request(s.payload(), cfg.run.run_id, max_batch) {
+                    match protocol::validate_request(
+                        s.payload(),
+                        cfg.run.run_id,
+                        cfg.run.learner_id,
+                        max_batch,
+                    ) {
                         Ok(()) if pending.len() >= MAX_PENDING => {
                             rejects.record("batch request", protocol::Reject::Range)
                         }
