@@ -172,6 +172,11 @@ def action_probe(env):
     probe = {}
     probe["zero_action_grip_displacement"], _ = run([0, 0, 0, 0])
     probe["plus_z_grip_displacement"], _ = run([0, 0, 1, 0])
+    # The share of the commanded 5 cm a step the gripper moves, along each
+    # axis and at half the action (is the response linear?).
+    probe["plus_x_grip_displacement"], _ = run([1, 0, 0, 0])
+    probe["minus_y_grip_displacement"], _ = run([0, -1, 0, 0])
+    probe["half_plus_x_grip_displacement"], _ = run([0.5, 0, 0, 0])
     if not u.block_gripper:
         _, probe["open_finger_qpos"] = run([0, 0, 0, 1])
         _, probe["close_finger_qpos"] = run([0, 0, 0, -1])

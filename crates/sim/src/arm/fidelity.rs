@@ -329,6 +329,36 @@ mod tests {
     }
 
     #[test]
+    fn the_gripper_moves_a_step_as_far_as_fetchs() {
+        // Fetch's gripper under a held action, steps 2 to 10 (its first is
+        // shorter, from rest): 3.2-3.4 cm a step along +z and -y at full
+        // action, 1.5-1.65 cm along +x at half (FetchPush-v4, reset seed 0).
+        let per_step = |a: [f32; 4], axis: usize| {
+            let mut env = Fetch::new(Task::Push);
+            env.reset(0);
+            let mut at = env.grip()[axis];
+            let mut steps = Vec::new();
+            for _ in 0..10 {
+                env.step(&a);
+                steps.push((env.grip()[axis] - at).abs());
+                at = env.grip()[axis];
+            }
+            steps
+        };
+        for (a, axis, lo, hi) in [
+            ([0.0, 0.0, 1.0, 0.0], 2, 0.031, 0.035),
+            ([0.0, -1.0, 0.0, 0.0], 1, 0.031, 0.035),
+            ([0.5, 0.0, 0.0, 0.0], 0, 0.015, 0.0175),
+        ] {
+            let s = per_step(a, axis);
+            assert!(
+                s[1..].iter().all(|&d| (lo..=hi).contains(&d)),
+                "{a:?}: {s:?}"
+            );
+        }
+    }
+
+    #[test]
     fn the_gripper_goes_as_far_as_the_arm_reaches_not_to_a_box() {
         // Fetch has no workspace box. The one this arm once had stopped the
         // gripper 0.45 m to the side of its start and 0.3 m above it.

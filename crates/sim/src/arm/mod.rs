@@ -32,6 +32,14 @@ pub const PAD_HALF: [f32; 3] = [0.012, 0.006, 0.022];
 /// Most each finger opens (inner face from the centre plane), Fetch's finger joint range.
 pub const MAX_OPEN: f32 = 0.05;
 pub const CONTROL_DT: f32 = 0.04;
+/// How far the gripper moves in a step per unit of action. Fetch asks its
+/// mocap for 5 cm, but the weld lags: under a held full action its gripper
+/// moves 3.3 cm a step along x, y and z (a little less in its first step,
+/// from rest), and half that at half the action
+/// (`bench/peer/fetch_resets.py`, `action_probe`). Our hand reaches its
+/// target within the step, so its target is the step Fetch's gripper
+/// makes, not the one Fetch asks for.
+pub const GRIP_STEP: f32 = 0.033;
 const SUBSTEPS: usize = 7;
 pub const DISTANCE_THRESHOLD: f32 = 0.05;
 /// The hand's pull towards its target: N/m, N·s/m, and the most force (N).
@@ -646,11 +654,12 @@ impl GoalEnv for Fetch {
     fn step(&mut self, action: &[f32]) -> StepInfo {
         let a: [f32; 4] =
             std::array::from_fn(|i| action.get(i).copied().unwrap_or(0.0).clamp(-1.0, 1.0));
-        // As Fetch: the target is the gripper's position now plus 5 cm per
-        // unit of action, and a finger's target its opening now plus the
-        // fourth entry (clipped to its range). No box: only what the table
-        // (the pads stay above it) and the arm's reach impose.
-        let mut target = self.grip + Vector3::new(a[0], a[1], a[2]) * 0.05;
+        // As Fetch: the target is the gripper's position now plus what
+        // Fetch's gripper moves per unit of action (GRIP_STEP), and a
+        // finger's target its opening now plus the fourth entry (clipped to
+        // its range). No box: only what the table (the pads stay above it)
+        // and the arm's reach impose.
+        let mut target = self.grip + Vector3::new(a[0], a[1], a[2]) * GRIP_STEP;
         target.z = target.z.max(GRIP_MIN_Z);
         let target = reach(target);
         let open = if self.task.gripper_free() {

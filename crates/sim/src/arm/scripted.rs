@@ -2,12 +2,12 @@
 //! prove each task solvable and its success measure right, and they drive
 //! the physics tests and the picture command.
 
-use super::{CUBE_HALF, PAD_HALF, PUCK_RADIUS, TABLE_TOP, Task};
+use super::{CUBE_HALF, GRIP_STEP, PAD_HALF, PUCK_RADIUS, TABLE_TOP, Task};
 use crate::Obs;
 
-/// Step towards `target`, as far as one action (5 cm) allows.
+/// Step towards `target`, as far as one action (`GRIP_STEP`) allows.
 fn towards(from: [f32; 3], to: [f32; 3], gain: f32) -> [f32; 3] {
-    std::array::from_fn(|i| ((to[i] - from[i]) / 0.05 * gain).clamp(-1.0, 1.0))
+    std::array::from_fn(|i| ((to[i] - from[i]) / GRIP_STEP * gain).clamp(-1.0, 1.0))
 }
 
 fn xy_dist(a: [f32; 3], b: [f32; 3]) -> f32 {
@@ -95,7 +95,7 @@ impl Scripted {
             }
             let speed = (speed + 0.2).min(wanted).min(1.2);
             self.strike = Some(speed);
-            let step = speed * super::CONTROL_DT / 0.05;
+            let step = speed * super::CONTROL_DT / GRIP_STEP;
             return [dir[0] * step, dir[1] * step, 0.0, -1.0];
         }
         // Closed pads form a square block; touch the puck with the block's

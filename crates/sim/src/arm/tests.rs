@@ -84,7 +84,8 @@ fn scripted_grasp(seed: u64) -> (f32, f32) {
     let go = |env: &mut Fetch, target: [f32; 3], open: f32, steps: usize| {
         for _ in 0..steps {
             let g = env.grip();
-            let a: [f32; 3] = std::array::from_fn(|i| ((target[i] - g[i]) / 0.05).clamp(-1.0, 1.0));
+            let a: [f32; 3] =
+                std::array::from_fn(|i| ((target[i] - g[i]) / GRIP_STEP).clamp(-1.0, 1.0));
             env.step(&[a[0], a[1], a[2], open]);
         }
     };
@@ -193,11 +194,13 @@ fn a_scripted_strike_slides_the_puck() {
     let behind = [start[0] - 0.06, start[1], TABLE_TOP + 0.03];
     for _ in 0..12 {
         let g = env.grip();
-        let a: [f32; 3] = std::array::from_fn(|i| ((behind[i] - g[i]) / 0.05).clamp(-1.0, 1.0));
+        let a: [f32; 3] =
+            std::array::from_fn(|i| ((behind[i] - g[i]) / GRIP_STEP).clamp(-1.0, 1.0));
         env.step(&[a[0], a[1], a[2], -1.0]);
     }
+    // A full action: 0.83 m/s, as fast as Fetch's gripper goes.
     for _ in 0..2 {
-        env.step(&[0.7, 0.0, 0.0, -1.0]);
+        env.step(&[1.0, 0.0, 0.0, -1.0]);
     }
     for _ in 0..35 {
         env.step(&[0.0, 0.0, 0.5, -1.0]);
