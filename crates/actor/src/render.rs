@@ -1,7 +1,7 @@
 //! A trained policy's episode as a PNG sheet: what the agent does.
 
 use anyhow::{Context, Result, bail};
-use learner::PolicyNet;
+use policy::PolicyNet;
 use protocol::RunConfig;
 use std::path::Path;
 
@@ -28,7 +28,7 @@ pub fn render_policy(
             cfg.env.kind
         );
     };
-    let ck = learner::checkpoint::load(checkpoint)?;
+    let ck = policy::checkpoint::load(checkpoint)?;
     let hidden = &ck.sizes[1..ck.sizes.len() - 1];
     let n_out = *ck.sizes.last().expect("checked by load");
     let mut net = PolicyNet::new(
@@ -37,7 +37,7 @@ pub fn render_policy(
         n_out,
         ck.head,
         cfg.learner.normalize.then_some(cfg.learner.norm_clip),
-        learner::service::device(&cfg)?.without_autodiff(),
+        policy::device(&cfg)?.without_autodiff(),
     );
     if net.layout_hash() != ck.layout_hash || n_out != 4 {
         bail!(

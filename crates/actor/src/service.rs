@@ -2,118 +2,23 @@
 
 use crate::stepper::{Explore, Finished, Stepper};
 use anyhow::Result;
-use learner::PolicyNet;
+use policy::snapshot::PolicyIn;
 use protocol::transport::{self, Delivery, Domain, SliceSubscriber};
 use protocol::{
-    Dims, POLICY_FINAL, PolicyHeader, RejectCounter, RunConfig, STATS_VALUES, Source,
-    actor_stats as st, eval_stats as ev,
+    Dims, PolicyHeader, RejectCounter, RunConfig, STATS_VALUES, Source, actor_stats as st,
+    eval_stats as ev,
 };
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-/// The newest policy this process holds.
-struct Current {
-    net: PolicyNet,
-    version: Option<u64>,
-    env_steps: u64,
-    updates: u64,
-    final_: bool,
-    /// Send-to-load time of the newest snapshot, milliseconds.
-    latency_ms: f64,
-    /// When the held snapshot was taken (how far the learner can have gone since).
-    taken: Instant,
-}
-
-impl Current {
-    /// Takes the newest valid snapshot waiting on the subscriber, if any:
-    /// well-formed, from the run's learner, its version ahead of the one
-    /// held by no more than the learner could have gone since.
-    fn poll(
-        &mut self,
-        sub: &SliceSubscriber<PolicyHeader>,
-        d: &Dims,
-        cfg: &RunConfig,
-        rejects: &mut RejectCounter,
-    ) -> Result<bool> {
-        let mut changed = false;
-        // Bounded: a flood of snapshots cannot keep this process from its work.
-        for _ in 0..64 {
-            let Some(s) = sub
-                .receive()
-                .map_err(|e| anyhow::anyhow!("policy receive: {e:?}"))?
-            else {
-                break;
-            };
-            let h = *s.user_header();
-            if self.version.is_some_and(|v| h.version <= v) {
-                continue;
-            }
-            let checked = protocol::validate_policy(
-                &h,
-                s.payload(),
-                d,
-                cfg.run.run_id,
-                self.net.layout_hash(),
-                self.net.n_weights(),
-            )
-            .and_then(|parts| {
-                protocol::check_snapshot(
-                    &h,
-                    cfg.run.learner_id,
-                    self.version,
-                    self.taken.elapsed().as_secs_f64(),
-                    cfg.restore_version_jump(),
-                )
-                .map(|()| parts)
-            });
-            match checked {
-                Ok((norm, weights)) => {
-                    self.net.load(norm, weights);
-                    self.version = Some(h.version);
-                    self.env_steps = h.env_steps;
-                    self.updates = h.updates;
-                    self.final_ = h.flags & POLICY_FINAL != 0;
-                    self.latency_ms = protocol::now_ns().saturating_sub(h.sent_ns) as f64 / 1e6;
-                    self.taken = Instant::now();
-                    changed = true;
-                }
-                Err(r) => rejects.record("policy snapshot", r),
-            }
-        }
-        Ok(changed)
-    }
-}
-
 fn setup(
     cfg: &RunConfig,
     name: &str,
-) -> Result<(Domain, Dims, Current, SliceSubscriber<PolicyHeader>)> {
-    let (dims, spec) = learner::service::dims(cfg)?;
-    let (head, n_out) = learner::algo::policy_shape(cfg, &spec)?;
-    let net = PolicyNet::new(
-        (dims.obs, dims.goal),
-        &cfg.learner.hidden,
-        n_out,
-        head,
-        cfg.learner.normalize.then_some(cfg.learner.norm_clip),
-        learner::service::device(cfg)?.without_autodiff(),
-    );
+) -> Result<(Domain, Dims, PolicyIn, SliceSubscriber<PolicyHeader>)> {
+    let (dims, net) = policy::acting_net(cfg)?;
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, name)?;
     let sub = domain.policy_subscriber()?;
-    Ok((
-        domain,
-        dims,
-        Current {
-            net,
-            version: None,
-            env_steps: 0,
-            updates: 0,
-            final_: false,
-            latency_ms: 0.0,
-            taken: Instant::now(),
-        },
-        sub,
-    ))
+    Ok((domain, dims, PolicyIn::new(net), sub))
 }
 
 fn envs(cfg: &RunConfig, n: usize) -> Result<Vec<Box<dyn sim::GoalEnv>>> {
@@ -167,11 +72,11 @@ pub fn run_actor(cfg: &RunConfig, id: u32, incarnation: u32) -> Result<()> {
     let mut running = true;
     while running {
         cur.poll(&policy_sub, &dims, cfg, &mut rejects)?;
-        running = domain.keep_running() && !cur.final_;
-        if cur.final_ {
+        running = domain.keep_running() && !cur.is_final();
+        if cur.is_final() {
             tracing::info!(id, "final policy received; actor done");
         }
-        let Some(version) = cur.version else {
+        let Some(version) = cur.version() else {
             transport::wait_for(&wake, Duration::from_millis(100));
             continue;
         };
@@ -249,12 +154,12 @@ pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
     let mut episodes = 0u64;
     while domain.keep_running() {
         cur.poll(&policy_sub, &dims, cfg, &mut rejects)?;
-        let Some(version) = cur.version else {
+        let Some(version) = cur.version() else {
             transport::wait_for(&wake, Duration::from_millis(100));
             continue;
         };
-        let epoch = cur.env_steps / cfg.run.epoch_env_steps;
-        if epoch < next_epoch && !cur.final_ {
+        let epoch = cur.env_steps() / cfg.run.epoch_env_steps;
+        if epoch < next_epoch && !cur.is_final() {
             transport::wait_for(&wake, Duration::from_millis(100));
             continue;
         }
@@ -271,13 +176,13 @@ pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
         let rate = wins as f64 / cfg.run.eval_episodes as f64;
         let mut v = [0.0; STATS_VALUES];
         v[ev::EPOCH] = epoch as f64;
-        v[ev::ENV_STEPS] = cur.env_steps as f64;
+        v[ev::ENV_STEPS] = cur.env_steps() as f64;
         v[ev::SUCCESS_RATE] = rate;
         v[ev::POLICY_VERSION] = version as f64;
         v[ev::EPISODES] = episodes as f64;
-        v[ev::FINAL] = cur.final_ as u8 as f64;
+        v[ev::FINAL] = cur.is_final() as u8 as f64;
         v[ev::REJECTED] = rejects.total() as f64;
-        v[ev::UPDATES] = cur.updates as f64;
+        v[ev::UPDATES] = cur.updates() as f64;
         seq += 1;
         transport::send_value(
             &stats,
@@ -285,12 +190,12 @@ pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
         )?;
         tracing::info!(
             epoch,
-            env_steps = cur.env_steps,
+            env_steps = cur.env_steps(),
             success = rate,
             "evaluated"
         );
         next_epoch = epoch + 1;
-        if cur.final_ {
+        if cur.is_final() {
             // Let the launcher read the last report before this port goes.
             domain.sleep(Duration::from_millis(300));
             break;

@@ -1,7 +1,7 @@
 //! Steps a set of environments with one policy, batching inference across
 //! them, explores, and collects finished episodes in the wire layout.
 
-use learner::{Head, PolicyNet};
+use policy::{Head, PolicyNet};
 use protocol::{Dims, EPISODE_TEST, EpisodeHeader, PROTOCOL_VERSION};
 use rand::{Rng, RngCore, SeedableRng, rngs::SmallRng};
 use rand_distr::StandardNormal;
@@ -163,7 +163,7 @@ impl Stepper {
                 let a = if random {
                     self.rng.random_range(0..n)
                 } else {
-                    learner::nets::argmax(out)
+                    policy::net::argmax(out)
                 };
                 self.action.push(a as f32);
             }

@@ -3,7 +3,7 @@
 
 use crate::nets::{Head, NetState};
 use crate::{ddpg::Ddpg, dqn::Dqn};
-use anyhow::{Result, bail};
+use anyhow::Result;
 use burn::tensor::Device;
 use protocol::{BatchView, Dims, RunConfig};
 
@@ -35,21 +35,6 @@ pub trait Algorithm {
     fn restore(&mut self, nets: &[NetState], updates: u64) -> Result<()>;
 }
 
-/// Policy head and output width for a run: DQN's Q values per discrete
-/// action, or DDPG's actions. `RunConfig::validate` has already refused an
-/// algorithm that does not fit the action space, with the fix; this is the
-/// guard for a config that skipped it.
-pub fn policy_shape(cfg: &RunConfig, spec: &sim::EnvSpec) -> Result<(Head, usize)> {
-    match (cfg.learner.algo.as_str(), spec.discrete_actions) {
-        ("dqn", Some(n)) => Ok((Head::QValues, n)),
-        ("ddpg", None) => Ok((Head::Tanh, spec.act_dim)),
-        (algo, _) => bail!(
-            "learner.algo {algo:?} does not fit the action space of env {}",
-            cfg.env.kind
-        ),
-    }
-}
-
 pub fn build(
     cfg: &RunConfig,
     dims: &Dims,
@@ -57,7 +42,7 @@ pub fn build(
     device: Device,
 ) -> Result<Box<dyn Algorithm>> {
     let l = &cfg.learner;
-    Ok(match policy_shape(cfg, spec)? {
+    Ok(match policy::policy_shape(cfg, spec)? {
         (Head::QValues, n) => Box::new(Dqn::new(dims.obs, dims.goal, n, l, cfg.run.seed, device)),
         (Head::Tanh, a) => Box::new(Ddpg::new((dims.obs, dims.goal, a), l, cfg.run.seed, device)),
     })

@@ -327,7 +327,7 @@ mod tests {
     #[cfg(feature = "ndarray")]
     #[test]
     fn learns_a_one_step_continuous_bandit_on_ndarray() {
-        let dev = crate::service::device_named("ndarray").unwrap();
+        let dev = policy::device_named("ndarray").unwrap();
         let (a, _) = bandit(dev);
         assert!((a[0] - 0.5).abs() < 0.1, "action {a:?}, expected about 0.5");
     }

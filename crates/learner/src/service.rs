@@ -3,96 +3,14 @@
 //! environment-step budget is spent.
 
 use anyhow::{Result, bail};
-use burn::tensor::Device;
 use iceoryx2::port::update_connections::UpdateConnections;
-use protocol::transport::{self, Delivery, Domain, SlicePublisher};
+use policy::snapshot::{PolicyOut, SnapshotInfo};
+use protocol::transport::{self, Delivery, Domain};
 use protocol::{
-    BatchRequest, Dims, POLICY_FINAL, PROTOCOL_VERSION, PolicyHeader, RejectCounter, RunConfig,
-    STATS_VALUES, Source, learner_stats as ls,
+    BatchRequest, PROTOCOL_VERSION, RejectCounter, RunConfig, STATS_VALUES, Source,
+    learner_stats as ls,
 };
 use std::time::{Duration, Instant};
-
-/// The device a process computes on, by `learner.backend`: "flex" (pure
-/// Rust, the default) or "ndarray" (when built with the `ndarray` feature,
-/// which is on by default).
-pub fn device_named(name: &str) -> Result<Device> {
-    match name {
-        "flex" => Ok(Device::flex()),
-        #[cfg(feature = "ndarray")]
-        #[allow(deprecated)]
-        // burn 0.22 deprecates ndarray in favour of flex; still supported
-        "ndarray" => Ok(Device::ndarray()),
-        #[cfg(not(feature = "ndarray"))]
-        "ndarray" => bail!(
-            "learner.backend = \"ndarray\" needs a build with the ndarray feature (cargo build --features ndarray)"
-        ),
-        other => bail!("learner.backend {other:?} is unknown (known: \"flex\", \"ndarray\")"),
-    }
-}
-
-pub fn device(cfg: &RunConfig) -> Result<Device> {
-    device_named(&cfg.learner.backend)
-}
-
-pub fn dims(cfg: &RunConfig) -> Result<(Dims, sim::EnvSpec)> {
-    let env = sim::make_env(&cfg.env.kind, cfg.env.bits)?;
-    let s = env.spec();
-    Ok((
-        Dims {
-            obs: s.obs_dim,
-            goal: s.goal_dim,
-            act: s.act_dim,
-            max_steps: s.max_steps,
-        },
-        s,
-    ))
-}
-
-/// Where policy snapshots go, and what every snapshot of this run shares.
-pub struct PolicyOut {
-    pub publisher: SlicePublisher<PolicyHeader>,
-    pub run_id: u64,
-    pub learner_id: u64,
-    pub dims: Dims,
-    pub layout_hash: u64,
-}
-
-impl PolicyOut {
-    /// Sends one snapshot: header, normaliser statistics, weights.
-    pub fn send(
-        &self,
-        version: u64,
-        flags: u32,
-        env_steps: u64,
-        updates: u64,
-        norm: &[f32],
-        weights: &[f32],
-    ) -> Result<()> {
-        let d = &self.dims;
-        let len = protocol::policy_len(d, weights.len());
-        let header = PolicyHeader {
-            protocol_version: PROTOCOL_VERSION,
-            flags,
-            run_id: self.run_id,
-            learner_id: self.learner_id,
-            version,
-            layout_hash: self.layout_hash,
-            env_steps,
-            updates,
-            sent_ns: protocol::now_ns(),
-            obs_dim: d.obs as u32,
-            goal_dim: d.goal as u32,
-            n_weights: weights.len() as u32,
-            payload_len: len as u32,
-        };
-        transport::send_slice_with(&self.publisher, header, len, |buf| {
-            let (n, w) = buf.split_at_mut(norm.len());
-            n.copy_from_slice(norm);
-            w.copy_from_slice(weights);
-        })?;
-        Ok(())
-    }
-}
 
 /// The training state at `path`, when there is one of this run that fits
 /// this configuration; a state of another run is left alone (and will be
@@ -147,9 +65,9 @@ pub fn run(
     checkpoints: Option<&std::path::Path>,
     env_steps_seen: u64,
 ) -> Result<()> {
-    let (dims, spec) = dims(cfg)?;
+    let (dims, spec) = policy::dims(cfg)?;
     let l = &cfg.learner;
-    let mut algo = crate::algo::build(cfg, &dims, &spec, device(cfg)?)?;
+    let mut algo = crate::algo::build(cfg, &dims, &spec, policy::device(cfg)?)?;
     let sizes = algo.policy_sizes().to_vec();
     let layout = crate::nets::layout_hash(algo.head().name(), &sizes);
     let n_weights = crate::nets::n_weights(&sizes);
@@ -192,10 +110,12 @@ pub fn run(
         );
     }
     policy.send(
-        version,
-        0,
-        env_steps,
-        algo.updates(),
+        SnapshotInfo {
+            version,
+            env_steps,
+            updates: algo.updates(),
+            final_: false,
+        },
         &norm,
         algo.policy_weights(),
     )?;
@@ -351,10 +271,12 @@ pub fn run(
             if algo.updates().is_multiple_of(l.publish_every) && guard.policy_ok(algo.as_mut())? {
                 version += 1;
                 policy.send(
-                    version,
-                    0,
-                    env_steps,
-                    algo.updates(),
+                    SnapshotInfo {
+                        version,
+                        env_steps,
+                        updates: algo.updates(),
+                        final_: false,
+                    },
                     &norm,
                     algo.policy_weights(),
                 )?;
@@ -422,10 +344,12 @@ pub fn run(
         guard.policy_ok(algo.as_mut())?;
         version += 1;
         policy.send(
-            version,
-            POLICY_FINAL,
-            env_steps,
-            algo.updates(),
+            SnapshotInfo {
+                version,
+                env_steps,
+                updates: algo.updates(),
+                final_: true,
+            },
             &norm,
             algo.policy_weights(),
         )?;

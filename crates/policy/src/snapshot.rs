@@ -1,0 +1,166 @@
+//! Policy snapshots: the learner's [`PolicyOut`] sends them, every actor's
+//! and the evaluator's [`PolicyIn`] takes the newest valid one. Both speak
+//! of a snapshot through [`SnapshotInfo`], so what one side writes and the
+//! other reads is one type.
+
+use crate::PolicyNet;
+use anyhow::Result;
+use protocol::transport::{self, SlicePublisher, SliceSubscriber};
+use protocol::{Dims, POLICY_FINAL, PROTOCOL_VERSION, PolicyHeader, RejectCounter, RunConfig};
+use std::time::Instant;
+
+/// What a snapshot says beside its weights and normaliser statistics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SnapshotInfo {
+    pub version: u64,
+    /// The learner's env-step count when it sent the snapshot.
+    pub env_steps: u64,
+    pub updates: u64,
+    /// The run's last policy: its budget is spent.
+    pub final_: bool,
+}
+
+impl SnapshotInfo {
+    fn of(h: &PolicyHeader) -> Self {
+        SnapshotInfo {
+            version: h.version,
+            env_steps: h.env_steps,
+            updates: h.updates,
+            final_: h.flags & POLICY_FINAL != 0,
+        }
+    }
+}
+
+/// Where policy snapshots go, and what every snapshot of this run shares.
+pub struct PolicyOut {
+    pub publisher: SlicePublisher<PolicyHeader>,
+    pub run_id: u64,
+    pub learner_id: u64,
+    pub dims: Dims,
+    pub layout_hash: u64,
+}
+
+impl PolicyOut {
+    /// Sends one snapshot: header, normaliser statistics, weights.
+    pub fn send(&self, info: SnapshotInfo, norm: &[f32], weights: &[f32]) -> Result<()> {
+        let d = &self.dims;
+        let len = protocol::policy_len(d, weights.len());
+        let header = PolicyHeader {
+            protocol_version: PROTOCOL_VERSION,
+            flags: if info.final_ { POLICY_FINAL } else { 0 },
+            run_id: self.run_id,
+            learner_id: self.learner_id,
+            version: info.version,
+            layout_hash: self.layout_hash,
+            env_steps: info.env_steps,
+            updates: info.updates,
+            sent_ns: protocol::now_ns(),
+            obs_dim: d.obs as u32,
+            goal_dim: d.goal as u32,
+            n_weights: weights.len() as u32,
+            payload_len: len as u32,
+        };
+        transport::send_slice_with(&self.publisher, header, len, |buf| {
+            let (n, w) = buf.split_at_mut(norm.len());
+            n.copy_from_slice(norm);
+            w.copy_from_slice(weights);
+        })?;
+        Ok(())
+    }
+}
+
+/// The newest policy a process that acts holds.
+pub struct PolicyIn {
+    pub net: PolicyNet,
+    /// The snapshot loaded into `net`; none before the first.
+    pub held: Option<SnapshotInfo>,
+    /// Send-to-load time of the newest snapshot, milliseconds.
+    pub latency_ms: f64,
+    /// When the held snapshot was taken (how far the learner can have gone since).
+    taken: Instant,
+}
+
+impl PolicyIn {
+    pub fn new(net: PolicyNet) -> Self {
+        PolicyIn {
+            net,
+            held: None,
+            latency_ms: 0.0,
+            taken: Instant::now(),
+        }
+    }
+
+    pub fn version(&self) -> Option<u64> {
+        self.held.map(|h| h.version)
+    }
+
+    /// The held snapshot's env steps; 0 before the first.
+    pub fn env_steps(&self) -> u64 {
+        self.held.map_or(0, |h| h.env_steps)
+    }
+
+    pub fn updates(&self) -> u64 {
+        self.held.map_or(0, |h| h.updates)
+    }
+
+    /// Whether the held snapshot is the run's last.
+    pub fn is_final(&self) -> bool {
+        self.held.is_some_and(|h| h.final_)
+    }
+
+    /// Takes the newest valid snapshot waiting on the subscriber, if any:
+    /// well-formed, from the run's learner, its version ahead of the one
+    /// held by no more than the learner could have gone since. True when
+    /// a new one was loaded.
+    pub fn poll(
+        &mut self,
+        sub: &SliceSubscriber<PolicyHeader>,
+        d: &Dims,
+        cfg: &RunConfig,
+        rejects: &mut RejectCounter,
+    ) -> Result<bool> {
+        let mut changed = false;
+        // Bounded: a flood of snapshots cannot keep this process from its work.
+        for _ in 0..64 {
+            let Some(s) = sub
+                .receive()
+                .map_err(|e| anyhow::anyhow!("policy receive: {e:?}"))?
+            else {
+                break;
+            };
+            let h = *s.user_header();
+            if self.version().is_some_and(|v| h.version <= v) {
+                continue;
+            }
+            let checked = protocol::validate_policy(
+                &h,
+                s.payload(),
+                d,
+                cfg.run.run_id,
+                self.net.layout_hash(),
+                self.net.n_weights(),
+            )
+            .and_then(|parts| {
+                protocol::check_snapshot(
+                    &h,
+                    cfg.run.learner_id,
+                    self.version(),
+                    self.taken.elapsed().as_secs_f64(),
+                    cfg.restore_version_jump(),
+                )
+                .map(|()| parts)
+            });
+            match checked {
+                Ok((norm, weights)) => {
+                    self.net.load(norm, weights);
+                    self.held = Some(SnapshotInfo::of(&h));
+                    self.latency_ms = protocol::now_ns().saturating_sub(h.sent_ns) as f64 / 1e6;
+                    self.taken = Instant::now();
+                    changed = true;
+                }
+                Err(r) => rejects.record("policy snapshot", r),
+            }
+        }
+        Ok(changed)
+    }
+}
