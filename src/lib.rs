@@ -16,13 +16,7 @@ use protocol::transport;
 use std::fs::File;
 use std::path::PathBuf;
 
-/// A run folder's files, by name.
-pub const CONFIG: &str = "config.toml";
-pub const METRICS: &str = "metrics.jsonl";
-pub const SUMMARY: &str = "summary.json";
-pub const CURVE: &str = "curve.png";
-/// One JSON line per launch of a run: the first, then each `--resume`.
-pub const LAUNCHES: &str = "launches.jsonl";
+use protocol::run_folder::{CONFIG, LAUNCHES, METRICS, RunFolder, SUMMARY};
 
 /// How a launch ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -225,8 +219,8 @@ pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
         };
         (cfg, run_dir, first)
     };
-    std::fs::create_dir_all(run_dir.join("logs"))?;
-    std::fs::create_dir_all(run_dir.join("pids"))?;
+    std::fs::create_dir_all(RunFolder(&run_dir).logs())?;
+    std::fs::create_dir_all(RunFolder(&run_dir).pids())?;
     let config_path = run_dir.join(CONFIG);
     std::fs::write(&config_path, cfg.to_toml())?;
     record_launch(&run_dir, &earlier)?;

@@ -1,4 +1,5 @@
 use clap::{Parser, Subcommand};
+use protocol::run_folder::RunFolder;
 use std::path::PathBuf;
 
 /// hindsight: distributed Hindsight Experience Replay.
@@ -335,10 +336,9 @@ fn main() -> std::process::ExitCode {
             columns,
             out,
         } => {
-            let ck =
-                checkpoint.unwrap_or_else(|| run_dir.join("checkpoints/policy-final.safetensors"));
+            let ck = checkpoint.unwrap_or_else(|| RunFolder(&run_dir).final_policy());
             let r = actor::render::render_policy(
-                &run_dir.join("config.toml"),
+                &RunFolder(&run_dir).config(),
                 &ck,
                 seed,
                 columns,

@@ -6,6 +6,7 @@
 //! leak shows as growth.
 
 use anyhow::{Context, Result, bail};
+use protocol::run_folder::RunFolder;
 use rand::{Rng, SeedableRng, rngs::SmallRng};
 use serde_json::json;
 use std::collections::BTreeMap;
@@ -38,7 +39,7 @@ fn kind_of(role: &str) -> &str {
 }
 
 fn pids(run_dir: &Path) -> Vec<(String, i32)> {
-    let mut v: Vec<(String, i32)> = std::fs::read_dir(run_dir.join("pids"))
+    let mut v: Vec<(String, i32)> = std::fs::read_dir(RunFolder(run_dir).pids())
         .map(|rd| {
             rd.flatten()
                 .filter_map(|e| {
@@ -156,7 +157,7 @@ pub fn soak(o: &SoakOptions) -> Result<serde_json::Value> {
         Some(s) => s,
         None => launcher.wait()?,
     };
-    let summary: serde_json::Value = std::fs::read_to_string(o.run_dir.join(crate::SUMMARY))
+    let summary: serde_json::Value = std::fs::read_to_string(RunFolder(&o.run_dir).summary())
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())
         .unwrap_or(serde_json::Value::Null);
@@ -196,7 +197,7 @@ pub fn soak(o: &SoakOptions) -> Result<serde_json::Value> {
             .collect::<serde_json::Map<_, _>>(),
     });
     std::fs::write(
-        o.run_dir.join("soak.json"),
+        RunFolder(&o.run_dir).soak(),
         serde_json::to_string_pretty(&report)? + "\n",
     )?;
     Ok(report)

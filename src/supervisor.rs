@@ -3,9 +3,10 @@
 //! stats into metrics lines, and stops everything however the run ends.
 
 use crate::metrics::Aggregator;
-use crate::{CURVE, METRICS, Outcome, SUMMARY, curve};
+use crate::{Outcome, curve};
 use anyhow::{Context, Result};
 use protocol::RunConfig;
+use protocol::run_folder::{CURVE, METRICS, RunFolder, SUMMARY};
 use protocol::transport::{self, Domain};
 use std::collections::HashMap;
 use std::fs::{File, OpenOptions};
@@ -106,14 +107,14 @@ impl Spawner {
                 "replay",
                 vec![
                     "--snapshot-dir".into(),
-                    self.run_dir.join("checkpoints").display().to_string(),
+                    RunFolder(&self.run_dir).checkpoints().display().to_string(),
                 ],
             ),
             Role::Learner => (
                 "learner",
                 vec![
                     "--checkpoint-dir".into(),
-                    self.run_dir.join("checkpoints").display().to_string(),
+                    RunFolder(&self.run_dir).checkpoints().display().to_string(),
                     "--env-steps-seen".into(),
                     env_steps_seen.to_string(),
                 ],
@@ -130,11 +131,10 @@ impl Spawner {
             Role::Evaluator => ("actor", vec!["--test".into()]),
         };
         let exe = self.bin_dir.join(bin);
-        let log = OpenOptions::new().create(true).append(true).open(
-            self.run_dir
-                .join("logs")
-                .join(format!("{}.log", role.name())),
-        )?;
+        let log = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(RunFolder(&self.run_dir).log(&role.name()))?;
         let threads = if role == Role::Learner {
             self.learner_threads
         } else {
@@ -158,7 +158,7 @@ impl Spawner {
             .spawn()
             .with_context(|| format!("cannot start {}", exe.display()))?;
         std::fs::write(
-            self.run_dir.join("pids").join(role.name()),
+            RunFolder(&self.run_dir).pid(&role.name()),
             child.id().to_string(),
         )?;
         Ok(child)
@@ -248,7 +248,7 @@ struct Supervisor<'a> {
 
 impl<'a> Supervisor<'a> {
     fn log_of(&self, r: Role) -> PathBuf {
-        self.run_dir.join("logs").join(format!("{}.log", r.name()))
+        RunFolder(self.run_dir).log(&r.name())
     }
 
     fn start_all(&mut self) -> Result<()> {
@@ -408,10 +408,7 @@ impl<'a> Supervisor<'a> {
                     "{} exited 0, but the run has not ended within {} s: restarting it (see {})",
                     r.name(),
                     DONE_GRACE.as_secs(),
-                    self.run_dir
-                        .join("logs")
-                        .join(format!("{}.log", r.name()))
-                        .display()
+                    RunFolder(self.run_dir).log(&r.name()).display()
                 );
             }
             p.restarts += 1;
@@ -457,10 +454,7 @@ impl<'a> Supervisor<'a> {
             "no env-step progress for {} s (stuck at {}): {who} {why}; see {}",
             self.cfg.run.watchdog_s,
             steps as u64,
-            self.run_dir
-                .join("logs")
-                .join(format!("{who}.log"))
-                .display()
+            RunFolder(self.run_dir).log(&who).display()
         );
         Some(Outcome::Failed)
     }

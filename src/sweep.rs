@@ -12,6 +12,7 @@ use crate::{LaunchOptions, Outcome};
 use anyhow::{Context, Result, bail};
 use plot::{Chart, Line, PALETTE};
 use protocol::RunConfig;
+use protocol::run_folder::RunFolder;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -170,15 +171,15 @@ pub fn read_evaluations(path: &Path) -> Result<Vec<Evaluation>> {
 
 /// Reads a finished run's folder; `None` while it has not finished.
 pub fn read_run(run_dir: &Path, seed: u64) -> Result<Option<RunResult>> {
-    let Ok(text) = std::fs::read_to_string(run_dir.join(crate::SUMMARY)) else {
+    let Ok(text) = std::fs::read_to_string(RunFolder(run_dir).summary()) else {
         return Ok(None);
     };
     let summary: serde_json::Value = serde_json::from_str(&text)
-        .with_context(|| format!("{} is not JSON", run_dir.join(crate::SUMMARY).display()))?;
+        .with_context(|| format!("{} is not JSON", RunFolder(run_dir).summary().display()))?;
     if summary["outcome"] != "finished" {
         return Ok(None);
     }
-    let evaluations = read_evaluations(&run_dir.join(crate::METRICS))?;
+    let evaluations = read_evaluations(&RunFolder(run_dir).metrics())?;
     Ok(Some(RunResult {
         seed,
         final_test_success: crate::metrics::final_test_success(&evaluations).unwrap_or(0.0),
@@ -191,15 +192,12 @@ pub fn read_run(run_dir: &Path, seed: u64) -> Result<Option<RunResult>> {
 /// launcher or machine went down) after saving its learner's state: such a
 /// run goes on with `--resume` rather than from scratch.
 fn resumable(run_dir: &Path) -> bool {
-    let outcome = std::fs::read_to_string(run_dir.join(crate::SUMMARY))
+    let outcome = std::fs::read_to_string(RunFolder(run_dir).summary())
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
         .map(|s| s["outcome"].as_str().unwrap_or_default().to_string());
-    run_dir.join(crate::CONFIG).is_file()
-        && run_dir
-            .join("checkpoints")
-            .join("learner-state.safetensors")
-            .is_file()
+    RunFolder(run_dir).config().is_file()
+        && RunFolder(run_dir).learner_state().is_file()
         && matches!(outcome.as_deref(), None | Some("interrupted"))
 }
 
@@ -499,7 +497,13 @@ pub fn aggregate(o: &SweepOptions) -> Result<String> {
     let md = markdown(&o.plan, &seeds, &aggs);
     std::fs::write(dir.join("results.csv"), csv)?;
     std::fs::write(dir.join("results.md"), &md)?;
-    draw_mean_curves(&aggs, &cfg, &o.plan, &seeds, &dir.join("curve.png"))?;
+    draw_mean_curves(
+        &aggs,
+        &cfg,
+        &o.plan,
+        &seeds,
+        &dir.join(protocol::run_folder::CURVE),
+    )?;
     Ok(md)
 }
 

@@ -272,10 +272,7 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
 
     // Once the policy is good and a training state is saved, kill the
     // learner: its successor must go on from that state, not from scratch.
-    let state = dir
-        .0
-        .join("checkpoints")
-        .join(learner::checkpoint::STATE_FILE);
+    let state = protocol::run_folder::RunFolder(&dir.0).learner_state();
     let t = Instant::now();
     let good_at = loop {
         let lines = metrics(&dir.0);

@@ -1,5 +1,6 @@
 //! The learner's training state (every network, the target networks, the
-//! optimiser states) in [`STATE_FILE`], written every
+//! optimiser states) in `checkpoints/learner-state.safetensors`
+//! ([`protocol::run_folder::LEARNER_STATE`]), written every
 //! `learner.checkpoint_every` updates, so that a restarted learner goes on
 //! where the last one left off. Policy checkpoints (what actors load) are
 //! the policy crate's; they are re-exported here.
@@ -11,8 +12,6 @@ use std::path::Path;
 
 pub use policy::checkpoint::{Checkpoint, Loaded, load};
 
-/// The learner's training state file in a checkpoint folder.
-pub const STATE_FILE: &str = "learner-state.safetensors";
 const STATE_FORMAT: &str = "hindsight-learner-state-1";
 
 /// What a restarted learner needs to go on training.

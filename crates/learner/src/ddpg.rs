@@ -348,7 +348,7 @@ mod tests {
         first.update_target();
         let path = std::env::temp_dir()
             .join(format!("hs-state-{}", std::process::id()))
-            .join(crate::checkpoint::STATE_FILE);
+            .join(protocol::run_folder::LEARNER_STATE);
         crate::checkpoint::LearnerState {
             algo: "ddpg".into(),
             run_id: 1,

@@ -90,7 +90,7 @@ pub fn run(
     let mut norm = crate::nets::identity_norm(dims.obs, dims.goal);
     let mut version = 0u64;
     let mut env_steps = 0u64;
-    let state_path = checkpoints.map(|d| d.join(crate::checkpoint::STATE_FILE));
+    let state_path = checkpoints.map(|d| d.join(protocol::run_folder::LEARNER_STATE));
     if let Some(path) = &state_path
         && let Some(st) = restorable(cfg, layout, path)?
     {
@@ -367,7 +367,7 @@ pub fn run(
             tracing::warn!("learner state not saved: {e:#}");
         }
         if let Some(dir) = checkpoints {
-            let path = dir.join("policy-final.safetensors");
+            let path = dir.join(protocol::run_folder::FINAL_POLICY);
             let updates = algo.updates();
             crate::checkpoint::Checkpoint {
                 head: algo.head(),

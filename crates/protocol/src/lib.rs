@@ -4,6 +4,7 @@
 
 pub mod config;
 pub mod messages;
+pub mod run_folder;
 pub mod tensorfile;
 
 #[cfg(test)]

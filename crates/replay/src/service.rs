@@ -66,7 +66,7 @@ pub fn run(cfg: &RunConfig, snapshot_dir: Option<&std::path::Path>) -> Result<()
     let mut sampled: u64 = 0;
     let mut served: u64 = 0;
     let mut dropped_batches: u64 = 0;
-    let snapshot_path = snapshot_dir.map(|d| d.join(snapshot::SNAPSHOT_FILE));
+    let snapshot_path = snapshot_dir.map(|d| d.join(protocol::run_folder::REPLAY_SNAPSHOT));
     let mut restored_transitions = 0u64;
     if let Some(path) = snapshot_path.as_deref().filter(|p| p.exists()) {
         let t = Instant::now();

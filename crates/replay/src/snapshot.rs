@@ -28,8 +28,7 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-/// The snapshot file in a run's checkpoint folder.
-pub const SNAPSHOT_FILE: &str = "replay.safetensors";
+/// The `format` metadata of a snapshot file.
 const FORMAT: &str = "hindsight-replay-1";
 
 /// The service's own counters, kept across a restart.
@@ -430,7 +429,7 @@ mod tests {
         };
         let bytes = encode(3, &store, &norm, &limiter, &c).unwrap();
         let dir = std::env::temp_dir().join(format!("hs-snap-{}", std::process::id()));
-        let path = dir.join(SNAPSHOT_FILE);
+        let path = dir.join(protocol::run_folder::REPLAY_SNAPSHOT);
         tensorfile::write_atomic(&path, &bytes).unwrap();
 
         let fresh = Normalizer::new(2, 1, 200.0, 0.01);
@@ -478,7 +477,9 @@ mod tests {
         };
         assert!(refused(load(&path, &discrete)).contains("action"));
         std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
-        assert!(refused(load(&path, &expect(&fresh))).contains(SNAPSHOT_FILE));
+        assert!(
+            refused(load(&path, &expect(&fresh))).contains(protocol::run_folder::REPLAY_SNAPSHOT)
+        );
         std::fs::remove_dir_all(dir).unwrap();
     }
 }
