@@ -4,13 +4,13 @@
 
 use plot::{Chart, Line, PALETTE};
 use protocol::RunConfig;
-use protocol::config::HerStrategy;
+use protocol::config::{EnvKind, HerStrategy};
 use std::path::Path;
 
 /// "push, HER future (k = 4)" or "bitflip n = 15, no HER": what a run trains.
 pub fn describe(cfg: &RunConfig) -> String {
-    let task = match cfg.env.kind.as_str() {
-        "bitflip" => format!("bitflip n = {}", cfg.env.bits),
+    let task = match cfg.env.kind {
+        EnvKind::Bitflip => format!("bitflip n = {}", cfg.env.bits),
         kind => kind.to_string(),
     };
     let her = match cfg.replay.strategy {

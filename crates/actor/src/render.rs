@@ -22,7 +22,7 @@ pub fn render_policy(
         );
     }
     let cfg = RunConfig::load(&config.display().to_string(), &[])?;
-    let Some(task) = sim::Task::parse(&cfg.env.kind) else {
+    let Some(task) = cfg.env.kind.task() else {
         bail!(
             "render draws the arm tasks; this run's env.kind is {:?}",
             cfg.env.kind

@@ -23,7 +23,7 @@ fn setup(
 
 fn envs(cfg: &RunConfig, n: usize) -> Result<Vec<Box<dyn sim::GoalEnv>>> {
     (0..n)
-        .map(|_| sim::make_env(&cfg.env.kind, cfg.env.bits))
+        .map(|_| Ok(cfg.env.kind.make(cfg.env.bits)))
         .collect()
 }
 

@@ -227,21 +227,19 @@ mod tests {
     use super::*;
     use burn::tensor::Device;
 
-    fn stepper(kind: &str) -> (Stepper, PolicyNet) {
-        let env = sim::make_env(kind, 4).unwrap();
-        let s = env.spec();
-        let dims = Dims {
-            obs: s.obs_dim,
-            goal: s.goal_dim,
-            act: s.act_dim,
-            max_steps: s.max_steps,
-        };
-        let (head, n_out) = match s.discrete_actions {
-            Some(n) => (Head::QValues, n),
-            None => (Head::Tanh, s.act_dim),
-        };
+    /// A stepper over one environment of `preset` (bit flipping with 4
+    /// bits) and a small policy network for it.
+    fn stepper(preset: &str) -> (Stepper, PolicyNet) {
+        let path = format!(
+            "{}/../../deploy/presets/{preset}.toml",
+            env!("CARGO_MANIFEST_DIR")
+        );
+        let cfg = protocol::RunConfig::load(&path, &["env.bits=4".into()]).unwrap();
+        let env = cfg.env.kind.make(cfg.env.bits);
+        let (head, n_out) = policy::policy_shape(&cfg).unwrap();
+        let dims = cfg.shape().dims;
         let net = PolicyNet::new(
-            (s.obs_dim, s.goal_dim),
+            (dims.obs, dims.goal),
             &[16],
             n_out,
             head,
@@ -320,7 +318,7 @@ mod tests {
         assert_eq!(ep.header.steps, 50);
         assert_eq!(ep.header.act_dim, 4);
         assert_eq!(ep.payload.len(), protocol::episode_len(&st.dims, 50));
-        let (mut st, mut net) = stepper("bitflip");
+        let (mut st, mut net) = stepper("bitflip15");
         done.clear();
         for _ in 0..4 {
             st.step(

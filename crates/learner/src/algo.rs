@@ -5,7 +5,7 @@ use crate::nets::{Head, NetState};
 use crate::{ddpg::Ddpg, dqn::Dqn};
 use anyhow::Result;
 use burn::tensor::Device;
-use protocol::{BatchView, Dims, RunConfig};
+use protocol::{BatchView, RunConfig};
 
 pub struct UpdateStats {
     /// The Q (critic) loss.
@@ -35,14 +35,11 @@ pub trait Algorithm {
     fn restore(&mut self, nets: &[NetState], updates: u64) -> Result<()>;
 }
 
-pub fn build(
-    cfg: &RunConfig,
-    dims: &Dims,
-    spec: &sim::EnvSpec,
-    device: Device,
-) -> Result<Box<dyn Algorithm>> {
+/// The algorithm a run trains with, its networks new.
+pub fn build(cfg: &RunConfig, device: Device) -> Result<Box<dyn Algorithm>> {
     let l = &cfg.learner;
-    Ok(match policy::policy_shape(cfg, spec)? {
+    let dims = cfg.shape().dims;
+    Ok(match policy::policy_shape(cfg)? {
         (Head::QValues, n) => Box::new(Dqn::new(dims.obs, dims.goal, n, l, cfg.run.seed, device)),
         (Head::Tanh, a) => Box::new(Ddpg::new((dims.obs, dims.goal, a), l, cfg.run.seed, device)),
     })

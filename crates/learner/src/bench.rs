@@ -68,8 +68,8 @@ pub fn synthetic_batch(dims: &protocol::Dims, spec: &sim::EnvSpec, b: usize) -> 
 }
 
 pub fn run(cfg: &RunConfig, seconds: f64) -> Result<LearnerBench> {
-    let (dims, spec) = policy::dims(cfg)?;
-    let mut algo = crate::algo::build(cfg, &dims, &spec, policy::device(cfg)?)?;
+    let protocol::RunShape { spec, dims } = cfg.shape();
+    let mut algo = crate::algo::build(cfg, policy::device(cfg)?)?;
     let b = cfg.learner.batch_size;
     let p = synthetic_batch(&dims, &spec, b);
     let view = BatchView::split(&dims, b, &p);

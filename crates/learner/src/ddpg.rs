@@ -270,7 +270,7 @@ mod tests {
     };
 
     fn cfg() -> LearnerSection {
-        let mut c = LearnerSection::defaults("ddpg");
+        let mut c = LearnerSection::defaults(protocol::Algo::Ddpg);
         c.hidden = vec![32, 32];
         c.gamma = 0.9;
         c.batch_size = 64;
@@ -327,7 +327,7 @@ mod tests {
     #[cfg(feature = "ndarray")]
     #[test]
     fn learns_a_one_step_continuous_bandit_on_ndarray() {
-        let dev = policy::device_named("ndarray").unwrap();
+        let dev = policy::device_of(protocol::Backend::Ndarray).unwrap();
         let (a, _) = bandit(dev);
         assert!((a[0] - 0.5).abs() < 0.1, "action {a:?}, expected about 0.5");
     }

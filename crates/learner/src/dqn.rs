@@ -193,7 +193,7 @@ mod tests {
     use protocol::Dims;
 
     fn cfg() -> LearnerSection {
-        let mut c = LearnerSection::defaults("dqn");
+        let mut c = LearnerSection::defaults(protocol::Algo::Dqn);
         c.hidden = vec![32];
         c.lr = 1e-2;
         c.gamma = 0.9;

@@ -122,8 +122,8 @@ mod tests {
         );
         let mut cfg = RunConfig::load(&path, &["learner.hidden=[16, 16]".into()]).unwrap();
         cfg.learner.batch_size = 8;
-        let (dims, spec) = policy::dims(&cfg).unwrap();
-        let algo = crate::algo::build(&cfg, &dims, &spec, policy::device(&cfg).unwrap()).unwrap();
+        let protocol::RunShape { spec, dims } = cfg.shape();
+        let algo = crate::algo::build(&cfg, policy::device(&cfg).unwrap()).unwrap();
         let batch = crate::bench::synthetic_batch(&dims, &spec, 8);
         (algo, dims, batch)
     }

@@ -32,7 +32,7 @@ fn restorable(
         );
         return Ok(None);
     }
-    if st.algo != cfg.learner.algo || st.layout_hash != layout {
+    if st.algo != cfg.learner.algo.name() || st.layout_hash != layout {
         bail!(
             "{} holds a {} learner of another network layout than this run's {}",
             path.display(),
@@ -65,9 +65,9 @@ pub fn run(
     checkpoints: Option<&std::path::Path>,
     env_steps_seen: u64,
 ) -> Result<()> {
-    let (dims, spec) = policy::dims(cfg)?;
+    let protocol::RunShape { spec, dims } = cfg.shape();
     let l = &cfg.learner;
-    let mut algo = crate::algo::build(cfg, &dims, &spec, policy::device(cfg)?)?;
+    let mut algo = crate::algo::build(cfg, policy::device(cfg)?)?;
     let sizes = algo.policy_sizes().to_vec();
     let layout = crate::nets::layout_hash(algo.head().name(), &sizes);
     let n_weights = crate::nets::n_weights(&sizes);
@@ -136,7 +136,7 @@ pub fn run(
             return Ok(());
         };
         crate::checkpoint::LearnerState {
-            algo: l.algo.clone(),
+            algo: l.algo.to_string(),
             run_id: cfg.run.run_id,
             layout_hash: layout,
             version,

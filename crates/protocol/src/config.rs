@@ -5,6 +5,9 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+use crate::messages::Dims;
+pub use sim::{EnvKind, EnvSpec};
+
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct RunConfig {
@@ -51,9 +54,73 @@ pub struct RunSection {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct EnvSection {
-    pub kind: String,
+    pub kind: EnvKind,
     #[serde(default)]
     pub bits: usize,
+}
+
+/// `learner.algo`: DQN for discrete actions, DDPG for continuous ones.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Algo {
+    Dqn,
+    Ddpg,
+}
+
+impl Algo {
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::Dqn => "dqn",
+            Algo::Ddpg => "ddpg",
+        }
+    }
+
+    /// The algorithm that fits an environment's action space.
+    pub fn fitting(spec: &EnvSpec) -> Algo {
+        if spec.discrete_actions.is_some() {
+            Algo::Dqn
+        } else {
+            Algo::Ddpg
+        }
+    }
+}
+
+impl std::fmt::Display for Algo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// `learner.backend`: burn's pure-Rust `flex` backend (the default) or
+/// `ndarray` (in builds with the `ndarray` feature, on by default).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    Flex,
+    Ndarray,
+}
+
+impl Backend {
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Flex => "flex",
+            Backend::Ndarray => "ndarray",
+        }
+    }
+}
+
+impl std::fmt::Display for Backend {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// What a run's configuration makes of its environment, computed once:
+/// the environment's own spec and the message dimensions that follow.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunShape {
+    pub spec: EnvSpec,
+    pub dims: Dims,
 }
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
@@ -98,7 +165,7 @@ pub struct ReplaySection {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct LearnerSection {
-    pub algo: String,
+    pub algo: Algo,
     pub hidden: Vec<usize>,
     pub lr: f64,
     #[serde(default = "default_adam_eps")]
@@ -125,9 +192,9 @@ pub struct LearnerSection {
     /// DDPG: weight of the actor's action penalty `mean(pi^2)`.
     #[serde(default = "one_f32")]
     pub action_l2: f32,
-    /// Tensor backend of learner, actors and evaluator: "flex" or "ndarray".
+    /// Tensor backend of learner, actors and evaluator.
     #[serde(default = "default_backend")]
-    pub backend: String,
+    pub backend: Backend,
     /// Worker threads of the learner process (DDPG runs its actor and
     /// critic halves side by side on two).
     #[serde(default = "one")]
@@ -140,9 +207,9 @@ pub struct LearnerSection {
 
 impl LearnerSection {
     /// The reference implementation's values (docs/ARCHITECTURE.md §7), for tests and tools.
-    pub fn defaults(algo: &str) -> Self {
+    pub fn defaults(algo: Algo) -> Self {
         LearnerSection {
-            algo: algo.to_string(),
+            algo,
             hidden: vec![256, 256, 256],
             lr: 1e-3,
             adam_epsilon: default_adam_eps(),
@@ -223,8 +290,8 @@ fn default_snapshot_every_s() -> f64 {
 fn one_f32() -> f32 {
     1.0
 }
-fn default_backend() -> String {
-    "flex".to_string()
+fn default_backend() -> Backend {
+    Backend::Flex
 }
 fn default_random_eps() -> f64 {
     0.3
@@ -232,9 +299,6 @@ fn default_random_eps() -> f64 {
 fn default_noise_std() -> f64 {
     0.2
 }
-
-/// The arm tasks' `env.kind` names.
-pub const ARM_TASKS: [&str; 4] = ["reach", "push", "slide", "pick_and_place"];
 
 impl RunConfig {
     /// Parses TOML text, applies `section.key=value` overrides, validates.
@@ -245,8 +309,10 @@ impl RunConfig {
         }
         // Through text again so that errors point at the offending line.
         let text = toml::to_string(&value).context("preset cannot be re-encoded")?;
-        let cfg: RunConfig =
-            toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}", e.to_string().trim()))?;
+        let cfg: RunConfig = toml::from_str(&text).map_err(|e| match offending_key(&text, &e) {
+            Some(key) => anyhow::anyhow!("{key}: {}", e.message().trim()),
+            None => anyhow::anyhow!("{}", e.to_string().trim()),
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -323,30 +389,20 @@ impl RunConfig {
         int("run.eval_episodes", r.eval_episodes, 1, 100_000)?;
         int("run.stats_interval_ms", r.stats_interval_ms, 10, 60_000)?;
         int("run.watchdog_s", r.watchdog_s, 1, 7 * 86_400)?;
-        match self.env.kind.as_str() {
-            "bitflip" => int("env.bits", self.env.bits, 1, 256)?,
-            kind if ARM_TASKS.contains(&kind) => {}
-            other => bail!(
-                "env.kind {other:?} is unknown (known: \"bitflip\", {})",
-                ARM_TASKS.map(|t| format!("{t:?}")).join(", ")
-            ),
+        if self.env.kind == EnvKind::Bitflip {
+            int("env.bits", self.env.bits, 1, 256)?;
         }
-        let discrete = self.env.kind == "bitflip";
-        match (l.algo.as_str(), discrete) {
-            ("dqn", true) | ("ddpg", false) => {}
-            ("dqn", false) => bail!(
-                "learner.algo \"dqn\" needs discrete actions; env.kind {:?} has continuous ones: use learner.algo = \"ddpg\"",
-                self.env.kind
-            ),
-            ("ddpg", true) => bail!(
-                "learner.algo \"ddpg\" needs continuous actions; env.kind \"bitflip\" has discrete ones: use learner.algo = \"dqn\""
-            ),
-            (other, _) => bail!("learner.algo {other:?} is unknown (known: \"dqn\", \"ddpg\")"),
-        }
-        if !["flex", "ndarray"].contains(&l.backend.as_str()) {
+        let fits = Algo::fitting(&self.shape().spec);
+        if l.algo != fits {
+            let actions = if fits == Algo::Dqn {
+                "discrete"
+            } else {
+                "continuous"
+            };
             bail!(
-                "learner.backend {:?} is unknown (known: \"flex\", \"ndarray\")",
-                l.backend
+                "learner.algo \"{}\" does not fit env.kind \"{}\", which has {actions} actions: use learner.algo = \"{fits}\"",
+                l.algo,
+                self.env.kind
             );
         }
         int("replay.capacity", rp.capacity, 1, 1_000_000_000)?;
@@ -387,7 +443,7 @@ impl RunConfig {
                 rp.error_band,
                 l.batch_size,
                 max_episode,
-                if self.env.kind == "bitflip" {
+                if self.env.kind == EnvKind::Bitflip {
                     " (env.bits)"
                 } else {
                     ""
@@ -464,11 +520,37 @@ impl RunConfig {
 
     /// The longest episode the environment produces (its time limit).
     pub fn max_episode_steps(&self) -> usize {
-        match self.env.kind.as_str() {
-            "bitflip" => self.env.bits,
-            _ => 50,
+        self.shape().spec.max_steps
+    }
+
+    /// The environment's spec and the run's message dimensions.
+    pub fn shape(&self) -> RunShape {
+        let spec = self.env.kind.spec(self.env.bits);
+        RunShape {
+            spec,
+            dims: Dims {
+                obs: spec.obs_dim,
+                goal: spec.goal_dim,
+                act: spec.act_dim,
+                max_steps: spec.max_steps,
+            },
         }
     }
+}
+
+/// `section.key` of the value a parse error points at, in the TOML `text`
+/// it was parsed from (overrides applied, so lines of the preset file
+/// would not match).
+fn offending_key(text: &str, e: &toml::de::Error) -> Option<String> {
+    let at = e.span()?.start;
+    let before = text.get(..at)?;
+    let line = before.rsplit('\n').next()?;
+    let key = line.split_once('=')?.0.trim();
+    let section = before
+        .lines()
+        .rev()
+        .find_map(|l| l.trim().strip_prefix('[')?.strip_suffix(']'))?;
+    Some(format!("{section}.{key}"))
 }
 
 /// An integer setting within `lo..=hi`, or a refusal naming its key.
@@ -652,7 +734,10 @@ random_eps = 0.1
         let e = RunConfig::from_toml_str(BASE, &["replay.strategy=sometimes".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("strategy"), "{e:#}");
         let e = RunConfig::from_toml_str(BASE, &["env.kind=\"chess\"".into()]).unwrap_err();
-        assert!(format!("{e:#}").contains("chess"));
+        assert!(
+            format!("{e:#}").contains("env.kind: unknown variant `chess`"),
+            "{e:#}"
+        );
         let e = RunConfig::from_toml_str(BASE, &["replay.error_band=10".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("error_band"));
         let e = RunConfig::from_toml_str(BASE, &["learner.typo=1".into()]).unwrap_err();
@@ -660,7 +745,10 @@ random_eps = 0.1
         let e = RunConfig::from_toml_str(BASE, &["nokey".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("section.key"));
         let e = RunConfig::from_toml_str(BASE, &["learner.backend=tpu".into()]).unwrap_err();
-        assert!(format!("{e:#}").contains("backend"), "{e:#}");
+        assert!(
+            format!("{e:#}").contains("learner.backend: unknown variant"),
+            "{e:#}"
+        );
     }
 
     #[test]

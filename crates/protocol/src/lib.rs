@@ -11,7 +11,7 @@ pub mod tensorfile;
 mod proptests;
 pub mod transport;
 
-pub use config::RunConfig;
+pub use config::{Algo, Backend, RunConfig, RunShape};
 pub use messages::*;
 
 /// Bumped whenever a message layout or its meaning changes.

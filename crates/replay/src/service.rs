@@ -6,8 +6,8 @@ use crate::{Normalizer, RateLimiter, Relabel, Store, store::BatchOut, store::Epi
 use anyhow::Result;
 use protocol::transport::{self, Delivery, Domain};
 use protocol::{
-    BatchHeader, BatchRequest, Dims, PROTOCOL_VERSION, RejectCounter, RunConfig, STATS_VALUES,
-    Source, replay_stats as rs,
+    BatchHeader, BatchRequest, PROTOCOL_VERSION, RejectCounter, RunConfig, STATS_VALUES, Source,
+    replay_stats as rs,
 };
 use rand::{SeedableRng, rngs::SmallRng};
 use std::collections::VecDeque;
@@ -26,14 +26,8 @@ struct Pending {
 /// there every `replay.snapshot_every_s` (and on the way out), and starts
 /// from the snapshot it finds there.
 pub fn run(cfg: &RunConfig, snapshot_dir: Option<&std::path::Path>) -> Result<()> {
-    let env = sim::make_env(&cfg.env.kind, cfg.env.bits)?;
-    let spec = env.spec();
-    let dims = Dims {
-        obs: spec.obs_dim,
-        goal: spec.goal_dim,
-        act: spec.act_dim,
-        max_steps: spec.max_steps,
-    };
+    let env = cfg.env.kind.make(cfg.env.bits);
+    let protocol::RunShape { spec, dims } = cfg.shape();
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "replay")?;
     let rp = &cfg.replay;
     let inbox = rp.inbox_episodes;

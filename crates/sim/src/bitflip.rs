@@ -11,6 +11,23 @@ pub struct BitFlip {
 }
 
 impl BitFlip {
+    /// The spec of bit flipping with `n` bits.
+    pub fn spec_of(n: usize) -> EnvSpec {
+        EnvSpec {
+            obs_dim: n,
+            goal_dim: n,
+            act_dim: 1,
+            discrete_actions: Some(n),
+            max_steps: n,
+            // The paper counts reaching the goal at any step; the episode ends there.
+            terminate_on_success: true,
+            // Bits are 0 or 1.
+            value_bound: 1.0,
+            // Sparse: 0 on reaching the goal, -1 otherwise.
+            reward_range: (-1.0, 0.0),
+        }
+    }
+
     pub fn new(n: usize) -> Self {
         assert!(n >= 1, "bit flipping needs at least one bit");
         BitFlip {
@@ -23,19 +40,7 @@ impl BitFlip {
 
 impl GoalEnv for BitFlip {
     fn spec(&self) -> EnvSpec {
-        EnvSpec {
-            obs_dim: self.n,
-            goal_dim: self.n,
-            act_dim: 1,
-            discrete_actions: Some(self.n),
-            max_steps: self.n,
-            // The paper counts reaching the goal at any step; the episode ends there.
-            terminate_on_success: true,
-            // Bits are 0 or 1.
-            value_bound: 1.0,
-            // Sparse: 0 on reaching the goal, -1 otherwise.
-            reward_range: (-1.0, 0.0),
-        }
+        BitFlip::spec_of(self.n)
     }
 
     fn reset(&mut self, seed: u64) -> &Obs {

@@ -73,13 +73,71 @@ pub trait GoalEnv: Send {
     }
 }
 
-/// Builds the environment a run configuration names.
-pub fn make_env(kind: &str, bits: usize) -> anyhow::Result<Box<dyn GoalEnv>> {
-    match kind {
-        "bitflip" => Ok(Box::new(BitFlip::new(bits))),
-        other if Task::parse(other).is_some() => {
-            Ok(Box::new(Fetch::new(Task::parse(other).expect("checked"))))
+/// `env.kind`: the environments a run can train on, as configuration
+/// files spell them (`bitflip`, `reach`, `push`, `slide`, `pick_and_place`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EnvKind {
+    Bitflip,
+    Reach,
+    Push,
+    Slide,
+    PickAndPlace,
+}
+
+impl EnvKind {
+    pub const ALL: [EnvKind; 5] = [
+        EnvKind::Bitflip,
+        EnvKind::Reach,
+        EnvKind::Push,
+        EnvKind::Slide,
+        EnvKind::PickAndPlace,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            EnvKind::Bitflip => "bitflip",
+            EnvKind::Reach => "reach",
+            EnvKind::Push => "push",
+            EnvKind::Slide => "slide",
+            EnvKind::PickAndPlace => "pick_and_place",
         }
-        other => anyhow::bail!("unknown environment {other:?}"),
+    }
+
+    pub fn parse(name: &str) -> Option<EnvKind> {
+        EnvKind::ALL.into_iter().find(|k| k.name() == name)
+    }
+
+    /// The known names, quoted, for a refusal.
+    pub fn names() -> String {
+        EnvKind::ALL.map(|k| format!("{:?}", k.name())).join(", ")
+    }
+
+    /// The arm task, for every kind but bit flipping.
+    pub fn task(self) -> Option<Task> {
+        Task::ALL.into_iter().find(|t| t.kind() == self)
+    }
+
+    /// The spec of this environment (`bits`: bit flipping's n), known
+    /// without building it.
+    pub fn spec(self, bits: usize) -> EnvSpec {
+        match self.task() {
+            Some(t) => t.spec(),
+            None => BitFlip::spec_of(bits),
+        }
+    }
+
+    /// A new environment of this kind.
+    pub fn make(self, bits: usize) -> Box<dyn GoalEnv> {
+        match self.task() {
+            Some(t) => Box::new(Fetch::new(t)),
+            None => Box::new(BitFlip::new(bits)),
+        }
+    }
+}
+
+impl std::fmt::Display for EnvKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
     }
 }

@@ -69,21 +69,21 @@ pub enum Task {
 }
 
 impl Task {
+    pub const ALL: [Task; 4] = [Task::Reach, Task::Push, Task::Slide, Task::PickAndPlace];
+
     pub fn parse(name: &str) -> Option<Task> {
-        match name {
-            "reach" => Some(Task::Reach),
-            "push" => Some(Task::Push),
-            "slide" => Some(Task::Slide),
-            "pick_and_place" => Some(Task::PickAndPlace),
-            _ => None,
-        }
+        crate::EnvKind::parse(name)?.task()
     }
     pub fn name(self) -> &'static str {
+        self.kind().name()
+    }
+    /// The `env.kind` that names this task.
+    pub fn kind(self) -> crate::EnvKind {
         match self {
-            Task::Reach => "reach",
-            Task::Push => "push",
-            Task::Slide => "slide",
-            Task::PickAndPlace => "pick_and_place",
+            Task::Reach => crate::EnvKind::Reach,
+            Task::Push => crate::EnvKind::Push,
+            Task::Slide => crate::EnvKind::Slide,
+            Task::PickAndPlace => crate::EnvKind::PickAndPlace,
         }
     }
     pub fn has_object(self) -> bool {
@@ -94,6 +94,23 @@ impl Task {
     }
     pub fn obs_dim(self) -> usize {
         if self.has_object() { 25 } else { 10 }
+    }
+
+    /// The task's spec, known without building its world.
+    pub fn spec(self) -> EnvSpec {
+        EnvSpec {
+            obs_dim: self.obs_dim(),
+            goal_dim: 3,
+            act_dim: 4,
+            discrete_actions: None,
+            max_steps: MAX_STEPS,
+            terminate_on_success: false,
+            // Positions within a few metres (the floor, the arm's reach),
+            // angles within pi, velocities per step: far below this.
+            value_bound: 100.0,
+            // Sparse: 0 on reaching the goal, -1 otherwise.
+            reward_range: (-1.0, 0.0),
+        }
     }
 
     /// The grip point at reset. Fetch lifts its gripper by
@@ -629,19 +646,7 @@ fn distance(a: &[f32], b: &[f32]) -> f32 {
 
 impl GoalEnv for Fetch {
     fn spec(&self) -> EnvSpec {
-        EnvSpec {
-            obs_dim: self.task.obs_dim(),
-            goal_dim: 3,
-            act_dim: 4,
-            discrete_actions: None,
-            max_steps: MAX_STEPS,
-            terminate_on_success: false,
-            // Positions within a few metres (the floor, the arm's reach),
-            // angles within pi, velocities per step: far below this.
-            value_bound: 100.0,
-            // Sparse: 0 on reaching the goal, -1 otherwise.
-            reward_range: (-1.0, 0.0),
-        }
+        self.task.spec()
     }
 
     fn reset(&mut self, seed: u64) -> &Obs {
