@@ -169,12 +169,16 @@ impl Spawner {
 /// SIGKILL for a run's services, SIGTERM for a launcher started by a
 /// command such as `soak`, so that it stops its run cleanly.
 pub(crate) fn dies_with_parent(cmd: &mut Command, signal: libc::c_int) {
-    // SAFETY: prctl and getppid are async-signal-safe.
+    let parent = std::process::id() as libc::pid_t;
+    // SAFETY: prctl, getppid and raise are async-signal-safe.
     unsafe {
         cmd.pre_exec(move || {
-            libc::prctl(libc::PR_SET_PDEATHSIG, signal);
-            // The parent may have died before prctl took effect.
-            if libc::getppid() == 1 {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, signal) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The parent may have died before prctl took effect (the child
+            // then belongs to init or a subreaper).
+            if libc::getppid() != parent {
                 libc::raise(signal);
             }
             Ok(())
@@ -377,7 +381,15 @@ impl<'a> Supervisor<'a> {
             .filter_map(|p| p.child.as_ref().map(Child::id))
             .collect();
         ours.push(std::process::id());
-        for (pid, node) in transport::foreign_nodes(&self.cfg.domain(), &ours) {
+        // Whoever started the launcher (a shell, a sweep, a test that also
+        // peeks into the run) is not stopped by it.
+        // SAFETY: getppid(2) cannot fail.
+        ours.push(unsafe { libc::getppid() } as u32);
+        let foreign = transport::foreign_nodes(&self.cfg.domain(), &ours);
+        // A pid seen before but gone since may come back as another process.
+        self.stopped_foreign
+            .retain(|p| foreign.iter().any(|(f, _)| f == p));
+        for (pid, node) in foreign {
             let again = !self.stopped_foreign.insert(pid);
             eprintln!(
                 "{} found every port it needs taken; process {pid} (node {node:?}) is not of this run and holds ports in its domain: {} it",

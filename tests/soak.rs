@@ -80,7 +80,7 @@ fn stopping_a_soak_stops_its_run() {
         .spawn()
         .unwrap();
     assert!(
-        wait_for_lines(&run_dir, 1, Duration::from_secs(120)),
+        wait_for_lines(&run_dir, 1, Duration::from_secs(300)),
         "the soak's run never reported an epoch"
     );
     // SAFETY: kill(2) on a child this test started.

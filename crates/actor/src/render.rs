@@ -24,7 +24,7 @@ pub fn render_policy(
     let cfg = RunConfig::load(&config.display().to_string(), &[])?;
     let Some(task) = cfg.env.kind.task() else {
         bail!(
-            "render draws the arm tasks; this run's env.kind is {:?}",
+            "render draws the arm tasks; this run's env.kind is {}",
             cfg.env.kind
         );
     };

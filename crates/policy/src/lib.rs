@@ -42,7 +42,7 @@ pub fn policy_shape(cfg: &RunConfig) -> Result<(Head, usize)> {
         (Algo::Dqn, Some(n)) => Ok((Head::QValues, n)),
         (Algo::Ddpg, None) => Ok((Head::Tanh, spec.act_dim)),
         (algo, _) => bail!(
-            "learner.algo {algo:?} does not fit the action space of env {}",
+            "learner.algo {algo} does not fit the action space of env {}",
             cfg.env.kind
         ),
     }

@@ -15,7 +15,7 @@ pub use config::{Algo, Backend, RunConfig, RunShape};
 pub use messages::*;
 
 /// Bumped whenever a message layout or its meaning changes.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Monotonic nanoseconds, comparable between processes on one host
 /// (CLOCK_MONOTONIC is system-wide), used for latency figures.

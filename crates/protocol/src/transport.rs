@@ -55,6 +55,12 @@ const MAX_PORTS: usize = 64;
 pub const BATCH_INBOX: usize = 8;
 const STATS_INBOX: usize = 512;
 
+/// Whether process `pid` has a shared-memory file of `domain` mapped.
+fn maps_domain(pid: u32, domain: &str) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/maps"))
+        .is_ok_and(|m| m.contains(&format!("/dev/shm/{domain}")))
+}
+
 /// The exit status of a process that could not open a port of its run
 /// because every one of them is taken (EX_TEMPFAIL): by a process that is
 /// not of the run, since the run's own never use them all.
@@ -86,7 +92,11 @@ fn port_error(what: impl std::fmt::Display, e: impl std::fmt::Debug) -> anyhow::
 }
 
 /// Live processes with a node in `domain` that are not among `ours`:
-/// (pid, node name).
+/// (pid, node name). A node's details are written by its own process, so
+/// a pid is taken only where it is plausible (not 0, 1 or negative as a
+/// signed pid) and that process maps a file of the domain from
+/// `/dev/shm` (so a forged pid, or one of another pid namespace, is left
+/// alone).
 pub fn foreign_nodes(domain: &str, ours: &[u32]) -> Vec<(u32, String)> {
     let mut cfg = Config::default();
     let Ok(prefix) = FileName::new(domain.as_bytes()) else {
@@ -98,8 +108,12 @@ pub fn foreign_nodes(domain: &str, ours: &[u32]) -> Vec<(u32, String)> {
         if let NodeState::Alive(view) = state
             && let Some(d) = iceoryx2::node::NodeView::details(&view)
         {
-            let pid = d.process_id().value() as u32;
-            if !ours.contains(&pid) {
+            let pid = d.process_id().value();
+            if let Ok(pid) = u32::try_from(pid)
+                && (2..=i32::MAX as u32).contains(&pid)
+                && !ours.contains(&pid)
+                && maps_domain(pid, domain)
+            {
                 found.push((pid, d.name().to_string()));
             }
         }

@@ -93,7 +93,8 @@ impl Scripted {
                 self.struck = true;
                 return [0.0, 0.0, 0.0, -1.0];
             }
-            let speed = (speed + 0.2).min(wanted).min(1.2);
+            // As fast as the gripper goes: a full action a step.
+            let speed = (speed + 0.2).min(wanted).min(GRIP_STEP / super::CONTROL_DT);
             self.strike = Some(speed);
             let step = speed * super::CONTROL_DT / GRIP_STEP;
             return [dir[0] * step, dir[1] * step, 0.0, -1.0];
