@@ -468,6 +468,9 @@ impl Aggregator {
             "replay_restarts": self.restarts_of("replay"),
             "evaluator_restarts": self.restarts_of("evaluator"),
             "replay_restored": self.live(Source::Replay, rs::RESTORED_TRANSITIONS) as u64,
+            // So far, line by line: when each replay restart lost what.
+            "replay_lost_episodes": self.replay_lost.0 as u64,
+            "replay_lost_transitions": self.replay_lost.1 as u64,
             "actor_env_steps": self.actor_env_steps() as u64,
             "published_episodes": self.published() as u64,
             "replay_snapshots": self.sum(Source::Replay, rs::SNAPSHOTS) as u64,
