@@ -67,7 +67,13 @@ fn a_replay_killed_mid_run_comes_back_from_its_snapshot() {
     // Counters go on from the snapshot: the replay's inserted count never
     // drops below what the snapshot held, and what replay holds at the end
     // is what the live replay holds, at least the snapshot plus what came after.
-    let after = &lines[before.len()..];
+    // Only lines with the successor's counters: a line written while the
+    // kill was under way still carries the dead replay's last report, which
+    // may predate the snapshot it wrote after it.
+    let after: Vec<_> = lines[before.len()..]
+        .iter()
+        .filter(|l| l["replay_restored"].as_u64() > Some(0))
+        .collect();
     assert!(!after.is_empty());
     for l in after {
         assert!(l["replay_inserted"].as_u64().unwrap() >= on_disk, "{l}");
