@@ -149,11 +149,12 @@ impl Drop for Domain {
         // Our node (and its ports, dropped before it) goes first; then count who is left.
         drop(self.node.take());
         let mut others = 0;
-        let _ = Node::<Ipc>::list(&self.config, |state| {
-            others += matches!(state, NodeState::Alive(_)) as usize;
+        // As in `remove_stale_domains`: a node not known dead is in use.
+        let listed = Node::<Ipc>::list(&self.config, |state| {
+            others += !matches!(state, NodeState::Dead(_)) as usize;
             CallbackProgression::Continue
         });
-        if others == 0 {
+        if listed.is_ok() && others == 0 {
             // iceoryx2 keeps a per-domain management file after the last
             // node has gone; nothing of a finished run may stay in /dev/shm.
             remove_domain_files(&self.prefix);
@@ -537,12 +538,15 @@ pub fn remove_stale_domains() -> Vec<String> {
             return false;
         };
         cfg.global.prefix = prefix;
-        let mut alive = 0;
-        let _ = Node::<Ipc>::list(&cfg, |state| {
-            alive += matches!(state, NodeState::Alive(_)) as usize;
+        // In use unless every node is known dead: a node being created (or
+        // one this user cannot inspect) is not listed as alive yet, and a
+        // run starting beside this launch must keep its files.
+        let mut in_use = 0;
+        let listed = Node::<Ipc>::list(&cfg, |state| {
+            in_use += !matches!(state, NodeState::Dead(_)) as usize;
             CallbackProgression::Continue
         });
-        alive == 0
+        listed.is_ok() && in_use == 0
     });
     for d in &domains {
         remove_domain_files(d);
