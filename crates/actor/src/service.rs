@@ -21,10 +21,8 @@ fn setup(
     Ok((domain, dims, PolicyIn::new(net), sub))
 }
 
-fn envs(cfg: &RunConfig, n: usize) -> Result<Vec<Box<dyn sim::GoalEnv>>> {
-    (0..n)
-        .map(|_| Ok(cfg.env.kind.make(cfg.env.bits)))
-        .collect()
+fn envs(cfg: &RunConfig, n: usize) -> Vec<Box<dyn sim::GoalEnv>> {
+    (0..n).map(|_| cfg.env.kind.make(cfg.env.bits)).collect()
 }
 
 /// A training actor: explores, publishes every episode, waits when replay is
@@ -48,7 +46,7 @@ pub fn run_actor(cfg: &RunConfig, id: u32, incarnation: u32) -> Result<()> {
     let wake_replay = domain.notifier(transport::REPLAY_WAKE)?;
     let seed = crate::seeds::training_stream(cfg.run.seed, id, incarnation);
     let mut stepper = Stepper::new(
-        envs(cfg, cfg.run.envs_per_actor)?,
+        envs(cfg, cfg.run.envs_per_actor),
         dims,
         cfg.run.run_id,
         id,
@@ -140,7 +138,7 @@ pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
     let stats = domain.stats_publisher()?;
     let wake = domain.listener(transport::ACTOR_WAKE)?;
     let mut stepper = Stepper::new(
-        envs(cfg, 1)?,
+        envs(cfg, 1),
         dims,
         cfg.run.run_id,
         u32::MAX,

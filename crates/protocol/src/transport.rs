@@ -55,6 +55,27 @@ const MAX_PORTS: usize = 64;
 pub const BATCH_INBOX: usize = 8;
 const STATS_INBOX: usize = 512;
 
+/// The iceoryx2 configuration of a run's domain: the default one with the
+/// domain as its prefix.
+fn domain_config(domain: &str) -> Option<Config> {
+    let mut cfg = Config::default();
+    cfg.global.prefix = FileName::new(domain.as_bytes()).ok()?;
+    Some(cfg)
+}
+
+/// The nodes of a domain not known dead; none when they cannot be listed.
+/// A node being created (or one this user cannot inspect) is not listed as
+/// alive yet, yet its process uses the domain: only a dead node is unused.
+fn nodes_in_use(cfg: &Config) -> Option<usize> {
+    let mut in_use = 0;
+    Node::<Ipc>::list(cfg, |state| {
+        in_use += !matches!(state, NodeState::Dead(_)) as usize;
+        CallbackProgression::Continue
+    })
+    .ok()?;
+    Some(in_use)
+}
+
 /// Whether process `pid` has a shared-memory file of `domain` mapped.
 fn maps_domain(pid: u32, domain: &str) -> bool {
     std::fs::read_to_string(format!("/proc/{pid}/maps"))
@@ -98,11 +119,9 @@ fn port_error(what: impl std::fmt::Display, e: impl std::fmt::Debug) -> anyhow::
 /// `/dev/shm` (so a forged pid, or one of another pid namespace, is left
 /// alone).
 pub fn foreign_nodes(domain: &str, ours: &[u32]) -> Vec<(u32, String)> {
-    let mut cfg = Config::default();
-    let Ok(prefix) = FileName::new(domain.as_bytes()) else {
+    let Some(cfg) = domain_config(domain) else {
         return Vec::new();
     };
-    cfg.global.prefix = prefix;
     let mut found = Vec::new();
     let _ = Node::<Ipc>::list(&cfg, |state| {
         if let NodeState::Alive(view) = state
@@ -148,13 +167,7 @@ impl Drop for Domain {
     fn drop(&mut self) {
         // Our node (and its ports, dropped before it) goes first; then count who is left.
         drop(self.node.take());
-        let mut others = 0;
-        // As in `remove_stale_domains`: a node not known dead is in use.
-        let listed = Node::<Ipc>::list(&self.config, |state| {
-            others += !matches!(state, NodeState::Dead(_)) as usize;
-            CallbackProgression::Continue
-        });
-        if listed.is_ok() && others == 0 {
+        if nodes_in_use(&self.config) == Some(0) {
             // iceoryx2 keeps a per-domain management file after the last
             // node has gone; nothing of a finished run may stay in /dev/shm.
             remove_domain_files(&self.prefix);
@@ -164,9 +177,7 @@ impl Drop for Domain {
 
 impl Domain {
     pub fn join(domain: &str, run_id: u64, node_name: &str) -> Result<Self> {
-        let mut cfg = Config::default();
-        cfg.global.prefix = FileName::new(domain.as_bytes())
-            .map_err(|e| anyhow!("invalid domain name {domain:?}: {e:?}"))?;
+        let cfg = domain_config(domain).ok_or_else(|| anyhow!("invalid domain name {domain:?}"))?;
         let node = NodeBuilder::new()
             .name(&NodeName::new(node_name).map_err(|e| anyhow!("bad node name: {e:?}"))?)
             .config(&cfg)
@@ -532,22 +543,7 @@ pub fn remove_stale_domains() -> Vec<String> {
         .unwrap_or_default();
     domains.sort();
     domains.dedup();
-    domains.retain(|d| {
-        let mut cfg = Config::default();
-        let Ok(prefix) = FileName::new(d.as_bytes()) else {
-            return false;
-        };
-        cfg.global.prefix = prefix;
-        // In use unless every node is known dead: a node being created (or
-        // one this user cannot inspect) is not listed as alive yet, and a
-        // run starting beside this launch must keep its files.
-        let mut in_use = 0;
-        let listed = Node::<Ipc>::list(&cfg, |state| {
-            in_use += !matches!(state, NodeState::Dead(_)) as usize;
-            CallbackProgression::Continue
-        });
-        listed.is_ok() && in_use == 0
-    });
+    domains.retain(|d| domain_config(d).is_some_and(|cfg| nodes_in_use(&cfg) == Some(0)));
     for d in &domains {
         remove_domain_files(d);
     }

@@ -108,11 +108,6 @@ impl EnvKind {
         EnvKind::ALL.into_iter().find(|k| k.name() == name)
     }
 
-    /// The known names, quoted, for a refusal.
-    pub fn names() -> String {
-        EnvKind::ALL.map(|k| format!("{:?}", k.name())).join(", ")
-    }
-
     /// The arm task, for every kind but bit flipping.
     pub fn task(self) -> Option<Task> {
         Task::ALL.into_iter().find(|t| t.kind() == self)
