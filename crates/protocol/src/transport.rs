@@ -63,17 +63,38 @@ fn domain_config(domain: &str) -> Option<Config> {
     Some(cfg)
 }
 
-/// The nodes of a domain not known dead; none when they cannot be listed.
-/// A node being created (or one this user cannot inspect) is not listed as
-/// alive yet, yet its process uses the domain: only a dead node is unused.
-fn nodes_in_use(cfg: &Config) -> Option<usize> {
-    let mut in_use = 0;
+/// The nodes of a domain not known dead, and the dead ones; none when they
+/// cannot be listed. A node being created (or one this user cannot
+/// inspect) is not listed as alive yet, yet its process uses the domain:
+/// only a dead node is unused.
+fn node_counts(cfg: &Config) -> Option<(usize, usize)> {
+    let (mut in_use, mut dead) = (0, 0);
     Node::<Ipc>::list(cfg, |state| {
-        in_use += !matches!(state, NodeState::Dead(_)) as usize;
+        match state {
+            NodeState::Dead(_) => dead += 1,
+            _ => in_use += 1,
+        }
         CallbackProgression::Continue
     })
     .ok()?;
-    Some(in_use)
+    Some((in_use, dead))
+}
+
+fn nodes_in_use(cfg: &Config) -> Option<usize> {
+    node_counts(cfg).map(|(in_use, _)| in_use)
+}
+
+/// Seconds since the newest file of `domain` in `/dev/shm` changed.
+fn domain_files_age_s(domain: &str) -> f64 {
+    std::fs::read_dir("/dev/shm")
+        .map(|rd| {
+            rd.flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with(domain))
+                .filter_map(|e| e.metadata().ok()?.modified().ok()?.elapsed().ok())
+                .map(|d| d.as_secs_f64())
+                .fold(f64::INFINITY, f64::min)
+        })
+        .unwrap_or(f64::INFINITY)
 }
 
 /// Whether process `pid` has a shared-memory file of `domain` mapped.
@@ -543,7 +564,15 @@ pub fn remove_stale_domains() -> Vec<String> {
         .unwrap_or_default();
     domains.sort();
     domains.dedup();
-    domains.retain(|d| domain_config(d).is_some_and(|cfg| nodes_in_use(&cfg) == Some(0)));
+    // Stale: every node it lists is dead (a run killed outright), or it
+    // lists none and its files have not changed for a minute; a run that is
+    // starting has files before its first node is listed.
+    domains.retain(|d| {
+        domain_config(d).is_some_and(|cfg| match node_counts(&cfg) {
+            Some((0, dead)) => dead > 0 || domain_files_age_s(d) > 60.0,
+            _ => false,
+        })
+    });
     for d in &domains {
         remove_domain_files(d);
     }
