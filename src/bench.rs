@@ -6,8 +6,7 @@
 use anyhow::{Context, Result, bail};
 use protocol::transport::{self, Delivery, Domain};
 use protocol::{
-    BatchRequest, Dims, EpisodeHeader, PROTOCOL_VERSION, PolicyHeader, RunConfig, Source,
-    replay_stats as rs,
+    BatchRequest, Dims, EpisodeHeader, PolicyHeader, ReplayStats, RunConfig, Source, Stats,
 };
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -102,16 +101,7 @@ fn replay_bench(o: &BenchOptions, bits: usize) -> Result<ReplayFigures> {
         let stats = domain.stats_subscriber()?;
         let len = protocol::episode_len(&d, bits);
         let payload: Vec<f32> = (0..len).map(|i| ((i * 7919) % 2) as f32).collect();
-        let mut header = EpisodeHeader {
-            protocol_version: PROTOCOL_VERSION,
-            run_id: id,
-            steps: bits as u32,
-            obs_dim: bits as u32,
-            goal_dim: bits as u32,
-            act_dim: 1,
-            payload_len: len as u32,
-            ..Default::default()
-        };
+        let mut header = EpisodeHeader::new(&d, id, bits);
         // Wait until replay listens.
         let t = Instant::now();
         while transport::send_slice(&publisher, header, &payload)? == Delivery::NoReceiver {
@@ -140,7 +130,7 @@ fn replay_bench(o: &BenchOptions, bits: usize) -> Result<ReplayFigures> {
         while inserted < sent as f64 && t.elapsed() < Duration::from_secs(30) {
             while let Some(s) = stats.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
                 if s.payload().source == Source::Replay as u32 {
-                    inserted = s.payload().values[rs::INSERTED_EPISODES];
+                    inserted = ReplayStats::decode(&s.payload().values).inserted_episodes as f64;
                 }
             }
             domain.sleep(Duration::from_millis(20));
@@ -155,16 +145,9 @@ fn replay_bench(o: &BenchOptions, bits: usize) -> Result<ReplayFigures> {
         for b in [128usize, 256] {
             let mut ms = Vec::new();
             for seq in 0..2000u64 {
-                let sent_ns = protocol::now_ns();
-                let req = BatchRequest {
-                    protocol_version: PROTOCOL_VERSION,
-                    batch_size: b as u32,
-                    run_id: id,
-                    // The replay was started by hand, as its learner would be.
-                    learner_id: 0,
-                    seq,
-                    sent_ns,
-                };
+                // The replay was started by hand, as its learner would be (id 0).
+                let req = BatchRequest::new(id, 0, b, seq);
+                let sent_ns = req.sent_ns;
                 if transport::send_value(&requests, req)? == Delivery::NoReceiver {
                     domain.sleep(Duration::from_millis(10));
                     continue;
@@ -232,15 +215,8 @@ fn policy_bench(o: &BenchOptions, n: usize, n_weights: usize) -> Result<(f64, f6
     let len = protocol::policy_len(&d, n_weights);
     for v in 1..=count + 20 {
         let h = PolicyHeader {
-            protocol_version: PROTOCOL_VERSION,
-            run_id: id,
             version: v,
-            sent_ns: protocol::now_ns(),
-            obs_dim: 15,
-            goal_dim: 15,
-            n_weights: n_weights as u32,
-            payload_len: len as u32,
-            ..Default::default()
+            ..PolicyHeader::new(&d, id, 0, n_weights)
         };
         transport::send_slice_with(&publisher, h, len, |buf| {
             buf[2 * 30..].copy_from_slice(&weights)

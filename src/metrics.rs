@@ -1,8 +1,8 @@
 //! Turns the processes' stats messages into one metrics line per epoch.
 
 use protocol::{
-    RejectCounter, RunConfig, Source, StatsMsg, actor_stats as ac, eval_stats as ev,
-    learner_stats as ls, replay_stats as rs,
+    ActorStats, EvalStats, LearnerStats, RejectCounter, ReplayStats, RunConfig, Source, Stats,
+    StatsMsg,
 };
 use serde_json::json;
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
@@ -182,13 +182,13 @@ impl Aggregator {
     /// Transitions the live replay reports it has taken in: what a learner
     /// started now may see batches claim.
     pub fn replay_inserted(&self) -> u64 {
-        self.live(Source::Replay, rs::INSERTED_TRANSITIONS) as u64
+        self.live_replay().inserted_transitions
     }
 
     /// Env steps the actors have taken (every actor's newest counters;
     /// a restarted actor's predecessor keeps its last).
     pub fn env_steps(&self) -> f64 {
-        self.sum(Source::Actor, ac::ENV_STEPS)
+        self.sum(|a: &ActorStats| a.env_steps as f64)
     }
 
     /// The process that holds the run up, and how: one that stopped sending
@@ -242,46 +242,47 @@ impl Aggregator {
     }
 
     fn published(&self) -> f64 {
-        self.before.2 + self.sum(Source::Actor, ac::PUBLISHED)
+        self.before.2 + self.sum(|a: &ActorStats| a.published as f64)
     }
 
-    fn sum(&self, src: Source, i: usize) -> f64 {
-        let retired = self.retired.get(&(src as u32)).map_or(0.0, |r| r[i]);
-        retired
-            + self
-                .latest
-                .values()
-                .filter(|m| m.source == src as u32)
-                .map(|m| m.values[i])
-                .sum::<f64>()
-    }
-
-    /// A learner value that may be negative (losses, Q values), from the
-    /// learner furthest on: a restarted learner's predecessor is behind it.
-    fn learner_signed(&self, i: usize) -> f64 {
+    /// The newest counters of every incarnation of an `S` process.
+    fn all<S: Stats>(&self) -> impl Iterator<Item = S> + '_ {
         self.latest
             .values()
-            .filter(|m| m.source == Source::Learner as u32)
-            .max_by(|a, b| a.values[ls::UPDATES].total_cmp(&b.values[ls::UPDATES]))
-            .map(|m| m.values[i])
-            .unwrap_or(0.0)
+            .filter(|m| m.source == S::SOURCE as u32)
+            .map(|m| S::decode(&m.values))
     }
 
-    /// A value of the live incarnation of (src, 0): what a restarted
-    /// replay holds now, not what its predecessor held when it died.
-    fn live(&self, src: Source, i: usize) -> f64 {
+    /// A value summed over every `S` process and incarnation, retired ones too.
+    fn sum<S: Stats>(&self, f: impl Fn(&S) -> f64) -> f64 {
+        let retired = self
+            .retired
+            .get(&(S::SOURCE as u32))
+            .map_or(0.0, |r| f(&S::decode(r)));
+        retired + self.all::<S>().map(|s| f(&s)).sum::<f64>()
+    }
+
+    /// The learner furthest on: a restarted learner's predecessor is
+    /// behind it. Its values may be negative (losses, Q values).
+    fn furthest_learner(&self) -> LearnerStats {
+        self.all::<LearnerStats>()
+            .max_by_key(|l| l.updates)
+            .unwrap_or_default()
+    }
+
+    /// The live replay's counters: what a restarted replay holds now, not
+    /// what its predecessor held when it died.
+    fn live_replay(&self) -> ReplayStats {
+        let src = Source::Replay as u32;
         self.newest
-            .get(&(src as u32, 0))
-            .and_then(|pid| self.latest.get(&(src as u32, 0, *pid)))
-            .map_or(0.0, |m| m.values[i])
+            .get(&(src, 0))
+            .and_then(|pid| self.latest.get(&(src, 0, *pid)))
+            .map_or_else(ReplayStats::default, |m| ReplayStats::decode(&m.values))
     }
 
-    fn one(&self, src: Source, i: usize) -> f64 {
-        self.latest
-            .values()
-            .filter(|m| m.source == src as u32)
-            .map(|m| m.values[i])
-            .fold(0.0, f64::max)
+    /// The largest value of any `S` process's incarnations (0 with none).
+    fn one<S: Stats>(&self, f: impl Fn(&S) -> f64) -> f64 {
+        self.all::<S>().map(|s| f(&s)).fold(0.0, f64::max)
     }
 
     /// The launcher started process (src, id) as `pid`: its stats count.
@@ -327,12 +328,10 @@ impl Aggregator {
         if self.latest.get(&key).is_some_and(|old| old.seq >= m.seq) {
             return None;
         }
+        let eval = EvalStats::decode(&m.values);
         if src == Source::Evaluator
-            && m.values[ev::FINAL] == 0.0
-            && self
-                .evals
-                .last()
-                .is_some_and(|e| m.values[ev::EPOCH] as u64 <= e.epoch)
+            && !eval.is_final
+            && self.evals.last().is_some_and(|e| eval.epoch <= e.epoch)
         {
             // A restarted evaluator (or a resumed run's) evaluates the
             // policy it finds at once, maybe an epoch already reported.
@@ -345,16 +344,20 @@ impl Aggregator {
         {
             // A new replay's first word: what its predecessor had stored
             // beyond what the new one started from died with it.
-            let lost = |i: usize| (old.values[i] - m.values[i]).max(0.0);
-            self.replay_lost.0 += lost(rs::INSERTED_EPISODES);
-            self.replay_lost.1 += lost(rs::INSERTED_TRANSITIONS);
+            let (old, new) = (
+                ReplayStats::decode(&old.values),
+                ReplayStats::decode(&m.values),
+            );
+            let lost = |o: u64, n: u64| o.saturating_sub(n) as f64;
+            self.replay_lost.0 += lost(old.inserted_episodes, new.inserted_episodes);
+            self.replay_lost.1 += lost(old.inserted_transitions, new.inserted_transitions);
         }
         self.latest.insert(key, *m);
         self.newest.insert((m.source, m.source_id), m.pid);
         let counter = match src {
-            Source::Actor => Some(m.values[ac::ENV_STEPS]),
-            Source::Learner => Some(m.values[ls::UPDATES]),
-            Source::Replay => Some(m.values[rs::INSERTED_TRANSITIONS]),
+            Source::Actor => Some(ActorStats::decode(&m.values).env_steps as f64),
+            Source::Learner => Some(LearnerStats::decode(&m.values).updates as f64),
+            Source::Replay => Some(ReplayStats::decode(&m.values).inserted_transitions as f64),
             _ => None,
         };
         if let Some(c) = counter {
@@ -368,17 +371,16 @@ impl Aggregator {
             }
             e.2 = now;
         }
-        (src == Source::Evaluator).then(|| self.line(m))
+        (src == Source::Evaluator).then(|| self.line(&eval))
     }
 
-    fn line(&mut self, e: &StatsMsg) -> Line {
-        let wall = self.wall();
-        // Rates from the evaluated snapshot's own counters: stats messages
-        // may be older than a short epoch.
-        let inserted = e.values[ev::ENV_STEPS];
-        let updates = e.values[ev::UPDATES];
-        let episodes = self.sum(Source::Actor, ac::EPISODES);
-        let successes = self.sum(Source::Actor, ac::SUCCESSES);
+    /// (steps/s, updates/s, train success) since the last line. Rates come
+    /// from the evaluated snapshot's own counters: stats messages may be
+    /// older than a short epoch.
+    fn rates(&mut self, e: &EvalStats, wall: f64) -> (f64, f64, Option<f64>) {
+        let (inserted, updates) = (e.env_steps as f64, e.updates as f64);
+        let episodes = self.sum(|a: &ActorStats| a.episodes as f64);
+        let successes = self.sum(|a: &ActorStats| a.successes as f64);
         let dt = (wall - self.last.wall).max(1e-9);
         let steps_per_s = (inserted - self.last.inserted) / dt;
         // A restarted learner resumes a little behind where its predecessor
@@ -387,106 +389,120 @@ impl Aggregator {
         let d_eps = episodes - self.last.episodes;
         // None when no actor reported a finished episode since the last line.
         let train_success = (d_eps > 0.0).then(|| (successes - self.last.successes) / d_eps);
+        let (episodes, successes) = if d_eps > 0.0 {
+            (episodes, successes)
+        } else {
+            (self.last.episodes, self.last.successes)
+        };
         self.last = Mark {
             wall,
             inserted,
             updates,
-            episodes: if d_eps > 0.0 {
-                episodes
-            } else {
-                self.last.episodes
-            },
-            successes: if d_eps > 0.0 {
-                successes
-            } else {
-                self.last.successes
-            },
+            episodes,
+            successes,
         };
+        (steps_per_s, updates_per_s, train_success)
+    }
 
-        let version = self.one(Source::Learner, ls::POLICY_VERSION);
-        // Lag of the live actors only: one (id, pid) each, newest pid per id.
-        let mut per_actor: HashMap<u32, &StatsMsg> = HashMap::new();
+    /// The live actors' newest counters: one (id, pid) each, the one with
+    /// the newest policy per id.
+    fn live_actors(&self) -> Vec<ActorStats> {
+        let mut per_actor: HashMap<u32, ActorStats> = HashMap::new();
         for m in self
             .latest
             .values()
             .filter(|m| m.source == Source::Actor as u32)
         {
+            let a = ActorStats::decode(&m.values);
             let keep = per_actor
                 .get(&m.source_id)
-                .is_none_or(|o| o.values[ac::POLICY_VERSION] <= m.values[ac::POLICY_VERSION]);
+                .is_none_or(|o| o.policy_version <= a.policy_version);
             if keep {
-                per_actor.insert(m.source_id, m);
+                per_actor.insert(m.source_id, a);
             }
         }
-        let lag = if per_actor.is_empty() {
-            0.0
-        } else {
-            per_actor
-                .values()
-                .map(|m| (version - m.values[ac::POLICY_VERSION]).max(0.0))
-                .sum::<f64>()
-                / per_actor.len() as f64
+        per_actor.into_values().collect()
+    }
+
+    /// Messages refused anywhere in the run, by who refused them.
+    fn rejected_by(&self) -> serde_json::Value {
+        json!({
+            "replay": self.sum(|r: &ReplayStats| r.rejected as f64),
+            "learner": self.one(|l: &LearnerStats| l.rejected as f64),
+            "actors": self.sum(|a: &ActorStats| a.rejected as f64),
+            "evaluator": self.one(|e: &EvalStats| e.rejected as f64),
+            "launcher": self.rejects.total(),
+        })
+    }
+
+    fn line(&mut self, e: &EvalStats) -> Line {
+        let wall = self.wall();
+        let (steps_per_s, updates_per_s, train_success) = self.rates(e, wall);
+        let version = self.one(|l: &LearnerStats| l.policy_version as f64);
+        let actors = self.live_actors();
+        let mean_over_actors = |f: &dyn Fn(&ActorStats) -> f64| {
+            if actors.is_empty() {
+                0.0
+            } else {
+                actors.iter().map(f).sum::<f64>() / actors.len() as f64
+            }
         };
-        let rejected = self.sum(Source::Replay, rs::REJECTED)
-            + self.one(Source::Learner, ls::REJECTED)
-            + self.sum(Source::Actor, ac::REJECTED)
-            + self.one(Source::Evaluator, ev::REJECTED)
-            + self.rejects.total() as f64;
-        let test = e.values[ev::SUCCESS_RATE];
-        let final_ = e.values[ev::FINAL] > 0.0;
+        let lag = mean_over_actors(&|a| (version - a.policy_version as f64).max(0.0));
+        let rejected = sum_values(&self.rejected_by());
+        let (test, final_) = (e.success_rate.0, e.is_final);
         self.final_seen |= final_;
-        let env_steps = e.values[ev::ENV_STEPS];
         self.evals.push(Evaluation {
-            epoch: e.values[ev::EPOCH] as u64,
-            env_steps: env_steps as u64,
-            updates: updates as u64,
+            epoch: e.epoch,
+            env_steps: e.env_steps,
+            updates: e.updates,
             wall_s: wall,
             test_success: test,
         });
+        let (replay, learner) = (self.live_replay(), self.furthest_learner());
         let j = json!({
-            "epoch": e.values[ev::EPOCH] as u64,
-            "env_steps": env_steps as u64,
-            "episodes": self.live(Source::Replay, rs::INSERTED_EPISODES) as u64,
-            "updates": e.values[ev::UPDATES] as u64,
+            "epoch": e.epoch,
+            "env_steps": e.env_steps,
+            "episodes": replay.inserted_episodes,
+            "updates": e.updates,
             "wall_s": (wall * 1000.0).round() / 1000.0,
             "test_success": test,
             "train_success": train_success,
-            "loss": self.one(Source::Learner, ls::LOSS),
-            "actor_loss": self.learner_signed(ls::ACTOR_LOSS),
-            "mean_q": self.learner_signed(ls::MEAN_Q),
-            "policy_version": e.values[ev::POLICY_VERSION] as u64,
+            "loss": self.one(|l: &LearnerStats| l.loss),
+            "actor_loss": learner.actor_loss.0,
+            "mean_q": learner.mean_q.0,
+            "policy_version": e.policy_version,
             "policy_lag": lag,
             "steps_per_s": steps_per_s,
             "updates_per_s": updates_per_s,
-            "replay_size": self.live(Source::Replay, rs::STORED_TRANSITIONS) as u64,
-            "replay_inserted": self.live(Source::Replay, rs::INSERTED_TRANSITIONS) as u64,
-            "sampled_transitions": self.live(Source::Replay, rs::SAMPLED_TRANSITIONS) as u64,
-            "evicted_episodes": self.live(Source::Replay, rs::EVICTED_EPISODES) as u64,
+            "replay_size": replay.stored_transitions,
+            "replay_inserted": replay.inserted_transitions,
+            "sampled_transitions": replay.sampled_transitions,
+            "evicted_episodes": replay.evicted_episodes,
             "rejected": rejected as u64,
             "actor_restarts": self.restarts_of("actor"),
             "learner_restarts": self.restarts_of("learner"),
             "replay_restarts": self.restarts_of("replay"),
             "evaluator_restarts": self.restarts_of("evaluator"),
-            "replay_restored": self.live(Source::Replay, rs::RESTORED_TRANSITIONS) as u64,
+            "replay_restored": replay.restored_transitions,
             // So far, line by line: when each replay restart lost what.
             "replay_lost_episodes": self.replay_lost.0 as u64,
             "replay_lost_transitions": self.replay_lost.1 as u64,
             "actor_env_steps": self.actor_env_steps() as u64,
             "published_episodes": self.published() as u64,
-            "replay_snapshots": self.sum(Source::Replay, rs::SNAPSHOTS) as u64,
-            "insert_wait_s": self.sum(Source::Replay, rs::INSERT_WAIT_S),
-            "sample_wait_s": self.sum(Source::Replay, rs::SAMPLE_WAIT_S),
-            "actor_blocked_s": self.sum(Source::Actor, ac::BLOCKED_S),
-            "learner_wait_s": self.one(Source::Learner, ls::WAIT_S),
-            "policy_latency_ms": if per_actor.is_empty() { 0.0 } else { per_actor.values().map(|m| m.values[ac::POLICY_LATENCY_MS]).sum::<f64>() / per_actor.len() as f64 },
-            "batch_latency_p50_ms": self.one(Source::Learner, ls::BATCH_LATENCY_P50_MS),
-            "batch_latency_p99_ms": self.one(Source::Learner, ls::BATCH_LATENCY_P99_MS),
+            "replay_snapshots": self.sum(|r: &ReplayStats| r.snapshots as f64) as u64,
+            "insert_wait_s": self.sum(|r: &ReplayStats| r.insert_wait_s),
+            "sample_wait_s": self.sum(|r: &ReplayStats| r.sample_wait_s),
+            "actor_blocked_s": self.sum(|a: &ActorStats| a.blocked_s),
+            "learner_wait_s": self.one(|l: &LearnerStats| l.wait_s),
+            "policy_latency_ms": mean_over_actors(&|a| a.policy_latency_ms),
+            "batch_latency_p50_ms": self.one(|l: &LearnerStats| l.batch_latency_p50_ms),
+            "batch_latency_p99_ms": self.one(|l: &LearnerStats| l.batch_latency_p99_ms),
             "final": final_,
         });
         let progress = format!(
             "epoch {:>4} | env steps {:>9} | test success {:.2} | train {} | {:>7.0} steps/s | {:>6.0} updates/s | policy lag {:.1}{}",
-            e.values[ev::EPOCH] as u64,
-            env_steps as u64,
+            e.epoch,
+            e.env_steps,
             test,
             train_success
                 .map(|t| format!("{t:.2}"))
@@ -500,37 +516,32 @@ impl Aggregator {
             json: j.to_string(),
             progress,
             final_,
-            point: (env_steps, test, train_success),
+            point: (e.env_steps as f64, test, train_success),
         }
     }
 
     /// Totals over the whole run, from every process's last counters.
     pub fn totals(&self, outcome: &str) -> serde_json::Value {
-        let rejected_by = json!({
-            "replay": self.sum(Source::Replay, rs::REJECTED),
-            "learner": self.one(Source::Learner, ls::REJECTED),
-            "actors": self.sum(Source::Actor, ac::REJECTED),
-            "evaluator": self.one(Source::Evaluator, ev::REJECTED),
-            "launcher": self.rejects.total(),
-        });
+        let rejected_by = self.rejected_by();
+        let replay = self.live_replay();
         json!({
             "outcome": outcome,
             "wall_s": self.wall(),
-            "env_steps": self.live(Source::Replay, rs::INSERTED_TRANSITIONS) as u64,
-            "episodes": self.live(Source::Replay, rs::INSERTED_EPISODES) as u64,
-            "updates": self.one(Source::Learner, ls::UPDATES) as u64,
-            "sampled_transitions": self.live(Source::Replay, rs::SAMPLED_TRANSITIONS) as u64,
-            "evicted_episodes": self.live(Source::Replay, rs::EVICTED_EPISODES) as u64,
-            "dropped_batches": self.live(Source::Replay, rs::DROPPED_BATCHES) as u64,
+            "env_steps": replay.inserted_transitions,
+            "episodes": replay.inserted_episodes,
+            "updates": self.one(|l: &LearnerStats| l.updates as f64) as u64,
+            "sampled_transitions": replay.sampled_transitions,
+            "evicted_episodes": replay.evicted_episodes,
+            "dropped_batches": replay.dropped_batches,
             "actor_env_steps": self.actor_env_steps() as u64,
             "published_episodes": self.published() as u64,
-            "replay_snapshots": self.sum(Source::Replay, rs::SNAPSHOTS) as u64,
-            "replay_snapshot_failures": self.sum(Source::Replay, rs::SNAPSHOT_FAILURES) as u64,
+            "replay_snapshots": self.sum(|r: &ReplayStats| r.snapshots as f64) as u64,
+            "replay_snapshot_failures": self.sum(|r: &ReplayStats| r.snapshot_failures as f64) as u64,
             "replay_lost_episodes": self.replay_lost.0 as u64,
             "replay_lost_transitions": self.replay_lost.1 as u64,
-            "learner_nonfinite_skipped": self.sum(Source::Learner, ls::NONFINITE_SKIPPED) as u64,
-            "learner_rollbacks": self.sum(Source::Learner, ls::ROLLBACKS) as u64,
-            "rejected": rejected_by.as_object().map(|o| o.values().filter_map(|v| v.as_f64()).sum::<f64>()).unwrap_or(0.0) as u64,
+            "learner_nonfinite_skipped": self.sum(|l: &LearnerStats| l.nonfinite_skipped as f64) as u64,
+            "learner_rollbacks": self.sum(|l: &LearnerStats| l.rollbacks as f64) as u64,
+            "rejected": sum_values(&rejected_by) as u64,
             "rejected_by": rejected_by,
             "actor_restarts": self.restarts_of("actor"),
             "learner_restarts": self.restarts_of("learner"),
@@ -572,6 +583,13 @@ impl Aggregator {
     }
 }
 
+/// The sum of a JSON object's numbers.
+fn sum_values(v: &serde_json::Value) -> f64 {
+    v.as_object()
+        .map(|o| o.values().filter_map(|v| v.as_f64()).sum::<f64>())
+        .unwrap_or(0.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -596,11 +614,14 @@ mod tests {
         cfg.run.run_id = 7;
         let mut agg = Aggregator::new(&cfg);
         let msg = |id: u32, pid: u32| {
-            let mut v = [0.0; 16];
-            v[ac::ENV_STEPS] = 10.0;
-            let mut m = protocol::transport::stats_msg(7, Source::Actor, id, 1, v);
-            m.pid = pid;
-            m
+            let steps = ActorStats {
+                env_steps: 10,
+                ..Default::default()
+            };
+            StatsMsg {
+                pid,
+                ..steps.message(7, id, 1)
+            }
         };
         // A thousand restarts of actor 0, each reporting its 10 steps.
         for pid in 0..1000 {
@@ -628,14 +649,14 @@ mod tests {
         let mut agg = Aggregator::new(&cfg);
         agg.silent_after = std::time::Duration::ZERO;
         agg.start -= std::time::Duration::from_secs(30);
-        let report = |agg: &mut Aggregator, src: Source, id: u32| {
-            let m = protocol::transport::stats_msg(7, src, id, 1, [1.0; 16]);
-            agg.started(src, id, m.pid);
+        let report = |agg: &mut Aggregator, m: StatsMsg| {
+            let src = Source::from_u32(m.source).unwrap();
+            agg.started(src, m.source_id, m.pid);
             agg.take(&m);
         };
-        report(&mut agg, Source::Replay, 0);
-        report(&mut agg, Source::Learner, 0);
-        report(&mut agg, Source::Actor, 0);
+        report(&mut agg, ReplayStats::default().message(7, 0, 1));
+        report(&mut agg, LearnerStats::default().message(7, 0, 1));
+        report(&mut agg, ActorStats::default().message(7, 0, 1));
         // Actor 1 was started with the run and has never sent a word.
         let (who, why) = agg.stalled();
         assert_eq!(who, "actor-1", "{why}");

@@ -7,7 +7,7 @@
 mod common;
 use common::*;
 use protocol::transport::{self, Delivery, Domain};
-use protocol::{Dims, EpisodeHeader, PROTOCOL_VERSION, PolicyHeader};
+use protocol::{ActorStats, Dims, EpisodeHeader, PROTOCOL_VERSION, PolicyHeader, Stats};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -178,21 +178,19 @@ fn inject_garbage(cfg: &protocol::RunConfig, run_dir: &std::path::Path) -> Intru
         std::thread::sleep(Duration::from_millis(5));
     }
     let stats = domain.stats_publisher().unwrap();
-    let mut absurd = [0.0; protocol::STATS_VALUES];
-    absurd[protocol::actor_stats::ENV_STEPS] = -1e300;
-    transport::send_value(
-        &stats,
-        transport::stats_msg(cfg.run.run_id, protocol::Source::Actor, 9, 1, absurd),
-    )
-    .unwrap();
+    let mut absurd = ActorStats::default().message(cfg.run.run_id, 9, 1);
+    absurd.values[ActorStats::slot("env_steps").unwrap()] = -1e300;
+    transport::send_value(&stats, absurd).unwrap();
     // Plausible stats posing as actor 0, from this process, which the
     // launcher did not start, for 3 s: counted, never an entry of the run.
-    let mut plausible = [0.0; protocol::STATS_VALUES];
-    plausible[protocol::actor_stats::ENV_STEPS] = 1e6;
+    let plausible = ActorStats {
+        env_steps: 1_000_000,
+        ..Default::default()
+    };
     let t = Instant::now();
     let mut told = 0u64;
     while t.elapsed() < Duration::from_secs(3) {
-        let msg = transport::stats_msg(cfg.run.run_id, protocol::Source::Actor, 0, told, plausible);
+        let msg = plausible.message(cfg.run.run_id, 0, told);
         if let Delivery::Delivered(_) = transport::send_value(&stats, msg).unwrap() {
             told += 1;
         }

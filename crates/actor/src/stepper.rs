@@ -2,7 +2,7 @@
 //! them, explores, and collects finished episodes in the wire layout.
 
 use policy::{Head, PolicyNet};
-use protocol::{Dims, EPISODE_TEST, EpisodeHeader, PROTOCOL_VERSION};
+use protocol::{Dims, EPISODE_TEST, EpisodeHeader};
 use rand::{Rng, RngCore, SeedableRng, rngs::SmallRng};
 use rand_distr::StandardNormal;
 use sim::GoalEnv;
@@ -191,20 +191,15 @@ impl Stepper {
         payload.extend_from_slice(&t.desired);
         payload.extend_from_slice(&t.actions);
         let header = EpisodeHeader {
-            protocol_version: PROTOCOL_VERSION,
             flags: if self.test { EPISODE_TEST } else { 0 },
-            run_id: self.run_id,
             actor_id: self.actor_id,
             env_index: i as u32,
             episode_id: self.next_episode,
             policy_version,
-            steps: t.steps as u32,
-            obs_dim: self.dims.obs as u32,
-            goal_dim: self.dims.goal as u32,
-            act_dim: self.dims.act as u32,
             success: success as u32,
-            payload_len: payload.len() as u32,
+            ..EpisodeHeader::new(&self.dims, self.run_id, t.steps)
         };
+        debug_assert_eq!(payload.len(), header.payload_len as usize);
         self.next_episode += 1;
         Finished {
             header,

@@ -6,7 +6,7 @@
 use crate::PolicyNet;
 use anyhow::Result;
 use protocol::transport::{self, SlicePublisher, SliceSubscriber};
-use protocol::{Dims, POLICY_FINAL, PROTOCOL_VERSION, PolicyHeader, RejectCounter, RunConfig};
+use protocol::{Dims, POLICY_FINAL, PolicyHeader, RejectCounter, RunConfig};
 use std::time::Instant;
 
 /// What a snapshot says beside its weights and normaliser statistics.
@@ -46,19 +46,12 @@ impl PolicyOut {
         let d = &self.dims;
         let len = protocol::policy_len(d, weights.len());
         let header = PolicyHeader {
-            protocol_version: PROTOCOL_VERSION,
             flags: if info.final_ { POLICY_FINAL } else { 0 },
-            run_id: self.run_id,
-            learner_id: self.learner_id,
             version: info.version,
             layout_hash: self.layout_hash,
             env_steps: info.env_steps,
             updates: info.updates,
-            sent_ns: protocol::now_ns(),
-            obs_dim: d.obs as u32,
-            goal_dim: d.goal as u32,
-            n_weights: weights.len() as u32,
-            payload_len: len as u32,
+            ..PolicyHeader::new(d, self.run_id, self.learner_id, weights.len())
         };
         transport::send_slice_with(&self.publisher, header, len, |buf| {
             let (n, w) = buf.split_at_mut(norm.len());

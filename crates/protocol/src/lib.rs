@@ -5,6 +5,7 @@
 pub mod config;
 pub mod messages;
 pub mod run_folder;
+pub mod stats;
 pub mod tensorfile;
 
 #[cfg(test)]
@@ -13,6 +14,7 @@ pub mod transport;
 
 pub use config::{Algo, Backend, RunConfig, RunShape};
 pub use messages::*;
+pub use stats::*;
 
 /// Bumped whenever a message layout or its meaning changes.
 pub const PROTOCOL_VERSION: u32 = 2;

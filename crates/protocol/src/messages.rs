@@ -3,6 +3,7 @@
 //! payload; a failure is a counted, named [`Reject`], never a panic.
 
 use crate::PROTOCOL_VERSION;
+use crate::stats::{STATS_BOUND, Source, StatsMsg};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Flag on an episode: produced by the evaluator (never to be stored).
@@ -37,6 +38,23 @@ pub struct EpisodeHeader {
     /// 1 when the episode's final step is a success.
     pub success: u32,
     pub payload_len: u32,
+}
+
+impl EpisodeHeader {
+    /// The header of a `steps`-step episode of this run, with the layout
+    /// fields filled in; the sender sets who, which and how it went.
+    pub fn new(d: &Dims, run_id: u64, steps: usize) -> Self {
+        EpisodeHeader {
+            protocol_version: PROTOCOL_VERSION,
+            run_id,
+            steps: steps as u32,
+            obs_dim: d.obs as u32,
+            goal_dim: d.goal as u32,
+            act_dim: d.act as u32,
+            payload_len: episode_len(d, steps) as u32,
+            ..Default::default()
+        }
+    }
 }
 
 /// Episode payload: `obs[(T+1)*O] | achieved[(T+1)*G] | desired[G] | actions[T*A]`.
@@ -91,6 +109,24 @@ pub struct PolicyHeader {
     pub payload_len: u32,
 }
 
+impl PolicyHeader {
+    /// The header of a snapshot of `n_weights` weights from this run's
+    /// learner, stamped with the send time; the sender sets which snapshot.
+    pub fn new(d: &Dims, run_id: u64, learner_id: u64, n_weights: usize) -> Self {
+        PolicyHeader {
+            protocol_version: PROTOCOL_VERSION,
+            run_id,
+            learner_id,
+            sent_ns: crate::now_ns(),
+            obs_dim: d.obs as u32,
+            goal_dim: d.goal as u32,
+            n_weights: n_weights as u32,
+            payload_len: policy_len(d, n_weights) as u32,
+            ..Default::default()
+        }
+    }
+}
+
 /// Policy payload: `obs_mean[O] | obs_std[O] | goal_mean[G] | goal_std[G] | weights[n]`.
 pub fn policy_len(d: &Dims, n_weights: usize) -> usize {
     2 * (d.obs + d.goal) + n_weights
@@ -110,6 +146,20 @@ pub struct BatchRequest {
     pub sent_ns: u64,
 }
 
+impl BatchRequest {
+    /// Request `seq` of this run's learner, stamped with the send time.
+    pub fn new(run_id: u64, learner_id: u64, batch_size: usize, seq: u64) -> Self {
+        BatchRequest {
+            protocol_version: PROTOCOL_VERSION,
+            batch_size: batch_size as u32,
+            run_id,
+            learner_id,
+            seq,
+            sent_ns: crate::now_ns(),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
 #[repr(C)]
 pub struct BatchHeader {
@@ -127,6 +177,26 @@ pub struct BatchHeader {
     pub goal_dim: u32,
     pub act_dim: u32,
     pub payload_len: u32,
+}
+
+impl BatchHeader {
+    /// The header of the batch answering `req`, with the layout fields
+    /// filled in; the sender sets the replay's counters.
+    pub fn answering(req: &BatchRequest, d: &Dims) -> Self {
+        let b = req.batch_size as usize;
+        BatchHeader {
+            protocol_version: PROTOCOL_VERSION,
+            batch_size: req.batch_size,
+            run_id: req.run_id,
+            seq: req.seq,
+            request_sent_ns: req.sent_ns,
+            obs_dim: d.obs as u32,
+            goal_dim: d.goal as u32,
+            act_dim: d.act as u32,
+            payload_len: batch_len(d, b) as u32,
+            ..Default::default()
+        }
+    }
 }
 
 /// Batch payload: `obs[B*O] | goal[B*G] | act[B*A] | reward[B] | next_obs[B*O] | done[B] | norm stats[2O+2G]`.
@@ -175,106 +245,40 @@ impl<'a> BatchView<'a> {
     }
 }
 
-/// Who sent a stats message.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u32)]
-pub enum Source {
-    Replay = 1,
-    Learner = 2,
-    Actor = 3,
-    Evaluator = 4,
+/// A batch payload being written, split into its columns (the layout of
+/// [`batch_columns`]); the writer's side of [`BatchView`].
+pub struct BatchOut<'a> {
+    pub obs: &'a mut [f32],
+    pub goal: &'a mut [f32],
+    pub act: &'a mut [f32],
+    pub reward: &'a mut [f32],
+    pub next_obs: &'a mut [f32],
+    pub done: &'a mut [f32],
 }
 
-impl Source {
-    pub fn from_u32(v: u32) -> Option<Self> {
-        match v {
-            1 => Some(Self::Replay),
-            2 => Some(Self::Learner),
-            3 => Some(Self::Actor),
-            4 => Some(Self::Evaluator),
-            _ => None,
-        }
+impl<'a> BatchOut<'a> {
+    /// The columns of a `b`-transition payload, and the room after them
+    /// for the normaliser statistics.
+    pub fn split(d: &Dims, b: usize, p: &'a mut [f32]) -> (Self, &'a mut [f32]) {
+        let [o, g, a, r, o2, dn] = batch_columns(d, b);
+        let (obs, rest) = p.split_at_mut(o);
+        let (goal, rest) = rest.split_at_mut(g);
+        let (act, rest) = rest.split_at_mut(a);
+        let (reward, rest) = rest.split_at_mut(r);
+        let (next_obs, rest) = rest.split_at_mut(o2);
+        let (done, norm) = rest.split_at_mut(dn);
+        (
+            BatchOut {
+                obs,
+                goal,
+                act,
+                reward,
+                next_obs,
+                done,
+            },
+            norm,
+        )
     }
-}
-
-pub const STATS_VALUES: usize = 16;
-
-/// Periodic counters from one process; `values` is indexed by the
-/// constants of the module named after the source.
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[repr(C)]
-pub struct StatsMsg {
-    pub protocol_version: u32,
-    pub source: u32,
-    pub run_id: u64,
-    pub source_id: u32,
-    pub pid: u32,
-    pub seq: u64,
-    pub values: [f64; STATS_VALUES],
-}
-
-pub mod replay_stats {
-    pub const INSERTED_TRANSITIONS: usize = 0;
-    pub const INSERTED_EPISODES: usize = 1;
-    pub const STORED_TRANSITIONS: usize = 2;
-    pub const EVICTED_EPISODES: usize = 3;
-    pub const SAMPLED_TRANSITIONS: usize = 4;
-    pub const BATCHES_SERVED: usize = 5;
-    pub const REJECTED: usize = 6;
-    pub const QUEUE_DEPTH: usize = 7;
-    /// Seconds an episode waited because inserts were ahead of the ratio.
-    pub const INSERT_WAIT_S: usize = 8;
-    /// Seconds a batch request waited because samples were ahead of the ratio.
-    pub const SAMPLE_WAIT_S: usize = 9;
-    pub const PENDING_REQUESTS: usize = 10;
-    pub const DROPPED_BATCHES: usize = 11;
-    /// Snapshots of the store written to the run folder, and failed.
-    pub const SNAPSHOTS: usize = 12;
-    pub const SNAPSHOT_FAILURES: usize = 13;
-    /// Transitions this replay found in its snapshot when it started.
-    pub const RESTORED_TRANSITIONS: usize = 14;
-}
-
-pub mod learner_stats {
-    pub const UPDATES: usize = 0;
-    pub const POLICY_VERSION: usize = 1;
-    pub const LOSS: usize = 2;
-    pub const MEAN_Q: usize = 3;
-    pub const ENV_STEPS: usize = 4;
-    pub const REJECTED: usize = 5;
-    pub const WAIT_S: usize = 6;
-    pub const BATCH_LATENCY_P50_MS: usize = 7;
-    pub const BATCH_LATENCY_P99_MS: usize = 8;
-    /// DDPG actor loss (0 for DQN).
-    pub const ACTOR_LOSS: usize = 9;
-    /// Updates skipped for a non-finite loss, and rollbacks to the last
-    /// good state after several in a row or non-finite weights.
-    pub const NONFINITE_SKIPPED: usize = 10;
-    pub const ROLLBACKS: usize = 11;
-}
-
-pub mod actor_stats {
-    pub const ENV_STEPS: usize = 0;
-    pub const EPISODES: usize = 1;
-    pub const SUCCESSES: usize = 2;
-    pub const POLICY_VERSION: usize = 3;
-    pub const REJECTED: usize = 4;
-    /// Seconds spent waiting for replay to accept an episode (backpressure).
-    pub const BLOCKED_S: usize = 5;
-    pub const PUBLISHED: usize = 6;
-    /// Learner send to actor load of the newest snapshot, milliseconds.
-    pub const POLICY_LATENCY_MS: usize = 7;
-}
-
-pub mod eval_stats {
-    pub const EPOCH: usize = 0;
-    pub const ENV_STEPS: usize = 1;
-    pub const SUCCESS_RATE: usize = 2;
-    pub const POLICY_VERSION: usize = 3;
-    pub const EPISODES: usize = 4;
-    pub const FINAL: usize = 5;
-    pub const REJECTED: usize = 6;
-    pub const UPDATES: usize = 7;
 }
 
 /// Why a message was refused. Each has its own counter.
@@ -574,40 +578,16 @@ pub fn validate_stats(s: &StatsMsg, run_id: u64) -> Result<Source, Reject> {
     if !s.values.iter().all(|v| v.is_finite()) {
         return Err(Reject::NonFinite);
     }
-    if !stats_plausible(src, &s.values) {
+    if !s.values.iter().all(|v| v.abs() <= STATS_BOUND) || !src.plausible(&s.values) {
         return Err(Reject::Range);
     }
     Ok(src)
 }
 
-/// Largest magnitude any stats value may have: counters of a run stay far
-/// below it (budgets are capped at 1e12 env steps), and so do losses.
-pub const STATS_BOUND: f64 = 1e15;
-
-/// Counters are whole, not negative and bounded; rates and flags lie in
-/// their ranges; only the learner's losses and Q values may be negative.
-fn stats_plausible(src: Source, v: &[f64; STATS_VALUES]) -> bool {
-    let signed: &[usize] = match src {
-        Source::Learner => &[learner_stats::MEAN_Q, learner_stats::ACTOR_LOSS],
-        _ => &[],
-    };
-    let in_range = v
-        .iter()
-        .enumerate()
-        .all(|(i, x)| x.abs() <= STATS_BOUND && (*x >= 0.0 || signed.contains(&i)));
-    in_range
-        && match src {
-            Source::Evaluator => {
-                (0.0..=1.0).contains(&v[eval_stats::SUCCESS_RATE])
-                    && (v[eval_stats::FINAL] == 0.0 || v[eval_stats::FINAL] == 1.0)
-            }
-            _ => true,
-        }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::stats::*;
 
     const D: Dims = Dims {
         obs: 3,
@@ -862,7 +842,7 @@ mod tests {
 
     #[test]
     fn stats_values_must_be_ones_a_process_could_report() {
-        let msg = |source: Source, i: usize, v: f64| {
+        let msg = |source: Source, slot: Option<usize>, v: f64| {
             let mut m = StatsMsg {
                 protocol_version: PROTOCOL_VERSION,
                 run_id: 7,
@@ -870,45 +850,44 @@ mod tests {
                 values: [0.0; STATS_VALUES],
                 ..Default::default()
             };
-            m.values[i] = v;
+            m.values[slot.unwrap_or(STATS_VALUES - 1)] = v;
             validate_stats(&m, 7)
         };
         // A finite but absurd env-step count, negative counters, a rate above 1.
+        let steps = ActorStats::slot("env_steps");
+        assert_eq!(msg(Source::Actor, steps, -1e300), Err(Reject::Range));
         assert_eq!(
-            msg(Source::Actor, actor_stats::ENV_STEPS, -1e300),
+            msg(
+                Source::Replay,
+                ReplayStats::slot("inserted_transitions"),
+                1e300
+            ),
             Err(Reject::Range)
         );
         assert_eq!(
-            msg(Source::Replay, replay_stats::INSERTED_TRANSITIONS, 1e300),
+            msg(Source::Actor, ActorStats::slot("episodes"), -1.0),
             Err(Reject::Range)
         );
         assert_eq!(
-            msg(Source::Actor, actor_stats::EPISODES, -1.0),
+            msg(Source::Evaluator, EvalStats::slot("success_rate"), 1.5),
             Err(Reject::Range)
         );
         assert_eq!(
-            msg(Source::Evaluator, eval_stats::SUCCESS_RATE, 1.5),
-            Err(Reject::Range)
-        );
-        assert_eq!(
-            msg(Source::Evaluator, eval_stats::FINAL, 0.5),
+            msg(Source::Evaluator, EvalStats::slot("is_final"), 0.5),
             Err(Reject::Range)
         );
         // What real processes send passes: the learner's Q values are negative.
         assert_eq!(
-            msg(Source::Learner, learner_stats::MEAN_Q, -12.5),
+            msg(Source::Learner, LearnerStats::slot("mean_q"), -12.5),
             Ok(Source::Learner)
         );
         assert_eq!(
-            msg(Source::Learner, learner_stats::ACTOR_LOSS, -3.0),
+            msg(Source::Learner, LearnerStats::slot("actor_loss"), -3.0),
             Ok(Source::Learner)
         );
+        assert_eq!(msg(Source::Actor, steps, 3e6), Ok(Source::Actor));
         assert_eq!(
-            msg(Source::Actor, actor_stats::ENV_STEPS, 3e6),
-            Ok(Source::Actor)
-        );
-        assert_eq!(
-            msg(Source::Learner, learner_stats::LOSS, -1.0),
+            msg(Source::Learner, LearnerStats::slot("loss"), -1.0),
             Err(Reject::Range)
         );
     }

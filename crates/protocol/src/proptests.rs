@@ -118,21 +118,39 @@ proptest! {
     fn stats_are_answered_and_what_passes_is_in_range(
         source in 0u32..6,
         values in prop::collection::vec(
-            prop_oneof![3 => 0.0f64..1e6, 1 => -1e300f64..1e300, 1 => Just(f64::NAN), 1 => Just(2e15)],
+            prop_oneof![
+                3 => (0u64..1_000_000).prop_map(|v| v as f64),
+                2 => 0.0f64..1.0,
+                1 => -1e300f64..1e300,
+                1 => Just(f64::NAN),
+                1 => Just(2e15),
+            ],
             STATS_VALUES,
         ),
+        pad in any::<bool>(),
     ) {
-        let mut m = crate::transport::stats_msg(7, Source::Replay, 0, 1, [0.0; STATS_VALUES]);
+        let mut m = ReplayStats::default().message(7, 0, 1);
         m.source = source;
         m.values.copy_from_slice(&values);
+        if pad {
+            // As real senders do: the slots past the source's fields are 0.
+            let used = match Source::from_u32(source) {
+                Some(Source::Replay) => ReplayStats::NAMES.len(),
+                Some(Source::Learner) => LearnerStats::NAMES.len(),
+                Some(Source::Actor) => ActorStats::NAMES.len(),
+                Some(Source::Evaluator) => EvalStats::NAMES.len(),
+                None => STATS_VALUES,
+            };
+            m.values[used..].fill(0.0);
+        }
         if let Ok(src) = validate_stats(&m, 7) {
-            let signed = [learner_stats::MEAN_Q, learner_stats::ACTOR_LOSS];
+            let signed = ["mean_q", "actor_loss"].map(LearnerStats::slot);
             for (i, v) in m.values.iter().enumerate() {
                 prop_assert!(v.is_finite() && v.abs() <= STATS_BOUND);
-                prop_assert!(*v >= 0.0 || (src == Source::Learner && signed.contains(&i)));
+                prop_assert!(*v >= 0.0 || (src == Source::Learner && signed.contains(&Some(i))));
             }
             if src == Source::Evaluator {
-                prop_assert!((0.0..=1.0).contains(&m.values[eval_stats::SUCCESS_RATE]));
+                prop_assert!((0.0..=1.0).contains(&m.values[EvalStats::slot("success_rate").unwrap_or(0)]));
             }
         }
     }

@@ -3,6 +3,7 @@
 //! own iceoryx2 domain (a file-name prefix unique to the run).
 
 use crate::messages::*;
+use crate::stats::StatsMsg;
 use anyhow::{Context, Result, anyhow};
 use iceoryx2::port::{BackpressureAction, SendError};
 use iceoryx2::prelude::*;
@@ -589,23 +590,4 @@ pub fn domain_shm_files(domain: &str) -> Vec<String> {
                 .collect()
         })
         .unwrap_or_default()
-}
-
-/// A stats message stamped for this process.
-pub fn stats_msg(
-    run_id: u64,
-    source: Source,
-    source_id: u32,
-    seq: u64,
-    values: [f64; STATS_VALUES],
-) -> StatsMsg {
-    StatsMsg {
-        protocol_version: crate::PROTOCOL_VERSION,
-        source: source as u32,
-        run_id,
-        source_id,
-        pid: std::process::id(),
-        seq,
-        values,
-    }
 }

@@ -8,7 +8,7 @@
 //! environment's `compute_reward(achieved, desired)`.
 
 use protocol::config::HerStrategy;
-use protocol::{Dims, EpisodeView};
+use protocol::{BatchOut, Dims, EpisodeView};
 use rand::Rng;
 use std::collections::VecDeque;
 
@@ -40,40 +40,6 @@ pub struct Relabel {
     pub future_p: f64,
     /// Whether a transition that reaches its (relabeled) goal is terminal.
     pub terminal_on_success: bool,
-}
-
-/// One sampled transition, written into a batch's columns.
-pub struct BatchOut<'a> {
-    pub obs: &'a mut [f32],
-    pub goal: &'a mut [f32],
-    pub act: &'a mut [f32],
-    pub reward: &'a mut [f32],
-    pub next_obs: &'a mut [f32],
-    pub done: &'a mut [f32],
-}
-
-impl<'a> BatchOut<'a> {
-    /// Splits a batch payload (layout of `protocol::batch_columns`) into columns.
-    pub fn split(d: &Dims, b: usize, p: &'a mut [f32]) -> (Self, &'a mut [f32]) {
-        let [o, g, a, r, o2, dn] = protocol::batch_columns(d, b);
-        let (obs, rest) = p.split_at_mut(o);
-        let (goal, rest) = rest.split_at_mut(g);
-        let (act, rest) = rest.split_at_mut(a);
-        let (reward, rest) = rest.split_at_mut(r);
-        let (next_obs, rest) = rest.split_at_mut(o2);
-        let (done, norm) = rest.split_at_mut(dn);
-        (
-            BatchOut {
-                obs,
-                goal,
-                act,
-                reward,
-                next_obs,
-                done,
-            },
-            norm,
-        )
-    }
 }
 
 pub struct Store {
