@@ -3,6 +3,7 @@
 //! everything down (processes and shared memory) when the run ends.
 
 pub mod bench;
+pub mod cli;
 pub mod compare;
 pub mod curve;
 pub mod metrics;

@@ -3,10 +3,11 @@
 use crate::stepper::{Explore, Finished, Stepper};
 use anyhow::Result;
 use policy::snapshot::PolicyIn;
-use protocol::transport::{self, Delivery, Domain, SliceSubscriber};
+use protocol::transport::{self, Delivery, Domain, Listener, Notifier, Publisher};
+use protocol::transport::{SlicePublisher, SliceSubscriber};
 use protocol::{
-    Dims, PolicyHeader, RejectCounter, RunConfig, STATS_VALUES, Source, actor_stats as st,
-    eval_stats as ev,
+    ActorStats, Dims, EpisodeHeader, EvalStats, Fraction, PolicyHeader, RejectCounter, RunConfig,
+    Stats, StatsMsg,
 };
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
@@ -25,108 +26,165 @@ fn envs(cfg: &RunConfig, n: usize) -> Vec<Box<dyn sim::GoalEnv>> {
     (0..n).map(|_| cfg.env.kind.make(cfg.env.bits)).collect()
 }
 
+/// A training actor's ports, stepper and counters.
+struct Actor<'a> {
+    cfg: &'a RunConfig,
+    id: u32,
+    dims: Dims,
+    cur: PolicyIn,
+    policy_sub: SliceSubscriber<PolicyHeader>,
+    publisher: SlicePublisher<EpisodeHeader>,
+    stats: Publisher<StatsMsg>,
+    wake: Listener,
+    wake_replay: Notifier,
+    stepper: Stepper,
+    rejects: RejectCounter,
+    /// Finished episodes replay has not taken yet (backpressure).
+    pending: VecDeque<Finished>,
+    finished: Vec<Finished>,
+    episodes: u64,
+    successes: u64,
+    published: u64,
+    blocked: Duration,
+    last_stats: Instant,
+    stats_seq: u64,
+    /// Last: fields drop in order, and the domain's node must outlive
+    /// its ports (leaving the domain counts who is still in it).
+    domain: Domain,
+}
+
 /// A training actor: explores, publishes every episode, waits when replay is
 /// full. `incarnation` counts the launcher's restarts of this actor.
 pub fn run_actor(cfg: &RunConfig, id: u32, incarnation: u32) -> Result<()> {
-    let (domain, dims, mut cur, policy_sub) = setup(cfg, &format!("actor-{id}"))?;
-    if id as usize >= cfg.run.actors {
-        anyhow::bail!(
-            "actor id {id} is out of range: this run has run.actors = {} (ids 0..{})",
-            cfg.run.actors,
-            cfg.run.actors
-        );
-    }
-    let publisher = domain.episode_publisher(
-        id,
-        cfg.replay.inbox_episodes,
-        protocol::episode_len(&dims, dims.max_steps),
-    )?;
-    let stats = domain.stats_publisher()?;
-    let wake = domain.listener(transport::ACTOR_WAKE)?;
-    let wake_replay = domain.notifier(transport::REPLAY_WAKE)?;
-    let seed = crate::seeds::training_stream(cfg.run.seed, id, incarnation);
-    let mut stepper = Stepper::new(
-        envs(cfg, cfg.run.envs_per_actor),
-        dims,
-        cfg.run.run_id,
-        id,
-        seed,
-        false,
-    );
-    let mut rejects = RejectCounter::default();
-    let mut pending: VecDeque<Finished> = VecDeque::new();
-    let mut finished = Vec::new();
-    let (mut episodes, mut successes, mut published) = (0u64, 0u64, 0u64);
-    let mut blocked = Duration::ZERO;
-    let mut last_stats = Instant::now();
-    let mut seq = 0u64;
-    let stats_every = Duration::from_millis(cfg.run.stats_interval_ms);
-    tracing::info!(
-        id,
-        envs = stepper.len(),
-        "actor waiting for the first policy"
-    );
-
+    let mut actor = Actor::start(cfg, id, incarnation)?;
     let mut running = true;
     while running {
-        cur.poll(&policy_sub, &dims, cfg, &mut rejects)?;
-        running = domain.keep_running() && !cur.is_final();
-        if cur.is_final() {
+        actor
+            .cur
+            .poll(&actor.policy_sub, &actor.dims, cfg, &mut actor.rejects)?;
+        running = actor.domain.keep_running() && !actor.cur.is_final();
+        if actor.cur.is_final() {
             tracing::info!(id, "final policy received; actor done");
         }
-        let Some(version) = cur.version() else {
-            transport::wait_for(&wake, Duration::from_millis(100));
+        let Some(version) = actor.cur.version() else {
+            transport::wait_for(&actor.wake, Duration::from_millis(100));
             continue;
         };
+        if running {
+            actor.act(version)?;
+        }
+        // Also once more on the way out, so that the run's totals are exact.
+        actor.publish_stats(version, !running);
+    }
+    Ok(())
+}
 
-        if !running {
-            // fall through to the last stats message
-        } else if let Some(ep) = pending.front() {
-            match transport::send_slice(&publisher, ep.header, &ep.payload)? {
+impl<'a> Actor<'a> {
+    fn start(cfg: &'a RunConfig, id: u32, incarnation: u32) -> Result<Self> {
+        let (domain, dims, cur, policy_sub) = setup(cfg, &format!("actor-{id}"))?;
+        if id as usize >= cfg.run.actors {
+            anyhow::bail!(
+                "actor id {id} is out of range: this run has run.actors = {} (ids 0..{})",
+                cfg.run.actors,
+                cfg.run.actors
+            );
+        }
+        let publisher = domain.episode_publisher(
+            id,
+            cfg.replay.inbox_episodes,
+            protocol::episode_len(&dims, dims.max_steps),
+        )?;
+        let seed = crate::seeds::training_stream(cfg.run.seed, id, incarnation);
+        let envs = envs(cfg, cfg.run.envs_per_actor);
+        let stepper = Stepper::new(envs, dims, cfg.run.run_id, id, seed, false);
+        tracing::info!(
+            id,
+            envs = stepper.len(),
+            "actor waiting for the first policy"
+        );
+        Ok(Actor {
+            cfg,
+            id,
+            stats: domain.stats_publisher()?,
+            wake: domain.listener(transport::ACTOR_WAKE)?,
+            wake_replay: domain.notifier(transport::REPLAY_WAKE)?,
+            domain,
+            dims,
+            cur,
+            policy_sub,
+            publisher,
+            stepper,
+            rejects: RejectCounter::default(),
+            pending: VecDeque::new(),
+            finished: Vec::new(),
+            episodes: 0,
+            successes: 0,
+            published: 0,
+            blocked: Duration::ZERO,
+            last_stats: Instant::now(),
+            stats_seq: 0,
+        })
+    }
+
+    /// Offers the oldest finished episode to replay, or, with none waiting,
+    /// steps every env once.
+    fn act(&mut self, version: u64) -> Result<()> {
+        if let Some(ep) = self.pending.front() {
+            match transport::send_slice(&self.publisher, ep.header, &ep.payload)? {
                 Delivery::Delivered(_) => {
-                    pending.pop_front();
-                    published += 1;
-                    let _ = wake_replay.notify();
+                    self.pending.pop_front();
+                    self.published += 1;
+                    let _ = self.wake_replay.notify();
                 }
                 Delivery::Full | Delivery::NoReceiver => {
                     // Backpressure: keep the episode and wait for replay to make room.
                     let t = Instant::now();
-                    transport::wait_for(&wake, Duration::from_millis(50));
-                    blocked += t.elapsed();
+                    transport::wait_for(&self.wake, Duration::from_millis(50));
+                    self.blocked += t.elapsed();
                 }
             }
-        } else {
-            let explore = Explore {
-                random_eps: cfg.actor.random_eps,
-                noise_std: cfg.actor.noise_std,
-            };
-            stepper.step(&mut cur.net, version, explore, &mut finished, true);
-            for f in finished.drain(..) {
-                episodes += 1;
-                successes += f.success as u64;
-                pending.push_back(f);
-            }
+            return Ok(());
         }
-
-        if last_stats.elapsed() >= stats_every || !running {
-            last_stats = Instant::now();
-            let mut v = [0.0; STATS_VALUES];
-            v[st::ENV_STEPS] = stepper.env_steps as f64;
-            v[st::EPISODES] = episodes as f64;
-            v[st::SUCCESSES] = successes as f64;
-            v[st::POLICY_VERSION] = version as f64;
-            v[st::REJECTED] = rejects.total() as f64;
-            v[st::BLOCKED_S] = blocked.as_secs_f64();
-            v[st::PUBLISHED] = published as f64;
-            v[st::POLICY_LATENCY_MS] = cur.latency_ms;
-            seq += 1;
-            let _ = transport::send_value(
-                &stats,
-                transport::stats_msg(cfg.run.run_id, Source::Actor, id, seq, v),
-            );
+        let explore = Explore {
+            random_eps: self.cfg.actor.random_eps,
+            noise_std: self.cfg.actor.noise_std,
+        };
+        self.stepper.step(
+            &mut self.cur.net,
+            version,
+            explore,
+            &mut self.finished,
+            true,
+        );
+        for f in self.finished.drain(..) {
+            self.episodes += 1;
+            self.successes += f.success as u64;
+            self.pending.push_back(f);
         }
+        Ok(())
     }
-    Ok(())
+
+    /// Every `run.stats_interval_ms`, or now with `now`.
+    fn publish_stats(&mut self, version: u64, now: bool) {
+        let every = Duration::from_millis(self.cfg.run.stats_interval_ms);
+        if !now && self.last_stats.elapsed() < every {
+            return;
+        }
+        self.last_stats = Instant::now();
+        let stats = ActorStats {
+            env_steps: self.stepper.env_steps,
+            episodes: self.episodes,
+            successes: self.successes,
+            policy_version: version,
+            rejected: self.rejects.total(),
+            blocked_s: self.blocked.as_secs_f64(),
+            published: self.published,
+            policy_latency_ms: self.cur.latency_ms,
+        };
+        self.stats_seq += 1;
+        let msg = stats.message(self.cfg.run.run_id, self.id, self.stats_seq);
+        let _ = transport::send_value(&self.stats, msg);
+    }
 }
 
 /// The evaluator: at every epoch boundary the policy crosses, plays
@@ -135,7 +193,7 @@ pub fn run_actor(cfg: &RunConfig, id: u32, incarnation: u32) -> Result<()> {
 /// Exits after the final policy.
 pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
     let (domain, dims, mut cur, policy_sub) = setup(cfg, "evaluator")?;
-    let stats = domain.stats_publisher()?;
+    let stats_out = domain.stats_publisher()?;
     let wake = domain.listener(transport::ACTOR_WAKE)?;
     let mut stepper = Stepper::new(
         envs(cfg, 1),
@@ -148,7 +206,6 @@ pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
     let mut rejects = RejectCounter::default();
     let mut next_epoch = 1u64;
     let mut seq = 0u64;
-    let mut done = Vec::new();
     let mut episodes = 0u64;
     while domain.keep_running() {
         cur.poll(&policy_sub, &dims, cfg, &mut rejects)?;
@@ -161,31 +218,20 @@ pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
             transport::wait_for(&wake, Duration::from_millis(100));
             continue;
         }
-        let mut wins = 0usize;
-        for i in 0..cfg.run.eval_episodes {
-            stepper.reset_all(&[crate::seeds::test_episode(cfg.run.seed, epoch, i as u64)]);
-            done.clear();
-            while done.is_empty() {
-                stepper.step(&mut cur.net, version, Explore::NONE, &mut done, false);
-            }
-            wins += done[0].success as usize;
-            episodes += 1;
-        }
-        let rate = wins as f64 / cfg.run.eval_episodes as f64;
-        let mut v = [0.0; STATS_VALUES];
-        v[ev::EPOCH] = epoch as f64;
-        v[ev::ENV_STEPS] = cur.env_steps() as f64;
-        v[ev::SUCCESS_RATE] = rate;
-        v[ev::POLICY_VERSION] = version as f64;
-        v[ev::EPISODES] = episodes as f64;
-        v[ev::FINAL] = cur.is_final() as u8 as f64;
-        v[ev::REJECTED] = rejects.total() as f64;
-        v[ev::UPDATES] = cur.updates() as f64;
+        let rate = play_test_episodes(cfg, &mut stepper, &mut cur, version, epoch);
+        episodes += cfg.run.eval_episodes as u64;
+        let stats = EvalStats {
+            epoch,
+            env_steps: cur.env_steps(),
+            success_rate: Fraction(rate),
+            policy_version: version,
+            episodes,
+            is_final: cur.is_final(),
+            rejected: rejects.total(),
+            updates: cur.updates(),
+        };
         seq += 1;
-        transport::send_value(
-            &stats,
-            transport::stats_msg(cfg.run.run_id, Source::Evaluator, 0, seq, v),
-        )?;
+        transport::send_value(&stats_out, stats.message(cfg.run.run_id, 0, seq))?;
         tracing::info!(
             epoch,
             env_steps = cur.env_steps(),
@@ -200,4 +246,26 @@ pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Plays this epoch's test episodes greedily; the share whose final step
+/// is a success.
+fn play_test_episodes(
+    cfg: &RunConfig,
+    stepper: &mut Stepper,
+    cur: &mut PolicyIn,
+    version: u64,
+    epoch: u64,
+) -> f64 {
+    let mut wins = 0usize;
+    let mut done = Vec::new();
+    for i in 0..cfg.run.eval_episodes {
+        stepper.reset_all(&[crate::seeds::test_episode(cfg.run.seed, epoch, i as u64)]);
+        done.clear();
+        while done.is_empty() {
+            stepper.step(&mut cur.net, version, Explore::NONE, &mut done, false);
+        }
+        wins += done[0].success as usize;
+    }
+    wins as f64 / cfg.run.eval_episodes as f64
 }

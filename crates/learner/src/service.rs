@@ -1,15 +1,22 @@
 //! The learner process: keeps batch requests in flight, trains on what the
 //! replay service sends, publishes policy snapshots, ends the run when the
 //! environment-step budget is spent.
+//!
+//! [`Learner`] holds the training state; one turn of its loop is a row of
+//! named steps: request batches, train on what arrived, publish stats.
 
+use crate::algo::Algorithm;
+use crate::guard::Guard;
 use anyhow::{Result, bail};
 use iceoryx2::port::update_connections::UpdateConnections;
 use policy::snapshot::{PolicyOut, SnapshotInfo};
-use protocol::transport::{self, Delivery, Domain};
+use protocol::transport::SliceSubscriber;
+use protocol::transport::{self, Delivery, Domain, Listener, Notifier, Publisher};
 use protocol::{
-    BatchRequest, PROTOCOL_VERSION, RejectCounter, RunConfig, STATS_VALUES, Source,
-    learner_stats as ls,
+    BatchBounds, BatchHeader, BatchRequest, Dims, LearnerStats, RejectCounter, RunConfig, Signed,
+    Stats, StatsMsg,
 };
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 /// The training state at `path`, when there is one of this run that fits
@@ -50,6 +57,82 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
+/// The learner's ports in its run's domain.
+struct Ports {
+    policy: PolicyOut,
+    requests: Publisher<BatchRequest>,
+    batches: SliceSubscriber<BatchHeader>,
+    stats: Publisher<StatsMsg>,
+    wake: Listener,
+    wake_replay: Notifier,
+    wake_actors: Notifier,
+}
+
+/// Loss means over one stats interval; the last interval's stay when an
+/// interval has no update.
+#[derive(Default)]
+struct Losses {
+    sum: (f64, f64, f64),
+    n: u64,
+    last: (f64, f64, f64),
+}
+
+impl Losses {
+    fn add(&mut self, s: &crate::algo::UpdateStats) {
+        self.sum.0 += s.loss as f64;
+        self.sum.1 += s.actor_loss as f64;
+        self.sum.2 += s.mean_q as f64;
+        self.n += 1;
+    }
+
+    /// (loss, actor loss, mean Q) since the last call.
+    fn take(&mut self) -> (f64, f64, f64) {
+        if self.n > 0 {
+            let n = self.n as f64;
+            self.last = (self.sum.0 / n, self.sum.1 / n, self.sum.2 / n);
+            *self = Losses {
+                last: self.last,
+                ..Default::default()
+            };
+        }
+        self.last
+    }
+}
+
+struct Learner<'a> {
+    cfg: &'a RunConfig,
+    dims: Dims,
+    bounds: BatchBounds,
+    algo: Box<dyn Algorithm>,
+    guard: Guard,
+    layout: u64,
+    checkpoints: Option<&'a Path>,
+    ports: Ports,
+    norm: Vec<f32>,
+    version: u64,
+    env_steps: u64,
+    /// Where the env-step count stood when this learner began, and how
+    /// many transitions replay has sampled for it since (a restored
+    /// learner's predecessor may have taken one checkpoint interval of
+    /// batches more): together they bound the env steps a batch can
+    /// truthfully claim.
+    env_steps_base: u64,
+    sampled: u64,
+    rejects: RejectCounter,
+    in_flight: usize,
+    seq: u64,
+    last_batch: Instant,
+    waited: Duration,
+    latencies: Vec<f64>,
+    losses: Losses,
+    last_stats: Instant,
+    stats_seq: u64,
+    finished: bool,
+    /// Last: fields drop in order, and the domain's node must outlive
+    /// its ports (leaving the domain counts who is still in it).
+    domain: Domain,
+}
+
 /// Trains until the budget is spent; with `checkpoints`, writes the final
 /// policy there as `policy-final.safetensors`, keeps the training state
 /// there (every `learner.checkpoint_every` updates and at the end), and
@@ -60,331 +143,354 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 /// the replay's last report); a batch may claim up to the larger of that
 /// and the restored state's count, plus what this learner's own sampling
 /// lets the replay add.
-pub fn run(
-    cfg: &RunConfig,
-    checkpoints: Option<&std::path::Path>,
-    env_steps_seen: u64,
-) -> Result<()> {
-    let protocol::RunShape { spec, dims } = cfg.shape();
-    let l = &cfg.learner;
-    let mut algo = crate::algo::build(cfg, policy::device(cfg)?)?;
-    let sizes = algo.policy_sizes().to_vec();
-    let layout = crate::nets::layout_hash(algo.head().name(), &sizes);
-    let n_weights = crate::nets::n_weights(&sizes);
+pub fn run(cfg: &RunConfig, checkpoints: Option<&Path>, env_steps_seen: u64) -> Result<()> {
+    let mut learner = Learner::start(cfg, checkpoints, env_steps_seen)?;
+    while learner.domain.keep_running() && !learner.finished {
+        learner.request_batches()?;
+        let got = learner.train_on_batches()?;
+        learner.publish_stats();
+        if !got && !learner.finished {
+            learner.wait();
+        }
+    }
+    if learner.finished {
+        learner.finish()?;
+    }
+    Ok(())
+}
 
-    let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "learner")?;
-    let policy = PolicyOut {
-        publisher: domain.policy_publisher(protocol::policy_len(&dims, n_weights))?,
-        run_id: cfg.run.run_id,
-        learner_id: cfg.run.learner_id,
-        dims,
-        layout_hash: layout,
-    };
-    let requests = domain.request_publisher()?;
-    let batches = domain.batch_subscriber()?;
-    let stats = domain.stats_publisher()?;
-    let wake = domain.listener(transport::LEARNER_WAKE)?;
-    let wake_replay = domain.notifier(transport::REPLAY_WAKE)?;
-    let wake_actors = domain.notifier(transport::ACTOR_WAKE)?;
+impl<'a> Learner<'a> {
+    fn start(
+        cfg: &'a RunConfig,
+        checkpoints: Option<&'a Path>,
+        env_steps_seen: u64,
+    ) -> Result<Self> {
+        let protocol::RunShape { spec, dims } = cfg.shape();
+        let l = &cfg.learner;
+        let algo = crate::algo::build(cfg, policy::device(cfg)?)?;
+        let sizes = algo.policy_sizes().to_vec();
+        let layout = crate::nets::layout_hash(algo.head().name(), &sizes);
+        let n_weights = crate::nets::n_weights(&sizes);
+        let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "learner")?;
+        let ports = Ports {
+            policy: PolicyOut {
+                publisher: domain.policy_publisher(protocol::policy_len(&dims, n_weights))?,
+                run_id: cfg.run.run_id,
+                learner_id: cfg.run.learner_id,
+                dims,
+                layout_hash: layout,
+            },
+            requests: domain.request_publisher()?,
+            batches: domain.batch_subscriber()?,
+            stats: domain.stats_publisher()?,
+            wake: domain.listener(transport::LEARNER_WAKE)?,
+            wake_replay: domain.notifier(transport::REPLAY_WAKE)?,
+            wake_actors: domain.notifier(transport::ACTOR_WAKE)?,
+        };
+        let guard = Guard::new(algo.as_ref())?;
+        let mut learner = Learner {
+            cfg,
+            dims,
+            bounds: BatchBounds {
+                discrete_actions: spec.discrete_actions,
+                reward_range: spec.reward_range,
+                value_bound: spec.value_bound,
+            },
+            algo,
+            guard,
+            layout,
+            checkpoints,
+            domain,
+            ports,
+            norm: crate::nets::identity_norm(dims.obs, dims.goal),
+            version: 0,
+            env_steps: 0,
+            env_steps_base: 0,
+            sampled: ((l.prefetch + transport::BATCH_INBOX) * l.batch_size) as u64,
+            rejects: RejectCounter::default(),
+            in_flight: 0,
+            seq: 0,
+            last_batch: Instant::now(),
+            waited: Duration::ZERO,
+            latencies: Vec::with_capacity(1024),
+            losses: Losses::default(),
+            last_stats: Instant::now(),
+            stats_seq: 0,
+            finished: false,
+        };
+        learner.restore()?;
+        learner.env_steps_base = learner.env_steps.max(env_steps_seen);
+        if learner.env_steps_base > 0 {
+            learner.sampled += l.checkpoint_every * l.batch_size as u64;
+        }
+        learner.send_policy(false)?;
+        tracing::info!(
+            run = cfg.run.run_id,
+            weights = n_weights,
+            version = learner.version,
+            "learner ready, policy published"
+        );
+        Ok(learner)
+    }
 
-    let mut norm = crate::nets::identity_norm(dims.obs, dims.goal);
-    let mut version = 0u64;
-    let mut env_steps = 0u64;
-    let state_path = checkpoints.map(|d| d.join(protocol::run_folder::LEARNER_STATE));
-    if let Some(path) = &state_path
-        && let Some(st) = restorable(cfg, layout, path)?
-    {
-        algo.restore(&st.nets, st.updates)?;
-        norm.copy_from_slice(&st.norm);
-        env_steps = st.env_steps;
+    fn state_path(&self) -> Option<std::path::PathBuf> {
+        self.checkpoints
+            .map(|d| d.join(protocol::run_folder::LEARNER_STATE))
+    }
+
+    /// Goes on from the training state in the run folder, when there is one
+    /// of this run.
+    fn restore(&mut self) -> Result<()> {
+        let Some(path) = self.state_path() else {
+            return Ok(());
+        };
+        let Some(st) = restorable(self.cfg, self.layout, &path)? else {
+            return Ok(());
+        };
+        self.algo.restore(&st.nets, st.updates)?;
+        self.norm.copy_from_slice(&st.norm);
+        self.env_steps = st.env_steps;
         // The learner that wrote this state may have published up to one
         // interval's snapshots after it (and one more): start above them,
         // or actors would ignore the restored policy as old.
-        version = st.version + cfg.restore_version_jump();
+        self.version = st.version + self.cfg.restore_version_jump();
         tracing::info!(
             path = %path.display(),
             updates = st.updates,
-            env_steps,
-            version,
+            env_steps = self.env_steps,
+            version = self.version,
             "learner state restored"
         );
+        Ok(())
     }
-    policy.send(
-        SnapshotInfo {
-            version,
-            env_steps,
-            updates: algo.updates(),
-            final_: false,
-        },
-        &norm,
-        algo.policy_weights(),
-    )?;
-    let _ = wake_actors.notify();
-    tracing::info!(
-        run = cfg.run.run_id,
-        weights = n_weights,
-        version,
-        "learner ready, policy published"
-    );
-    let save_state = |nets: Vec<crate::nets::NetState>,
-                      updates,
-                      version,
-                      env_steps,
-                      norm: &[f32]|
-     -> Result<()> {
-        let Some(path) = &state_path else {
-            return Ok(());
+
+    /// Publishes the current policy as the next version (the first one
+    /// keeps the version it has) and wakes the actors.
+    fn send_policy(&mut self, final_: bool) -> Result<()> {
+        let info = SnapshotInfo {
+            version: self.version,
+            env_steps: self.env_steps,
+            updates: self.algo.updates(),
+            final_,
         };
-        crate::checkpoint::LearnerState {
-            algo: l.algo.to_string(),
-            run_id: cfg.run.run_id,
-            layout_hash: layout,
-            version,
-            env_steps,
-            updates,
-            norm: norm.to_vec(),
-            nets,
-        }
-        .save(path)
-    };
-    let mut guard = crate::guard::Guard::new(algo.as_ref())?;
-    let bounds = protocol::BatchBounds {
-        discrete_actions: spec.discrete_actions,
-        reward_range: spec.reward_range,
-        value_bound: spec.value_bound,
-    };
+        self.ports
+            .policy
+            .send(info, &self.norm, self.algo.policy_weights())?;
+        let _ = self.ports.wake_actors.notify();
+        Ok(())
+    }
 
-    // Where the env-step count stood when this learner began, and how many
-    // transitions replay has sampled for it since (a restored learner's
-    // predecessor may have taken one checkpoint interval of batches more):
-    // together they bound the env steps a batch can truthfully claim.
-    let env_steps_base = env_steps.max(env_steps_seen);
-    let mut sampled = if env_steps_base > 0 {
-        l.checkpoint_every * l.batch_size as u64
-    } else {
-        0
-    } + ((l.prefetch + transport::BATCH_INBOX) * l.batch_size) as u64;
-    let mut rejects = RejectCounter::default();
-    let mut in_flight = 0usize;
-    let mut seq = 0u64;
-    let mut last_batch = Instant::now();
-    let mut waited = Duration::ZERO;
-    let mut latencies: Vec<f64> = Vec::with_capacity(1024);
-    let (mut loss_sum, mut actor_loss_sum, mut q_sum, mut n_sum) = (0.0f64, 0.0f64, 0.0f64, 0u64);
-    let (mut last_loss, mut last_actor_loss, mut last_q) = (0.0, 0.0, 0.0);
-    let mut last_stats = Instant::now();
-    let mut stats_seq = 0u64;
-    let stats_every = Duration::from_millis(cfg.run.stats_interval_ms);
-    let mut finished = false;
-
-    while domain.keep_running() && !finished {
-        while in_flight < l.prefetch {
-            let req = BatchRequest {
-                protocol_version: PROTOCOL_VERSION,
-                batch_size: l.batch_size as u32,
-                run_id: cfg.run.run_id,
-                learner_id: cfg.run.learner_id,
-                seq,
-                sent_ns: protocol::now_ns(),
-            };
-            seq += 1;
-            if transport::send_value(&requests, req)? != Delivery::Delivered(1) {
+    /// Keeps `learner.prefetch` requests in flight.
+    fn request_batches(&mut self) -> Result<()> {
+        let (run, l) = (&self.cfg.run, &self.cfg.learner);
+        while self.in_flight < l.prefetch {
+            let req = BatchRequest::new(run.run_id, run.learner_id, l.batch_size, self.seq);
+            self.seq += 1;
+            if transport::send_value(&self.ports.requests, req)? != Delivery::Delivered(1) {
                 // No replay service (yet): nothing is in flight; ask again after a wait.
                 break;
             }
-            in_flight += 1;
-            let _ = wake_replay.notify();
+            self.in_flight += 1;
+            let _ = self.ports.wake_replay.notify();
         }
+        Ok(())
+    }
 
+    /// Trains on the batches that arrived; whether any did. Bounded: a
+    /// stream of rejected batches cannot keep the learner from its signals
+    /// and stats.
+    fn train_on_batches(&mut self) -> Result<bool> {
         let mut got = false;
-        // Bounded: a stream of rejected batches cannot keep the learner from
-        // its signals and stats.
         for _ in 0..2 * transport::BATCH_INBOX {
-            let Some(sample) = batches
+            let Some(sample) = self
+                .ports
+                .batches
                 .receive()
                 .map_err(|e| anyhow::anyhow!("batch receive: {e:?}"))?
             else {
                 break;
             };
-            in_flight = in_flight.saturating_sub(1);
+            self.in_flight = self.in_flight.saturating_sub(1);
             got = true;
-            last_batch = Instant::now();
-            let h = *sample.user_header();
-            let view = match protocol::validate_batch(
-                &h,
-                sample.payload(),
-                &dims,
-                cfg.run.run_id,
-                l.batch_size,
-            ) {
-                Ok(v) => v,
-                Err(r) => {
-                    rejects.record("batch", r);
-                    continue;
-                }
-            };
-            if let Err(r) = protocol::validate_batch_values(&view, &bounds) {
-                rejects.record("batch", r);
-                continue;
-            }
-            // The env-step count replay can have reached by now; past it the
-            // batch would end the run early (or never).
-            if h.env_steps > env_steps_base + cfg.env_step_reach(sampled) {
-                rejects.record("batch", protocol::Reject::Range);
-                continue;
-            }
-            sampled += l.batch_size as u64;
-            if latencies.len() == latencies.capacity() {
-                latencies.clear();
-            }
-            latencies.push(protocol::now_ns().saturating_sub(h.request_sent_ns) as f64 / 1e6);
-            norm.copy_from_slice(view.norm);
-            env_steps = env_steps.max(h.env_steps);
-            let s = algo.update(&view);
-            if s.skipped {
-                // No weight moved; the schedule below waits for a real update.
-                guard.skipped_update(algo.as_mut())?;
-                continue;
-            }
-            guard.good_update();
-            loss_sum += s.loss as f64;
-            actor_loss_sum += s.actor_loss as f64;
-            q_sum += s.mean_q as f64;
-            n_sum += 1;
-            if algo.updates().is_multiple_of(l.target_update_every) {
-                algo.update_target();
-            }
-            // Before this update's snapshot, so a restored learner's
-            // versions start above every one sent after the state.
-            // A state that cannot be written costs a restart its progress,
-            // not the run: warn and train on.
-            // Only a finite state is kept, in memory as the good one to go
-            // back to and on disk.
-            if l.checkpoint_every > 0 && algo.updates().is_multiple_of(l.checkpoint_every) {
-                let (nets, updates) = (algo.state(), algo.updates());
-                if guard.checkpoint(algo.as_mut(), &nets, updates)?
-                    && let Err(e) = save_state(nets, updates, version, env_steps, &norm)
-                {
-                    tracing::warn!("learner state not saved: {e:#}");
-                }
-            }
-            if algo.updates().is_multiple_of(l.publish_every) && guard.policy_ok(algo.as_mut())? {
-                version += 1;
-                policy.send(
-                    SnapshotInfo {
-                        version,
-                        env_steps,
-                        updates: algo.updates(),
-                        final_: false,
-                    },
-                    &norm,
-                    algo.policy_weights(),
-                )?;
-                let _ = wake_actors.notify();
-            }
-            if env_steps >= cfg.run.total_env_steps {
-                finished = true;
+            self.last_batch = Instant::now();
+            self.train_on(sample.user_header(), sample.payload())?;
+            if self.finished {
                 break;
             }
-            if in_flight < l.prefetch {
+            if self.in_flight < self.cfg.learner.prefetch {
                 break; // top the requests up before training on
             }
         }
+        Ok(got)
+    }
 
-        if last_stats.elapsed() >= stats_every || finished {
-            last_stats = Instant::now();
-            // Hands the newest snapshot (history) to actors that joined since
-            // the last send; without it a late joiner waits for the next one.
-            if let Err(e) = policy.publisher.update_connections() {
-                tracing::warn!("policy connections: {e:?}");
+    /// Checks one batch and, when it passes, trains on it.
+    fn train_on(&mut self, h: &BatchHeader, payload: &[f32]) -> Result<()> {
+        let (run, l) = (&self.cfg.run, &self.cfg.learner);
+        let checked = protocol::validate_batch(h, payload, &self.dims, run.run_id, l.batch_size)
+            .and_then(|view| {
+                protocol::validate_batch_values(&view, &self.bounds)?;
+                // The env-step count replay can have reached by now; past
+                // it the batch would end the run early (or never).
+                if h.env_steps > self.env_steps_base + self.cfg.env_step_reach(self.sampled) {
+                    return Err(protocol::Reject::Range);
+                }
+                Ok(view)
+            });
+        let view = match checked {
+            Ok(v) => v,
+            Err(r) => {
+                self.rejects.record("batch", r);
+                return Ok(());
             }
-            let _ = wake_actors.notify();
-            if n_sum > 0 {
-                last_loss = loss_sum / n_sum as f64;
-                last_actor_loss = actor_loss_sum / n_sum as f64;
-                last_q = q_sum / n_sum as f64;
-                (loss_sum, actor_loss_sum, q_sum, n_sum) = (0.0, 0.0, 0.0, 0);
-            }
-            let mut sorted = latencies.clone();
-            sorted.sort_by(|a, b| a.total_cmp(b));
-            let mut v = [0.0; STATS_VALUES];
-            v[ls::UPDATES] = algo.updates() as f64;
-            v[ls::POLICY_VERSION] = version as f64;
-            v[ls::LOSS] = last_loss;
-            v[ls::MEAN_Q] = last_q;
-            v[ls::ACTOR_LOSS] = last_actor_loss;
-            v[ls::ENV_STEPS] = env_steps as f64;
-            v[ls::REJECTED] = rejects.total() as f64;
-            v[ls::WAIT_S] = waited.as_secs_f64();
-            v[ls::BATCH_LATENCY_P50_MS] = percentile(&sorted, 0.5);
-            v[ls::BATCH_LATENCY_P99_MS] = percentile(&sorted, 0.99);
-            v[ls::NONFINITE_SKIPPED] = guard.skipped as f64;
-            v[ls::ROLLBACKS] = guard.rollbacks as f64;
-            stats_seq += 1;
-            let _ = transport::send_value(
-                &stats,
-                transport::stats_msg(cfg.run.run_id, Source::Learner, 0, stats_seq, v),
-            );
+        };
+        self.sampled += l.batch_size as u64;
+        if self.latencies.len() == self.latencies.capacity() {
+            self.latencies.clear();
         }
+        self.latencies
+            .push(protocol::now_ns().saturating_sub(h.request_sent_ns) as f64 / 1e6);
+        self.norm.copy_from_slice(view.norm);
+        self.env_steps = self.env_steps.max(h.env_steps);
+        let s = self.algo.update(&view);
+        if s.skipped {
+            // No weight moved; the schedule below waits for a real update.
+            return self.guard.skipped_update(self.algo.as_mut());
+        }
+        self.guard.good_update();
+        self.losses.add(&s);
+        self.after_update()?;
+        self.finished = self.env_steps >= run.total_env_steps;
+        Ok(())
+    }
 
-        if !got && !finished {
-            let t = Instant::now();
-            transport::wait_for(&wake, Duration::from_millis(100));
-            waited += t.elapsed();
-            // Requests die with a restarted replay service: ask again.
-            if last_batch.elapsed() > Duration::from_secs(5) && in_flight > 0 {
-                in_flight = 0;
-                last_batch = Instant::now();
-            }
+    /// The schedule after each update: target nets, training state,
+    /// policy snapshot.
+    fn after_update(&mut self) -> Result<()> {
+        let l = &self.cfg.learner;
+        let updates = self.algo.updates();
+        if updates.is_multiple_of(l.target_update_every) {
+            self.algo.update_target();
+        }
+        // Before this update's snapshot, so a restored learner's versions
+        // start above every one sent after the state.
+        if l.checkpoint_every > 0 && updates.is_multiple_of(l.checkpoint_every) {
+            self.save_state()?;
+        }
+        if updates.is_multiple_of(l.publish_every) && self.guard.policy_ok(self.algo.as_mut())? {
+            self.version += 1;
+            self.send_policy(false)?;
+        }
+        Ok(())
+    }
+
+    /// Keeps the training state, when it is finite: in memory as the good
+    /// one to go back to, and on disk. A state that cannot be written costs
+    /// a restart its progress, not the run: warn and train on.
+    fn save_state(&mut self) -> Result<()> {
+        let (nets, updates) = (self.algo.state(), self.algo.updates());
+        if !self.guard.checkpoint(self.algo.as_mut(), &nets, updates)? {
+            return Ok(());
+        }
+        let Some(path) = self.state_path() else {
+            return Ok(());
+        };
+        let state = crate::checkpoint::LearnerState {
+            algo: self.cfg.learner.algo.to_string(),
+            run_id: self.cfg.run.run_id,
+            layout_hash: self.layout,
+            version: self.version,
+            env_steps: self.env_steps,
+            updates,
+            norm: self.norm.clone(),
+            nets,
+        };
+        if let Err(e) = state.save(&path) {
+            tracing::warn!("learner state not saved: {e:#}");
+        }
+        Ok(())
+    }
+
+    /// Every `run.stats_interval_ms`, and when the budget is spent.
+    fn publish_stats(&mut self) {
+        let every = Duration::from_millis(self.cfg.run.stats_interval_ms);
+        if self.last_stats.elapsed() < every && !self.finished {
+            return;
+        }
+        self.last_stats = Instant::now();
+        // Hands the newest snapshot (history) to actors that joined since
+        // the last send; without it a late joiner waits for the next one.
+        if let Err(e) = self.ports.policy.publisher.update_connections() {
+            tracing::warn!("policy connections: {e:?}");
+        }
+        let _ = self.ports.wake_actors.notify();
+        let (loss, actor_loss, mean_q) = self.losses.take();
+        let mut sorted = self.latencies.clone();
+        sorted.sort_by(|a, b| a.total_cmp(b));
+        let stats = LearnerStats {
+            updates: self.algo.updates(),
+            policy_version: self.version,
+            loss,
+            mean_q: Signed(mean_q),
+            env_steps: self.env_steps,
+            rejected: self.rejects.total(),
+            wait_s: self.waited.as_secs_f64(),
+            batch_latency_p50_ms: percentile(&sorted, 0.5),
+            batch_latency_p99_ms: percentile(&sorted, 0.99),
+            actor_loss: Signed(actor_loss),
+            nonfinite_skipped: self.guard.skipped,
+            rollbacks: self.guard.rollbacks,
+        };
+        self.stats_seq += 1;
+        let msg = stats.message(self.cfg.run.run_id, 0, self.stats_seq);
+        let _ = transport::send_value(&self.ports.stats, msg);
+    }
+
+    /// Waits for a batch; requests die with a restarted replay service, so
+    /// after 5 s without one it asks again.
+    fn wait(&mut self) {
+        let t = Instant::now();
+        transport::wait_for(&self.ports.wake, Duration::from_millis(100));
+        self.waited += t.elapsed();
+        if self.last_batch.elapsed() > Duration::from_secs(5) && self.in_flight > 0 {
+            self.in_flight = 0;
+            self.last_batch = Instant::now();
         }
     }
 
-    if finished {
-        // The final policy and state are finite: the last good ones if need be.
-        guard.policy_ok(algo.as_mut())?;
-        version += 1;
-        policy.send(
-            SnapshotInfo {
-                version,
-                env_steps,
-                updates: algo.updates(),
-                final_: true,
-            },
-            &norm,
-            algo.policy_weights(),
-        )?;
-        let _ = wake_actors.notify();
+    /// The budget is spent: the final policy (finite: the last good one if
+    /// need be), the training state and the policy checkpoint.
+    fn finish(&mut self) -> Result<()> {
+        self.guard.policy_ok(self.algo.as_mut())?;
+        self.version += 1;
+        self.send_policy(true)?;
         tracing::info!(
-            env_steps,
-            updates = algo.updates(),
-            version,
+            env_steps = self.env_steps,
+            updates = self.algo.updates(),
+            version = self.version,
             "budget spent, final policy published"
         );
-        let (nets, updates) = (algo.state(), algo.updates());
-        if guard.checkpoint(algo.as_mut(), &nets, updates)?
-            && let Err(e) = save_state(nets, updates, version, env_steps, &norm)
-        {
-            tracing::warn!("learner state not saved: {e:#}");
-        }
-        if let Some(dir) = checkpoints {
+        self.save_state()?;
+        if let Some(dir) = self.checkpoints {
             let path = dir.join(protocol::run_folder::FINAL_POLICY);
-            let updates = algo.updates();
+            let sizes = self.algo.policy_sizes().to_vec();
+            let (head, updates) = (self.algo.head(), self.algo.updates());
             crate::checkpoint::Checkpoint {
-                head: algo.head(),
+                head,
                 sizes: &sizes,
-                layout_hash: layout,
-                version,
-                env_steps,
+                layout_hash: self.layout,
+                version: self.version,
+                env_steps: self.env_steps,
                 updates,
-                norm: &norm,
-                obs_dim: dims.obs,
-                weights: algo.policy_weights(),
+                norm: &self.norm,
+                obs_dim: self.dims.obs,
+                weights: self.algo.policy_weights(),
             }
             .save(&path)?;
             tracing::info!(path = %path.display(), "checkpoint written");
         }
         // Give subscribers a moment to take the final snapshot before the publisher goes.
-        domain.sleep(Duration::from_millis(500));
+        self.domain.sleep(Duration::from_millis(500));
+        Ok(())
     }
-    Ok(())
 }

@@ -1,16 +1,22 @@
 //! The replay process: takes episodes from actors, answers the learner's
 //! batch requests as the rate limiter allows, publishes its counters.
+//!
+//! [`Replay`] holds the service's state; one turn of its loop is a row of
+//! named steps: take episodes, take requests, serve batches, publish
+//! stats, snapshot.
 
 use crate::snapshot::{self, Counters, Snapshotter};
-use crate::{Normalizer, RateLimiter, Relabel, Store, store::BatchOut, store::Episode};
+use crate::{Normalizer, RateLimiter, Relabel, Store, store::Episode};
 use anyhow::Result;
-use protocol::transport::{self, Delivery, Domain};
+use protocol::transport::{self, Delivery, Domain, Listener, Notifier, Publisher, Subscriber};
+use protocol::transport::{SlicePublisher, SliceSubscriber};
 use protocol::{
-    BatchHeader, BatchRequest, PROTOCOL_VERSION, RejectCounter, RunConfig, STATS_VALUES, Source,
-    replay_stats as rs,
+    BatchHeader, BatchOut, BatchRequest, Dims, EpisodeHeader, RejectCounter, ReplayStats,
+    RunConfig, Stats, StatsMsg,
 };
 use rand::{SeedableRng, rngs::SmallRng};
 use std::collections::VecDeque;
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 /// Batch requests replay keeps waiting at most: a learner keeps
@@ -22,280 +28,369 @@ struct Pending {
     since: Instant,
 }
 
+/// The replay's ports in its run's domain.
+struct Ports {
+    /// One inbox per training actor.
+    episodes: Vec<SliceSubscriber<EpisodeHeader>>,
+    requests: Subscriber<BatchRequest>,
+    batches: SlicePublisher<BatchHeader>,
+    stats: Publisher<StatsMsg>,
+    wake: Listener,
+    wake_learner: Notifier,
+    wake_actors: Notifier,
+}
+
+impl Ports {
+    fn open(domain: &Domain, cfg: &RunConfig, dims: &Dims) -> Result<Self> {
+        let inbox = cfg.replay.inbox_episodes;
+        Ok(Ports {
+            episodes: (0..cfg.run.actors as u32)
+                .map(|a| domain.episode_subscriber(a, inbox))
+                .collect::<Result<Vec<_>>>()?,
+            requests: domain.request_subscriber()?,
+            batches: domain
+                .batch_publisher(protocol::batch_len(dims, cfg.learner.batch_size.max(1)))?,
+            stats: domain.stats_publisher()?,
+            wake: domain.listener(transport::REPLAY_WAKE)?,
+            wake_learner: domain.notifier(transport::LEARNER_WAKE)?,
+            wake_actors: domain.notifier(transport::ACTOR_WAKE)?,
+        })
+    }
+}
+
+/// What the replay holds and counts.
+struct Replay<'a> {
+    cfg: &'a RunConfig,
+    spec: sim::EnvSpec,
+    dims: Dims,
+    env: Box<dyn sim::GoalEnv>,
+    ports: Ports,
+    store: Store,
+    limiter: RateLimiter,
+    norm: Normalizer,
+    relabel: Relabel,
+    rng: SmallRng,
+    rejects: RejectCounter,
+    /// Episodes taken from each actor's inbox, waiting for the limiter.
+    local: Vec<VecDeque<(Episode, Instant)>>,
+    next_inbox: usize,
+    pending: VecDeque<Pending>,
+    counters: Counters,
+    restored_transitions: u64,
+    snapshots: Option<Snapshotter>,
+    insert_wait: Duration,
+    sample_wait: Duration,
+    last_stats: Instant,
+    stats_seq: u64,
+    /// Last: fields drop in order, and the domain's node must outlive
+    /// its ports (leaving the domain counts who is still in it).
+    domain: Domain,
+}
+
 /// Serves the run until it stops; with `snapshot_dir`, snapshots the store
 /// there every `replay.snapshot_every_s` (and on the way out), and starts
 /// from the snapshot it finds there.
-pub fn run(cfg: &RunConfig, snapshot_dir: Option<&std::path::Path>) -> Result<()> {
-    let env = cfg.env.kind.make(cfg.env.bits);
-    let protocol::RunShape { spec, dims } = cfg.shape();
-    let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "replay")?;
-    let rp = &cfg.replay;
-    let inbox = rp.inbox_episodes;
-    let episodes = (0..cfg.run.actors as u32)
-        .map(|a| domain.episode_subscriber(a, inbox))
-        .collect::<Result<Vec<_>>>()?;
-    let mut next_inbox = 0usize;
-    let mut local: Vec<VecDeque<(Episode, Instant)>> =
-        (0..cfg.run.actors).map(|_| VecDeque::new()).collect();
-    let requests = domain.request_subscriber()?;
-    let max_batch = cfg.learner.batch_size.max(1);
-    let batches = domain.batch_publisher(protocol::batch_len(&dims, max_batch))?;
-    let stats = domain.stats_publisher()?;
-    let wake = domain.listener(transport::REPLAY_WAKE)?;
-    let wake_learner = domain.notifier(transport::LEARNER_WAKE)?;
-    let wake_actors = domain.notifier(transport::ACTOR_WAKE)?;
+pub fn run(cfg: &RunConfig, snapshot_dir: Option<&Path>) -> Result<()> {
+    let mut replay = Replay::start(cfg, snapshot_dir)?;
+    let mut running = true;
+    while running {
+        running = replay.domain.keep_running();
+        let mut progressed = replay.take_episodes();
+        replay.take_requests();
+        progressed |= replay.serve()?;
+        // Also once more on the way out, so that the run's totals are exact.
+        replay.publish_stats(!running);
+        replay.snapshot(running)?;
+        if !progressed && running {
+            transport::wait_for(&replay.ports.wake, Duration::from_millis(50));
+        }
+    }
+    tracing::info!(
+        inserted = replay.store.inserted_transitions(),
+        episodes = replay.store.inserted_episodes,
+        sampled = replay.counters.sampled,
+        rejected = replay.rejects.total(),
+        "replay stopping"
+    );
+    Ok(())
+}
 
-    let mut store = Store::new(dims, rp.capacity);
-    let mut limiter = RateLimiter::new(rp.samples_per_insert, rp.min_size, rp.error_band);
-    let mut norm = Normalizer::new(dims.obs, dims.goal, rp.norm_clip_obs, rp.norm_eps);
-    let relabel = Relabel {
-        strategy: rp.strategy,
-        future_p: cfg.future_p(),
-        terminal_on_success: spec.terminate_on_success,
-    };
-    let reward = |a: &[f32], d: &[f32]| env.compute_reward(a, d);
-    let mut rng = SmallRng::seed_from_u64(cfg.run.seed ^ 0x5eed_0001);
-    let mut rejects = RejectCounter::default();
-    let mut pending: VecDeque<Pending> = VecDeque::new();
-    let mut sampled: u64 = 0;
-    let mut served: u64 = 0;
-    let mut dropped_batches: u64 = 0;
-    let snapshot_path = snapshot_dir.map(|d| d.join(protocol::run_folder::REPLAY_SNAPSHOT));
-    let mut restored_transitions = 0u64;
-    if let Some(path) = snapshot_path.as_deref().filter(|p| p.exists()) {
+impl<'a> Replay<'a> {
+    fn start(cfg: &'a RunConfig, snapshot_dir: Option<&Path>) -> Result<Self> {
+        let protocol::RunShape { spec, dims } = cfg.shape();
+        let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "replay")?;
+        let ports = Ports::open(&domain, cfg, &dims)?;
+        let rp = &cfg.replay;
+        let snapshot_path = snapshot_dir.map(|d| d.join(protocol::run_folder::REPLAY_SNAPSHOT));
+        let mut replay = Replay {
+            cfg,
+            spec,
+            dims,
+            env: cfg.env.kind.make(cfg.env.bits),
+            domain,
+            ports,
+            store: Store::new(dims, rp.capacity),
+            limiter: RateLimiter::new(rp.samples_per_insert, rp.min_size, rp.error_band),
+            norm: Normalizer::new(dims.obs, dims.goal, rp.norm_clip_obs, rp.norm_eps),
+            relabel: Relabel {
+                strategy: rp.strategy,
+                future_p: cfg.future_p(),
+                terminal_on_success: spec.terminate_on_success,
+            },
+            rng: SmallRng::seed_from_u64(cfg.run.seed ^ 0x5eed_0001),
+            rejects: RejectCounter::default(),
+            local: (0..cfg.run.actors).map(|_| VecDeque::new()).collect(),
+            next_inbox: 0,
+            pending: VecDeque::new(),
+            counters: Counters::default(),
+            restored_transitions: 0,
+            snapshots: None,
+            insert_wait: Duration::ZERO,
+            sample_wait: Duration::ZERO,
+            last_stats: Instant::now(),
+            stats_seq: 0,
+        };
+        if let Some(path) = snapshot_path.as_deref().filter(|p| p.exists()) {
+            replay.restore(path)?;
+        }
+        replay.snapshots = snapshot_path
+            .map(|p| Snapshotter::new(p, Duration::from_secs_f64(rp.snapshot_every_s)));
+        tracing::info!(run = cfg.run.run_id, capacity = rp.capacity, strategy = ?rp.strategy, "replay ready");
+        Ok(replay)
+    }
+
+    /// Starts from the snapshot at `path`. One that is not this run's, or
+    /// damaged, stops the replay with a message naming it, rather than a
+    /// run that silently starts over.
+    fn restore(&mut self, path: &Path) -> Result<()> {
         let t = Instant::now();
-        // A snapshot that is not this run's, or damaged, stops the replay
-        // with a message naming it, rather than a run that silently starts over.
         let r = snapshot::load(
             path,
             &snapshot::Expect {
-                run_id: cfg.run.run_id,
-                dims,
-                value_bound: spec.value_bound,
-                discrete_actions: spec.discrete_actions,
-                capacity: rp.capacity,
-                norm: &norm,
+                run_id: self.cfg.run.run_id,
+                dims: self.dims,
+                value_bound: self.spec.value_bound,
+                discrete_actions: self.spec.discrete_actions,
+                capacity: self.cfg.replay.capacity,
+                norm: &self.norm,
             },
         )?;
-        store = r.store;
-        norm = r.norm;
-        limiter.restore(r.limiter.0, r.limiter.1);
-        (sampled, served, dropped_batches) = (
-            r.counters.sampled,
-            r.counters.served,
-            r.counters.dropped_batches,
-        );
-        restored_transitions = store.len() as u64;
+        self.store = r.store;
+        self.norm = r.norm;
+        self.limiter.restore(r.limiter.0, r.limiter.1);
+        self.counters = r.counters;
+        self.restored_transitions = self.store.len() as u64;
         tracing::info!(
             path = %path.display(),
-            episodes = store.episodes(),
-            transitions = store.len(),
-            inserted = store.inserted_transitions(),
+            episodes = self.store.episodes(),
+            transitions = self.store.len(),
+            inserted = self.store.inserted_transitions(),
             ms = t.elapsed().as_millis() as u64,
             "replay snapshot restored"
         );
+        Ok(())
     }
-    let mut snapshots =
-        snapshot_path.map(|p| Snapshotter::new(p, Duration::from_secs_f64(rp.snapshot_every_s)));
-    let mut insert_wait = Duration::ZERO;
-    let mut sample_wait = Duration::ZERO;
-    let mut last_stats = Instant::now();
-    let mut seq = 0u64;
-    let stats_every = Duration::from_millis(cfg.run.stats_interval_ms);
-    tracing::info!(run = cfg.run.run_id, capacity = rp.capacity, strategy = ?rp.strategy, "replay ready");
 
-    let mut running = true;
-    while running {
-        running = domain.keep_running();
-        let mut progressed = false;
-
-        // Episodes, one actor's inbox after the other. An inbox is emptied
-        // whole (it holds at most `inbox` episodes per publisher) once its
-        // local queue is empty; emptying whole keeps a second publisher on
-        // the same inbox from starving behind the first.
+    /// Episodes, one actor's inbox after the other, inserted as the limiter
+    /// allows. An inbox is emptied whole (it holds at most `inbox` episodes
+    /// per publisher) once its local queue is empty; emptying whole keeps a
+    /// second publisher on the same inbox from starving behind the first.
+    /// Whether any was inserted.
+    fn take_episodes(&mut self) -> bool {
         let mut took_any = false;
-        let n = episodes.len();
+        let mut inserted = false;
+        let n = self.ports.episodes.len();
         for _ in 0..n {
-            let i = next_inbox;
-            if local[i].is_empty() {
-                // Bounded: the inbox's two publishers' worth, so a flood
-                // on one inbox cannot keep replay from the rest of its work.
-                for _ in 0..2 * cfg.replay.inbox_episodes {
-                    match episodes[i].receive() {
-                        Ok(Some(sample)) => {
-                            took_any = true;
-                            let h = sample.user_header();
-                            match protocol::validate_episode(
-                                h,
-                                sample.payload(),
-                                &dims,
-                                cfg.run.run_id,
-                            ) {
-                                Ok(_) if h.flags & protocol::EPISODE_TEST != 0 => {} // scored, never stored
-                                Ok(view) => match protocol::validate_actions(
-                                    view.actions,
-                                    spec.discrete_actions,
-                                )
-                                .and_then(|()| protocol::validate_values(&view, spec.value_bound))
-                                {
-                                    Ok(()) => local[i]
-                                        .push_back((Episode::from_view(&view), Instant::now())),
-                                    Err(r) => rejects.record("episode", r),
-                                },
-                                Err(r) => rejects.record("episode", r),
-                            }
-                        }
-                        Ok(None) => break,
-                        Err(e) => {
-                            tracing::warn!("episode receive failed: {e:?}");
-                            break;
-                        }
-                    }
-                }
+            let i = self.next_inbox;
+            if self.local[i].is_empty() {
+                took_any |= self.drain_inbox(i);
             }
-            let Some((ep, _)) = local[i].front() else {
-                next_inbox = (i + 1) % n;
+            let Some((ep, _)) = self.local[i].front() else {
+                self.next_inbox = (i + 1) % n;
                 continue;
             };
-            if !limiter.can_insert(ep.steps) {
+            if !self.limiter.can_insert(ep.steps) {
                 break;
             }
-            let (ep, since) = local[i].pop_front().expect("front exists");
-            next_inbox = (i + 1) % n;
-            insert_wait += since.elapsed();
-            limiter.inserted(ep.steps);
-            store.insert(ep);
-            let last = store.episodes() - 1;
-            store.for_each_relabeled_step(&mut rng, last, &relabel, |o, g| norm.add(o, g));
-            progressed = true;
+            let Some((ep, since)) = self.local[i].pop_front() else {
+                break;
+            };
+            self.next_inbox = (i + 1) % n;
+            self.insert_wait += since.elapsed();
+            self.insert(ep);
+            inserted = true;
         }
         if took_any {
             // Room in the inbox again: actors blocked on a full one retry.
-            let _ = wake_actors.notify();
+            let _ = self.ports.wake_actors.notify();
         }
+        inserted
+    }
 
-        // Batch requests: a few a poll, and only as many waiting as a
-        // learner keeps in flight (with room), so a flood neither starves
-        // the loop nor grows the queue.
-        for _ in 0..MAX_PENDING {
-            match requests.receive() {
-                Ok(Some(s)) => {
-                    match protocol::validate_request(
-                        s.payload(),
-                        cfg.run.run_id,
-                        cfg.run.learner_id,
-                        max_batch,
-                    ) {
-                        Ok(()) if pending.len() >= MAX_PENDING => {
-                            rejects.record("batch request", protocol::Reject::Range)
-                        }
-                        Ok(()) => pending.push_back(Pending {
-                            req: *s.payload(),
-                            since: Instant::now(),
-                        }),
-                        Err(r) => rejects.record("batch request", r),
-                    }
+    /// Moves what inbox `i` holds, checked, into its local queue; whether
+    /// anything arrived. Bounded: the inbox's two publishers' worth, so a
+    /// flood on one inbox cannot keep replay from the rest of its work.
+    fn drain_inbox(&mut self, i: usize) -> bool {
+        let mut took_any = false;
+        for _ in 0..2 * self.cfg.replay.inbox_episodes {
+            let sample = match self.ports.episodes[i].receive() {
+                Ok(Some(sample)) => sample,
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!("episode receive failed: {e:?}");
+                    break;
                 }
+            };
+            took_any = true;
+            let h = sample.user_header();
+            let checked =
+                protocol::validate_episode(h, sample.payload(), &self.dims, self.cfg.run.run_id)
+                    .and_then(|view| {
+                        protocol::validate_actions(view.actions, self.spec.discrete_actions)?;
+                        protocol::validate_values(&view, self.spec.value_bound)?;
+                        Ok(view)
+                    });
+            match checked {
+                Ok(_) if h.flags & protocol::EPISODE_TEST != 0 => {} // scored, never stored
+                Ok(view) => self.local[i].push_back((Episode::from_view(&view), Instant::now())),
+                Err(r) => self.rejects.record("episode", r),
+            }
+        }
+        took_any
+    }
+
+    fn insert(&mut self, ep: Episode) {
+        self.limiter.inserted(ep.steps);
+        self.store.insert(ep);
+        let last = self.store.episodes() - 1;
+        let norm = &mut self.norm;
+        self.store
+            .for_each_relabeled_step(&mut self.rng, last, &self.relabel, |o, g| norm.add(o, g));
+    }
+
+    /// Batch requests: a few a poll, and only as many waiting as a learner
+    /// keeps in flight (with room), so a flood neither starves the loop nor
+    /// grows the queue.
+    fn take_requests(&mut self) {
+        let (run, max_batch) = (&self.cfg.run, self.cfg.learner.batch_size.max(1));
+        for _ in 0..MAX_PENDING {
+            let s = match self.ports.requests.receive() {
+                Ok(Some(s)) => s,
                 Ok(None) => break,
                 Err(e) => {
                     tracing::warn!("request receive failed: {e:?}");
                     break;
                 }
-            }
-        }
-        while let Some(p) = pending.front() {
-            let b = p.req.batch_size as usize;
-            if !limiter.can_sample(b) {
-                break;
-            }
-            let p = pending.pop_front().expect("front exists");
-            sample_wait += p.since.elapsed();
-            let header = BatchHeader {
-                protocol_version: PROTOCOL_VERSION,
-                batch_size: b as u32,
-                run_id: cfg.run.run_id,
-                seq: p.req.seq,
-                request_sent_ns: p.req.sent_ns,
-                env_steps: store.inserted_transitions(),
-                episodes: store.inserted_episodes,
-                stored: store.len() as u64,
-                obs_dim: dims.obs as u32,
-                goal_dim: dims.goal as u32,
-                act_dim: dims.act as u32,
-                payload_len: protocol::batch_len(&dims, b) as u32,
             };
-            let sent = transport::send_slice_with(
-                &batches,
-                header,
-                protocol::batch_len(&dims, b),
-                |buf| {
-                    let (mut out, norm_out) = BatchOut::split(&dims, b, buf);
-                    store.sample_batch(&mut rng, b, &relabel, &reward, &mut out);
-                    norm.write(norm_out);
-                },
-            )?;
-            limiter.sampled(b);
-            sampled += b as u64;
-            served += 1;
-            if !matches!(sent, Delivery::Delivered(_)) {
-                dropped_batches += 1;
+            match protocol::validate_request(s.payload(), run.run_id, run.learner_id, max_batch) {
+                Ok(()) if self.pending.len() >= MAX_PENDING => self
+                    .rejects
+                    .record("batch request", protocol::Reject::Range),
+                Ok(()) => self.pending.push_back(Pending {
+                    req: *s.payload(),
+                    since: Instant::now(),
+                }),
+                Err(r) => self.rejects.record("batch request", r),
             }
-            let _ = wake_learner.notify();
-            progressed = true;
-        }
-
-        // Also once more on the way out, so that the run's totals are exact.
-        if last_stats.elapsed() >= stats_every || !running {
-            last_stats = Instant::now();
-            let mut v = [0.0; STATS_VALUES];
-            v[rs::INSERTED_TRANSITIONS] = store.inserted_transitions() as f64;
-            v[rs::INSERTED_EPISODES] = store.inserted_episodes as f64;
-            v[rs::STORED_TRANSITIONS] = store.len() as f64;
-            v[rs::EVICTED_EPISODES] = store.evicted_episodes as f64;
-            v[rs::SAMPLED_TRANSITIONS] = sampled as f64;
-            v[rs::BATCHES_SERVED] = served as f64;
-            v[rs::REJECTED] = rejects.total() as f64;
-            v[rs::QUEUE_DEPTH] = local.iter().map(VecDeque::len).sum::<usize>() as f64;
-            v[rs::INSERT_WAIT_S] = insert_wait.as_secs_f64();
-            v[rs::SAMPLE_WAIT_S] = sample_wait.as_secs_f64();
-            v[rs::PENDING_REQUESTS] = pending.len() as f64;
-            v[rs::DROPPED_BATCHES] = dropped_batches as f64;
-            if let Some(s) = &snapshots {
-                v[rs::SNAPSHOTS] = s.written as f64;
-                v[rs::SNAPSHOT_FAILURES] = s.failed as f64;
-            }
-            v[rs::RESTORED_TRANSITIONS] = restored_transitions as f64;
-            seq += 1;
-            let _ = transport::send_value(
-                &stats,
-                transport::stats_msg(cfg.run.run_id, Source::Replay, 0, seq, v),
-            );
-        }
-
-        let counters = Counters {
-            sampled,
-            served,
-            dropped_batches,
-        };
-        let encode = || snapshot::encode(cfg.run.run_id, &store, &norm, &limiter, &counters);
-        if let Some(s) = &mut snapshots {
-            if running {
-                s.tick(encode);
-            } else {
-                s.finish(encode)?;
-            }
-        }
-
-        if !progressed && running {
-            transport::wait_for(&wake, Duration::from_millis(50));
         }
     }
-    tracing::info!(
-        inserted = store.inserted_transitions(),
-        episodes = store.inserted_episodes,
-        sampled,
-        rejected = rejects.total(),
-        "replay stopping"
-    );
-    Ok(())
+
+    /// Answers waiting requests as far as the limiter allows; whether any was.
+    fn serve(&mut self) -> Result<bool> {
+        let mut served = false;
+        while let Some(p) = self.pending.front() {
+            let b = p.req.batch_size as usize;
+            if !self.limiter.can_sample(b) {
+                break;
+            }
+            let Some(p) = self.pending.pop_front() else {
+                break;
+            };
+            self.sample_wait += p.since.elapsed();
+            let sent = self.send_batch(&p.req)?;
+            self.limiter.sampled(b);
+            self.counters.sampled += b as u64;
+            self.counters.served += 1;
+            if !matches!(sent, Delivery::Delivered(_)) {
+                self.counters.dropped_batches += 1;
+            }
+            let _ = self.ports.wake_learner.notify();
+            served = true;
+        }
+        Ok(served)
+    }
+
+    /// Samples the batch `req` asks for straight into the outgoing sample.
+    fn send_batch(&mut self, req: &BatchRequest) -> Result<Delivery> {
+        let (d, b) = (self.dims, req.batch_size as usize);
+        let header = BatchHeader {
+            env_steps: self.store.inserted_transitions(),
+            episodes: self.store.inserted_episodes,
+            stored: self.store.len() as u64,
+            ..BatchHeader::answering(req, &d)
+        };
+        let env = &self.env;
+        let reward = |a: &[f32], g: &[f32]| env.compute_reward(a, g);
+        let (store, rng, relabel, norm) = (&self.store, &mut self.rng, &self.relabel, &self.norm);
+        transport::send_slice_with(
+            &self.ports.batches,
+            header,
+            protocol::batch_len(&d, b),
+            |buf| {
+                let (mut out, norm_out) = BatchOut::split(&d, b, buf);
+                store.sample_batch(rng, b, relabel, &reward, &mut out);
+                norm.write(norm_out);
+            },
+        )
+    }
+
+    /// Every `run.stats_interval_ms`, or now with `now`.
+    fn publish_stats(&mut self, now: bool) {
+        if !now && self.last_stats.elapsed() < Duration::from_millis(self.cfg.run.stats_interval_ms)
+        {
+            return;
+        }
+        self.last_stats = Instant::now();
+        let (written, failed) = self
+            .snapshots
+            .as_ref()
+            .map_or((0, 0), |s| (s.written, s.failed));
+        let stats = ReplayStats {
+            inserted_transitions: self.store.inserted_transitions(),
+            inserted_episodes: self.store.inserted_episodes,
+            stored_transitions: self.store.len() as u64,
+            evicted_episodes: self.store.evicted_episodes,
+            sampled_transitions: self.counters.sampled,
+            batches_served: self.counters.served,
+            rejected: self.rejects.total(),
+            queue_depth: self.local.iter().map(VecDeque::len).sum::<usize>() as u64,
+            insert_wait_s: self.insert_wait.as_secs_f64(),
+            sample_wait_s: self.sample_wait.as_secs_f64(),
+            pending_requests: self.pending.len() as u64,
+            dropped_batches: self.counters.dropped_batches,
+            snapshots: written,
+            snapshot_failures: failed,
+            restored_transitions: self.restored_transitions,
+        };
+        self.stats_seq += 1;
+        let msg = stats.message(self.cfg.run.run_id, 0, self.stats_seq);
+        let _ = transport::send_value(&self.ports.stats, msg);
+    }
+
+    /// Hands the store to the snapshot writer when one is due; on the way
+    /// out (`running` false), writes the last one and waits for it.
+    fn snapshot(&mut self, running: bool) -> Result<()> {
+        let Some(s) = &mut self.snapshots else {
+            return Ok(());
+        };
+        let (store, norm, limiter, counters) =
+            (&self.store, &self.norm, &self.limiter, &self.counters);
+        let encode = || snapshot::encode(self.cfg.run.run_id, store, norm, limiter, counters);
+        if running {
+            s.tick(encode);
+            Ok(())
+        } else {
+            s.finish(encode)
+        }
+    }
 }
