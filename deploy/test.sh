@@ -4,5 +4,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export RAYON_NUM_THREADS="${RAYON_NUM_THREADS:-1}"
-cargo build --release --workspace --all-targets
-cargo test --release --workspace
+# With the optional ndarray backend, so that its code and test build too.
+cargo build --release --workspace --all-targets --features ndarray
+cargo test --release --workspace --features ndarray

@@ -23,7 +23,7 @@ pub fn device_of(backend: Backend) -> Result<Device> {
         Backend::Ndarray => Ok(Device::ndarray()),
         #[cfg(not(feature = "ndarray"))]
         Backend::Ndarray => bail!(
-            "learner.backend = \"ndarray\" needs a build with the ndarray feature (cargo build --features ndarray)"
+            "learner.backend = \"ndarray\" needs a build with the ndarray feature (HINDSIGHT_FEATURES=ndarray deploy/launch.sh, or cargo build --release --workspace --features ndarray)"
         ),
     }
 }
