@@ -111,12 +111,12 @@ struct Learner<'a> {
     norm: Vec<f32>,
     version: u64,
     env_steps: u64,
-    /// Where the env-step count stood when this learner began, and how
-    /// many transitions replay has sampled for it since (a restored
-    /// learner's predecessor may have taken one checkpoint interval of
-    /// batches more): together they bound the env steps a batch can
-    /// truthfully claim.
+    /// Where the env-step count stood when this learner began.
     env_steps_base: u64,
+    /// Transitions replay has sampled for this learner (plus one
+    /// checkpoint interval's worth a restored learner's predecessor may
+    /// have taken): with `env_steps_base`, they bound the env steps a
+    /// batch can truthfully claim.
     sampled: u64,
     rejects: RejectCounter,
     in_flight: usize,
@@ -248,6 +248,9 @@ impl<'a> Learner<'a> {
             return Ok(());
         };
         self.algo.restore(&st.nets, st.updates)?;
+        // The restored state is the first good one to go back to, not the
+        // fresh networks the guard was built with.
+        self.guard = Guard::new(self.algo.as_ref())?;
         self.norm.copy_from_slice(&st.norm);
         self.env_steps = st.env_steps;
         // The learner that wrote this state may have published up to one
@@ -264,8 +267,8 @@ impl<'a> Learner<'a> {
         Ok(())
     }
 
-    /// Publishes the current policy as the next version (the first one
-    /// keeps the version it has) and wakes the actors.
+    /// Publishes the current policy as version `self.version` (callers
+    /// count it up first) and wakes the actors.
     fn send_policy(&mut self, final_: bool) -> Result<()> {
         let info = SnapshotInfo {
             version: self.version,
@@ -313,7 +316,9 @@ impl<'a> Learner<'a> {
             self.in_flight = self.in_flight.saturating_sub(1);
             got = true;
             self.last_batch = Instant::now();
-            self.train_on(sample.user_header(), sample.payload())?;
+            if !self.train_on(sample.user_header(), sample.payload())? {
+                continue; // refused or skipped: on to the next batch
+            }
             if self.finished {
                 break;
             }
@@ -324,8 +329,9 @@ impl<'a> Learner<'a> {
         Ok(got)
     }
 
-    /// Checks one batch and, when it passes, trains on it.
-    fn train_on(&mut self, h: &BatchHeader, payload: &[f32]) -> Result<()> {
+    /// Checks one batch and, when it passes, trains on it; whether an
+    /// update counted (not for a refused batch or a skipped update).
+    fn train_on(&mut self, h: &BatchHeader, payload: &[f32]) -> Result<bool> {
         let (run, l) = (&self.cfg.run, &self.cfg.learner);
         let checked = protocol::validate_batch(h, payload, &self.dims, run.run_id, l.batch_size)
             .and_then(|view| {
@@ -341,7 +347,7 @@ impl<'a> Learner<'a> {
             Ok(v) => v,
             Err(r) => {
                 self.rejects.record("batch", r);
-                return Ok(());
+                return Ok(false);
             }
         };
         self.sampled += l.batch_size as u64;
@@ -355,13 +361,14 @@ impl<'a> Learner<'a> {
         let s = self.algo.update(&view);
         if s.skipped {
             // No weight moved; the schedule below waits for a real update.
-            return self.guard.skipped_update(self.algo.as_mut());
+            self.guard.skipped_update(self.algo.as_mut())?;
+            return Ok(false);
         }
         self.guard.good_update();
         self.losses.add(&s);
         self.after_update()?;
         self.finished = self.env_steps >= run.total_env_steps;
-        Ok(())
+        Ok(true)
     }
 
     /// The schedule after each update: target nets, training state,
@@ -377,6 +384,8 @@ impl<'a> Learner<'a> {
         if l.checkpoint_every > 0 && updates.is_multiple_of(l.checkpoint_every) {
             self.save_state()?;
         }
+        // Read again: a state that was not finite rolled the count back.
+        let updates = self.algo.updates();
         if updates.is_multiple_of(l.publish_every) && self.guard.policy_ok(self.algo.as_mut())? {
             self.version += 1;
             self.send_policy(false)?;

@@ -92,7 +92,7 @@ impl std::fmt::Display for Algo {
 }
 
 /// `learner.backend`: burn's pure-Rust `flex` backend (the default) or
-/// `ndarray` (in builds with the `ndarray` feature, on by default).
+/// `ndarray` (in builds with the `ndarray` feature, off by default).
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "lowercase")]
 pub enum Backend {

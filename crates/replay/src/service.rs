@@ -251,7 +251,7 @@ impl<'a> Replay<'a> {
                         Ok(view)
                     });
             match checked {
-                Ok(_) if h.flags & protocol::EPISODE_TEST != 0 => {} // scored, never stored
+                Ok(_) if h.flags & protocol::EPISODE_TEST != 0 => {} // a test episode: never stored
                 Ok(view) => self.local[i].push_back((Episode::from_view(&view), Instant::now())),
                 Err(r) => self.rejects.record("episode", r),
             }
