@@ -328,8 +328,9 @@ impl Aggregator {
         if self.latest.get(&key).is_some_and(|old| old.seq >= m.seq) {
             return None;
         }
-        let eval = EvalStats::decode(&m.values);
-        if src == Source::Evaluator
+        // Only an evaluator's report is decoded as one.
+        let eval = (src == Source::Evaluator).then(|| EvalStats::decode(&m.values));
+        if let Some(eval) = &eval
             && !eval.is_final
             && self.evals.last().is_some_and(|e| eval.epoch <= e.epoch)
         {
@@ -371,7 +372,7 @@ impl Aggregator {
             }
             e.2 = now;
         }
-        (src == Source::Evaluator).then(|| self.line(&eval))
+        eval.map(|e| self.line(&e))
     }
 
     /// (steps/s, updates/s, train success) since the last line. Rates come

@@ -335,7 +335,7 @@ impl<'a> Replay<'a> {
         transport::send_slice_with(
             &self.ports.batches,
             header,
-            protocol::batch_len(&d, b),
+            header.payload_len as usize,
             |buf| {
                 let (mut out, norm_out) = BatchOut::split(&d, b, buf);
                 store.sample_batch(rng, b, relabel, &reward, &mut out);
