@@ -12,6 +12,11 @@ struct Args {
     /// draws new training episodes instead of its predecessor's.
     #[arg(long, default_value_t = 0)]
     incarnation: u32,
+    /// Behind a link on another host: sends at most an inbox's worth of
+    /// episodes the replay has not acknowledged, and sends again what it
+    /// hears nothing of.
+    #[arg(long)]
+    remote: bool,
     /// Evaluator mode: deterministic policy, episodes scored, never stored.
     #[arg(long)]
     test: bool,
@@ -24,7 +29,7 @@ fn main() -> std::process::ExitCode {
         if args.test {
             actor::service::run_evaluator(&cfg)
         } else {
-            actor::service::run_actor(&cfg, args.id, args.incarnation)
+            actor::service::run_actor(&cfg, args.id, args.incarnation, args.remote)
         }
     });
     protocol::config::exit_with(if args.test { "evaluator" } else { "actor" }, result)

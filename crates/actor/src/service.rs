@@ -3,11 +3,11 @@
 use crate::stepper::{Explore, Finished, Stepper};
 use anyhow::Result;
 use policy::snapshot::PolicyIn;
-use protocol::transport::{self, Delivery, Domain, Listener, Notifier, Publisher};
+use protocol::transport::{self, Delivery, Domain, Listener, Notifier, Publisher, Subscriber};
 use protocol::transport::{SlicePublisher, SliceSubscriber};
 use protocol::{
-    ActorStats, Dims, EpisodeHeader, EvalStats, Fraction, PolicyHeader, RejectCounter, RunConfig,
-    Stats, StatsMsg,
+    ActorStats, Dims, EpisodeHeader, EvalStats, Fraction, InboxAck, PolicyHeader, RejectCounter,
+    RunConfig, Stats, StatsMsg,
 };
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
@@ -42,6 +42,11 @@ struct Actor<'a> {
     /// Finished episodes replay has not taken yet (backpressure).
     pending: VecDeque<Finished>,
     finished: Vec<Finished>,
+    /// Behind a link: what was sent and not acknowledged yet.
+    window: Option<AckWindow>,
+    /// The newest episode id delivered, so that a resent one is not
+    /// counted as published twice.
+    newest_sent: Option<u64>,
     episodes: u64,
     successes: u64,
     published: u64,
@@ -53,10 +58,81 @@ struct Actor<'a> {
     domain: Domain,
 }
 
+/// The episodes an actor behind a link has sent and the replay has not
+/// acknowledged (`InboxAck`). Locally a full inbox pushes back on the
+/// actor; across a link the link takes every episode at once, so the
+/// actor keeps at most an inbox's worth in flight itself, and sends again
+/// what is not acknowledged within `RESEND_AFTER` (lost with a link that
+/// went down, or with a replay that died).
+struct AckWindow {
+    acks: Subscriber<InboxAck>,
+    unacked: VecDeque<Finished>,
+    /// Acknowledgements came, or episodes went out, at this time.
+    moved: Instant,
+    resent: u64,
+}
+
+/// How long an actor behind a link waits for an acknowledgement before it
+/// sends its unacknowledged episodes again.
+const RESEND_AFTER: Duration = Duration::from_secs(2);
+
+impl AckWindow {
+    /// Takes the acknowledgements waiting and lets go of the episodes they
+    /// cover; then, after `RESEND_AFTER` without any, hands back every
+    /// unacknowledged episode to be sent again, oldest first.
+    fn update(
+        &mut self,
+        cfg: &RunConfig,
+        id: u32,
+        rejects: &mut RejectCounter,
+        pending: &mut VecDeque<Finished>,
+    ) {
+        let mut newest = None;
+        for _ in 0..1024 {
+            let Ok(Some(s)) = self.acks.receive() else {
+                break;
+            };
+            let a = s.payload();
+            match protocol::validate_ack(a, cfg.run.run_id, cfg.run.actors) {
+                Ok(()) if a.actor_id == id => newest = newest.max(Some(a.episode_id)),
+                Ok(()) => {}
+                Err(r) => rejects.record("episode acknowledgement", r),
+            }
+        }
+        if let Some(newest) = newest {
+            let before = self.unacked.len();
+            while self
+                .unacked
+                .front()
+                .is_some_and(|e| e.header.episode_id <= newest)
+            {
+                self.unacked.pop_front();
+            }
+            if self.unacked.len() < before {
+                self.moved = Instant::now();
+            }
+        }
+        if !self.unacked.is_empty() && self.moved.elapsed() >= RESEND_AFTER {
+            let n = self.unacked.len();
+            tracing::warn!(
+                episodes = n,
+                "no acknowledgement from the replay for {} s: sending the unacknowledged episodes again",
+                RESEND_AFTER.as_secs()
+            );
+            self.resent += n as u64;
+            while let Some(e) = self.unacked.pop_back() {
+                pending.push_front(e);
+            }
+            self.moved = Instant::now();
+        }
+    }
+}
+
 /// A training actor: explores, publishes every episode, waits when replay is
-/// full. `incarnation` counts the launcher's restarts of this actor.
-pub fn run_actor(cfg: &RunConfig, id: u32, incarnation: u32) -> Result<()> {
-    let mut actor = Actor::start(cfg, id, incarnation)?;
+/// full. `incarnation` counts the launcher's restarts of this actor;
+/// `remote`: it is behind a link (see `AckWindow`).
+pub fn run_actor(cfg: &RunConfig, id: u32, incarnation: u32, remote: bool) -> Result<()> {
+    let mut actor = Actor::start(cfg, id, incarnation, remote)?;
     let mut running = true;
     while running {
         actor
@@ -80,7 +156,7 @@ pub fn run_actor(cfg: &RunConfig, id: u32, incarnation: u32) -> Result<()> {
 }
 
 impl<'a> Actor<'a> {
-    fn start(cfg: &'a RunConfig, id: u32, incarnation: u32) -> Result<Self> {
+    fn start(cfg: &'a RunConfig, id: u32, incarnation: u32, remote: bool) -> Result<Self> {
         let (domain, dims, cur, policy_sub) = setup(cfg, &format!("actor-{id}"))?;
         if id as usize >= cfg.run.actors {
             anyhow::bail!(
@@ -100,8 +176,19 @@ impl<'a> Actor<'a> {
         tracing::info!(
             id,
             envs = stepper.len(),
+            remote,
             "actor waiting for the first policy"
         );
+        let window = if remote {
+            Some(AckWindow {
+                acks: domain.ack_subscriber()?,
+                unacked: VecDeque::new(),
+                moved: Instant::now(),
+                resent: 0,
+            })
+        } else {
+            None
+        };
         Ok(Actor {
             cfg,
             id,
@@ -117,6 +204,8 @@ impl<'a> Actor<'a> {
             rejects: RejectCounter::default(),
             pending: VecDeque::new(),
             finished: Vec::new(),
+            window,
+            newest_sent: None,
             episodes: 0,
             successes: 0,
             published: 0,
@@ -129,11 +218,32 @@ impl<'a> Actor<'a> {
     /// Offers the oldest finished episode to replay, or, with none waiting,
     /// steps every env once.
     fn act(&mut self, version: u64) -> Result<()> {
+        let in_flight = match &mut self.window {
+            Some(w) => {
+                w.update(self.cfg, self.id, &mut self.rejects, &mut self.pending);
+                w.unacked.len()
+            }
+            None => 0,
+        };
         if let Some(ep) = self.pending.front() {
-            match transport::send_slice(&self.publisher, ep.header, &ep.payload)? {
+            let room = in_flight < self.cfg.replay.inbox_episodes;
+            let delivery = if room {
+                transport::send_slice(&self.publisher, ep.header, &ep.payload)?
+            } else {
+                Delivery::Full
+            };
+            match delivery {
                 Delivery::Delivered(_) => {
-                    self.pending.pop_front();
-                    self.published += 1;
+                    let ep = self.pending.pop_front().expect("the front was just sent");
+                    let id = ep.header.episode_id;
+                    if self.newest_sent.is_none_or(|n| id > n) {
+                        self.newest_sent = Some(id);
+                        self.published += 1;
+                    }
+                    if let Some(w) = &mut self.window {
+                        w.unacked.push_back(ep);
+                        w.moved = Instant::now();
+                    }
                     let _ = self.wake_replay.notify();
                 }
                 Delivery::Full | Delivery::NoReceiver => {
@@ -171,6 +281,7 @@ impl<'a> Actor<'a> {
             return;
         }
         self.last_stats = Instant::now();
+        let (p50, p99) = self.cur.latency_percentiles();
         let stats = ActorStats {
             env_steps: self.stepper.env_steps,
             episodes: self.episodes,
@@ -180,6 +291,10 @@ impl<'a> Actor<'a> {
             blocked_s: self.blocked.as_secs_f64(),
             published: self.published,
             policy_latency_ms: self.cur.latency_ms,
+            policy_latency_p50_ms: p50,
+            policy_latency_p99_ms: p99,
+            resent: self.window.as_ref().map_or(0, |w| w.resent),
+            unacked: self.window.as_ref().map_or(0, |w| w.unacked.len() as u64),
         };
         self.stats_seq += 1;
         let msg = stats.message(self.cfg.run.run_id, self.id, self.stats_seq);

@@ -90,7 +90,11 @@ impl Stepper {
             run_id,
             actor_id,
             test,
-            next_episode: 0,
+            // Ids go on rising across restarts (and hosts, with clocks in
+            // step), so that a replay tells a resent episode from a new one.
+            next_episode: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as u64),
             obs_buf: Vec::new(),
             goal_buf: Vec::new(),
             action: Vec::new(),

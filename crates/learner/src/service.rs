@@ -126,6 +126,8 @@ struct Learner<'a> {
     latencies: Vec<f64>,
     losses: Losses,
     last_stats: Instant,
+    /// When the newest snapshot went out, and the update count it holds.
+    policy_sent: (Instant, u64),
     stats_seq: u64,
     finished: bool,
     /// Last: fields drop in order, and the domain's node must outlive
@@ -143,12 +145,17 @@ struct Learner<'a> {
 /// the replay's last report); a batch may claim up to the larger of that
 /// and the restored state's count, plus what this learner's own sampling
 /// lets the replay add.
+/// How long the learner lets its newest snapshot stand before it sends it
+/// again (`resend_policy`).
+const POLICY_RESEND: Duration = Duration::from_secs(1);
+
 pub fn run(cfg: &RunConfig, checkpoints: Option<&Path>, env_steps_seen: u64) -> Result<()> {
     let mut learner = Learner::start(cfg, checkpoints, env_steps_seen)?;
     while learner.domain.keep_running() && !learner.finished {
         learner.request_batches()?;
         let got = learner.train_on_batches()?;
         learner.publish_stats();
+        learner.resend_policy()?;
         if !got && !learner.finished {
             learner.wait();
         }
@@ -215,6 +222,7 @@ impl<'a> Learner<'a> {
             latencies: Vec::with_capacity(1024),
             losses: Losses::default(),
             last_stats: Instant::now(),
+            policy_sent: (Instant::now(), 0),
             stats_seq: 0,
             finished: false,
         };
@@ -279,7 +287,20 @@ impl<'a> Learner<'a> {
         self.ports
             .policy
             .send(info, &self.norm, self.algo.policy_weights())?;
+        self.policy_sent = (Instant::now(), info.updates);
         let _ = self.ports.wake_actors.notify();
+        Ok(())
+    }
+
+    /// Sends the newest snapshot again, as it was, once a second while no
+    /// new one goes out (the learner waits for data, say): a receiver
+    /// behind a link that joined since has no history to take it from.
+    /// Receivers that hold it skip it by its version.
+    fn resend_policy(&mut self) -> Result<()> {
+        let unchanged = self.algo.updates() == self.policy_sent.1;
+        if !self.finished && unchanged && self.policy_sent.0.elapsed() >= POLICY_RESEND {
+            self.send_policy(false)?;
+        }
         Ok(())
     }
 

@@ -62,6 +62,9 @@ impl PolicyOut {
     }
 }
 
+/// Snapshot latencies an actor keeps for its percentiles.
+const LATENCIES_KEPT: usize = 1000;
+
 /// The newest policy a process that acts holds.
 pub struct PolicyIn {
     pub net: PolicyNet,
@@ -69,6 +72,8 @@ pub struct PolicyIn {
     pub held: Option<SnapshotInfo>,
     /// Send-to-load time of the newest snapshot, milliseconds.
     pub latency_ms: f64,
+    /// The same of the last `LATENCIES_KEPT` snapshots, oldest first.
+    latencies: std::collections::VecDeque<f64>,
     /// When the held snapshot was taken (how far the learner can have gone since).
     taken: Instant,
 }
@@ -79,8 +84,21 @@ impl PolicyIn {
             net,
             held: None,
             latency_ms: 0.0,
+            latencies: Default::default(),
             taken: Instant::now(),
         }
+    }
+
+    /// Median and 99th percentile of the last `LATENCIES_KEPT` snapshots'
+    /// send-to-load times, milliseconds (0 before the first).
+    pub fn latency_percentiles(&self) -> (f64, f64) {
+        let mut v: Vec<f64> = self.latencies.iter().copied().collect();
+        if v.is_empty() {
+            return (0.0, 0.0);
+        }
+        v.sort_by(f64::total_cmp);
+        let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+        (at(0.5), at(0.99))
     }
 
     pub fn version(&self) -> Option<u64> {
@@ -148,6 +166,10 @@ impl PolicyIn {
                     self.net.load(norm, weights);
                     self.held = Some(SnapshotInfo::of(&h));
                     self.latency_ms = protocol::now_ns().saturating_sub(h.sent_ns) as f64 / 1e6;
+                    if self.latencies.len() == LATENCIES_KEPT {
+                        self.latencies.pop_front();
+                    }
+                    self.latencies.push_back(self.latency_ms);
                     self.taken = Instant::now();
                     changed = true;
                 }

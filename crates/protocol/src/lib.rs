@@ -3,6 +3,7 @@
 //! iceoryx2 domain, and the validation of whatever arrives.
 
 pub mod config;
+pub mod hosts;
 pub mod messages;
 pub mod run_folder;
 pub mod stats;
@@ -17,7 +18,7 @@ pub use messages::*;
 pub use stats::*;
 
 /// Bumped whenever a message layout or its meaning changes.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// Monotonic nanoseconds, comparable between processes on one host
 /// (CLOCK_MONOTONIC is system-wide), used for latency figures.

@@ -160,6 +160,31 @@ impl BatchRequest {
     }
 }
 
+/// The replay's word to an actor that it took the actor's episodes up to
+/// `episode_id` (the newest taken) out of its inbox. An actor behind a
+/// link waits for it before it sends more than an inbox's worth, and sends
+/// again what it never hears of: across a network nothing else pushes back
+/// or tells a lost episode from one in flight.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct InboxAck {
+    pub protocol_version: u32,
+    pub actor_id: u32,
+    pub run_id: u64,
+    pub episode_id: u64,
+}
+
+impl InboxAck {
+    pub fn new(run_id: u64, actor_id: u32, episode_id: u64) -> Self {
+        InboxAck {
+            protocol_version: PROTOCOL_VERSION,
+            actor_id,
+            run_id,
+            episode_id,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
 #[repr(C)]
 pub struct BatchHeader {
@@ -567,6 +592,20 @@ pub fn validate_request(
     Ok(())
 }
 
+/// An acknowledgement for one of this run's `actors` actors.
+pub fn validate_ack(a: &InboxAck, run_id: u64, actors: usize) -> Result<(), Reject> {
+    if a.protocol_version != PROTOCOL_VERSION {
+        return Err(Reject::Version);
+    }
+    if a.run_id != run_id {
+        return Err(Reject::Run);
+    }
+    if a.actor_id as usize >= actors {
+        return Err(Reject::Identity);
+    }
+    Ok(())
+}
+
 pub fn validate_stats(s: &StatsMsg, run_id: u64) -> Result<Source, Reject> {
     if s.protocol_version != PROTOCOL_VERSION {
         return Err(Reject::Version);
@@ -586,6 +625,23 @@ pub fn validate_stats(s: &StatsMsg, run_id: u64) -> Result<Source, Reject> {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn an_ack_names_an_actor_of_this_run() {
+        let ok = InboxAck::new(7, 1, 42);
+        assert_eq!(validate_ack(&ok, 7, 2), Ok(()));
+        assert_eq!(validate_ack(&ok, 8, 2), Err(Reject::Run));
+        assert_eq!(
+            validate_ack(&InboxAck::new(7, 2, 42), 7, 2),
+            Err(Reject::Identity)
+        );
+        let old = InboxAck {
+            protocol_version: 2,
+            ..ok
+        };
+        assert_eq!(validate_ack(&old, 7, 2), Err(Reject::Version));
+    }
+
     use super::*;
     use crate::stats::*;
 

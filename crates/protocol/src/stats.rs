@@ -230,6 +230,9 @@ stats! {
         snapshot_failures: u64,
         /// Transitions this replay found in its snapshot when it started.
         restored_transitions: u64,
+        /// Episodes an actor behind a link sent again that this replay had
+        /// already taken (its acknowledgement was lost or late): dropped.
+        duplicate_episodes: u64,
     }
 }
 
@@ -267,6 +270,13 @@ stats! {
         published: u64,
         /// Learner send to actor load of the newest snapshot, milliseconds.
         policy_latency_ms: f64,
+        /// The same over the actor's last 1,000 snapshots: median and 99th percentile.
+        policy_latency_p50_ms: f64,
+        policy_latency_p99_ms: f64,
+        /// Behind a link: episodes sent again for want of an
+        /// acknowledgement, and sent ones not acknowledged yet.
+        resent: u64,
+        unacked: u64,
     }
 }
 

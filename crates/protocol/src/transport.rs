@@ -43,6 +43,9 @@ pub const POLICY: &str = "hindsight/policy";
 pub const BATCH_REQUESTS: &str = "hindsight/batch-requests";
 pub const BATCHES: &str = "hindsight/batches";
 pub const STATS: &str = "hindsight/stats";
+/// The replay's acknowledgements of episodes taken (`InboxAck`), for actors
+/// behind a link.
+pub const EPISODE_ACKS: &str = "hindsight/episode-acks";
 /// Wakes the replay service: an episode or a batch request arrived.
 pub const REPLAY_WAKE: &str = "hindsight/wake/replay";
 /// Wakes the learner: a batch arrived.
@@ -55,6 +58,34 @@ const MAX_PORTS: usize = 64;
 /// Batches a learner's inbox holds.
 pub const BATCH_INBOX: usize = 8;
 const STATS_INBOX: usize = 512;
+/// Acknowledgements an actor's inbox holds: each is a running maximum, so
+/// one overwritten loses nothing the next does not say.
+const ACK_INBOX: usize = 64;
+
+/// Whether a service crosses a link between hosts: what actors send and
+/// receive. Batches and their requests stay on the head, with the replay
+/// and the learner.
+pub fn crosses_link(name: &str) -> bool {
+    name.strip_prefix(EPISODES).is_some_and(|id| {
+        id.strip_prefix('/')
+            .is_some_and(|id| id.parse::<u32>().is_ok())
+    }) || [POLICY, STATS, EPISODE_ACKS, REPLAY_WAKE, ACTOR_WAKE].contains(&name)
+}
+
+/// The services a link carries, held open (no ports) so that they exist
+/// with the run's settings before the link mirrors them: a mirror the link
+/// created itself would take iceoryx2's defaults, and the run's processes
+/// could not open it with theirs.
+pub struct HeldServices {
+    _episodes: Vec<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [f32], EpisodeHeader>,
+    >,
+    _policy:
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [f32], PolicyHeader>,
+    _stats: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, StatsMsg, ()>,
+    _acks: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, InboxAck, ()>,
+    _events: Vec<iceoryx2::service::port_factory::event::PortFactory<Ipc>>,
+}
 
 /// The iceoryx2 configuration of a run's domain: the default one with the
 /// domain as its prefix.
@@ -176,6 +207,16 @@ pub enum Delivery {
     Full,
 }
 
+/// A domain of this process alone (named like a run's, so that cleanup
+/// finds it): for a process that waits for signals before it knows its
+/// run, such as an actor host's link asking the head for the run.
+pub fn process_domain() -> String {
+    format!(
+        "hs{:016x}_",
+        (std::process::id() as u64) | 0x7e00_0000_0000_0000
+    )
+}
+
 /// One process's handle on a run's domain. Dropped last (declare it
 /// first): the last process of a domain to leave removes its files.
 pub struct Domain {
@@ -217,6 +258,12 @@ impl Domain {
         self.node
             .as_ref()
             .expect("the node lives until the domain is dropped")
+    }
+
+    /// The iceoryx2 configuration of the domain, for another node of this
+    /// process in it (a link's).
+    pub fn config(&self) -> &Config {
+        &self.config
     }
 
     /// False once SIGINT or SIGTERM arrived.
@@ -439,6 +486,55 @@ impl Domain {
             .map_err(|e| port_error(format!("cannot open {STATS}"), e))
     }
 
+    fn acks(
+        &self,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, InboxAck, ()>>
+    {
+        self.node()
+            .service_builder(&Self::name(EPISODE_ACKS)?)
+            .publish_subscribe::<InboxAck>()
+            .enable_safe_overflow(true)
+            .subscriber_max_buffer_size(ACK_INBOX)
+            .history_size(0)
+            .max_publishers(4)
+            .max_subscribers(MAX_PORTS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| port_error(format!("cannot open {EPISODE_ACKS}"), e))
+    }
+
+    pub fn ack_publisher(&self) -> Result<Publisher<InboxAck>> {
+        self.acks()?
+            .publisher_builder()
+            .create()
+            .map_err(|e| port_error("cannot create ack publisher", e))
+    }
+
+    pub fn ack_subscriber(&self) -> Result<Subscriber<InboxAck>> {
+        self.acks()?
+            .subscriber_builder()
+            .buffer_size(ACK_INBOX)
+            .create()
+            .map_err(|e| port_error("cannot create ack subscriber", e))
+    }
+
+    /// Opens every service that crosses a link (`crosses_link`) with the
+    /// run's settings, for `actors` actors, and holds them.
+    pub fn hold_linked_services(&self, actors: usize, inbox: usize) -> Result<HeldServices> {
+        Ok(HeldServices {
+            _episodes: (0..actors as u32)
+                .map(|i| self.episodes(i, inbox))
+                .collect::<Result<_>>()?,
+            _policy: self.policy()?,
+            _stats: self.stats()?,
+            _acks: self.acks()?,
+            _events: [REPLAY_WAKE, ACTOR_WAKE]
+                .iter()
+                .map(|n| self.event(n))
+                .collect::<Result<_>>()?,
+        })
+    }
+
     pub fn stats_publisher(&self) -> Result<Publisher<StatsMsg>> {
         self.stats()?
             .publisher_builder()
@@ -590,4 +686,34 @@ pub fn domain_shm_files(domain: &str) -> Vec<String> {
                 .collect()
         })
         .unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_what_actors_use_crosses_a_link() {
+        for n in [
+            "hindsight/episodes/0",
+            "hindsight/episodes/17",
+            POLICY,
+            STATS,
+            EPISODE_ACKS,
+            REPLAY_WAKE,
+            ACTOR_WAKE,
+        ] {
+            assert!(crosses_link(n), "{n}");
+        }
+        for n in [
+            BATCHES,
+            BATCH_REQUESTS,
+            LEARNER_WAKE,
+            "hindsight/episodes",
+            "hindsight/episodes/x",
+            "hindsight/episodes/1/2",
+        ] {
+            assert!(!crosses_link(n), "{n}");
+        }
+    }
 }

@@ -23,6 +23,18 @@ use std::time::{Duration, Instant};
 /// `learner.prefetch` (at most 8) in flight, a restarted one a few more.
 const MAX_PENDING: usize = 64;
 
+/// How far below the newest episode id taken from an inbox a resent copy
+/// can be: an actor resends at most an inbox's worth, far fewer than this.
+const DUPLICATE_WINDOW: u64 = 1 << 16;
+
+/// An episode sent again by an actor behind a link that this replay took
+/// already: its id is at most `DUPLICATE_WINDOW` below the newest taken
+/// from that inbox. One further below is a restarted actor's (ids start
+/// anew from the clock), not a copy.
+fn is_duplicate(newest_taken: Option<u64>, id: u64) -> bool {
+    newest_taken.is_some_and(|newest| id <= newest && newest - id < DUPLICATE_WINDOW)
+}
+
 struct Pending {
     req: BatchRequest,
     since: Instant,
@@ -35,6 +47,7 @@ struct Ports {
     requests: Subscriber<BatchRequest>,
     batches: SlicePublisher<BatchHeader>,
     stats: Publisher<StatsMsg>,
+    acks: Publisher<protocol::InboxAck>,
     wake: Listener,
     wake_learner: Notifier,
     wake_actors: Notifier,
@@ -51,6 +64,7 @@ impl Ports {
             batches: domain
                 .batch_publisher(protocol::batch_len(dims, cfg.learner.batch_size.max(1)))?,
             stats: domain.stats_publisher()?,
+            acks: domain.ack_publisher()?,
             wake: domain.listener(transport::REPLAY_WAKE)?,
             wake_learner: domain.notifier(transport::LEARNER_WAKE)?,
             wake_actors: domain.notifier(transport::ACTOR_WAKE)?,
@@ -73,6 +87,9 @@ struct Replay<'a> {
     rejects: RejectCounter,
     /// Episodes taken from each actor's inbox, waiting for the limiter.
     local: Vec<VecDeque<(Episode, Instant)>>,
+    /// Per inbox, the newest episode id taken from it (see `InboxAck`).
+    newest_taken: Vec<Option<u64>>,
+    duplicates: u64,
     next_inbox: usize,
     pending: VecDeque<Pending>,
     counters: Counters,
@@ -140,6 +157,8 @@ impl<'a> Replay<'a> {
             rng: SmallRng::seed_from_u64(cfg.run.seed ^ 0x5eed_0001),
             rejects: RejectCounter::default(),
             local: (0..cfg.run.actors).map(|_| VecDeque::new()).collect(),
+            newest_taken: vec![None; cfg.run.actors],
+            duplicates: 0,
             next_inbox: 0,
             pending: VecDeque::new(),
             counters: Counters::default(),
@@ -252,9 +271,17 @@ impl<'a> Replay<'a> {
                     });
             match checked {
                 Ok(_) if h.flags & protocol::EPISODE_TEST != 0 => {} // a test episode: never stored
-                Ok(view) => self.local[i].push_back((Episode::from_view(&view), Instant::now())),
+                Ok(_) if is_duplicate(self.newest_taken[i], h.episode_id) => self.duplicates += 1,
+                Ok(view) => {
+                    self.newest_taken[i] = Some(h.episode_id);
+                    self.local[i].push_back((Episode::from_view(&view), Instant::now()));
+                }
                 Err(r) => self.rejects.record("episode", r),
             }
+        }
+        if took_any && let Some(id) = self.newest_taken[i] {
+            let ack = protocol::InboxAck::new(self.cfg.run.run_id, i as u32, id);
+            let _ = transport::send_value(&self.ports.acks, ack);
         }
         took_any
     }
@@ -371,6 +398,7 @@ impl<'a> Replay<'a> {
             snapshots: written,
             snapshot_failures: failed,
             restored_transitions: self.restored_transitions,
+            duplicate_episodes: self.duplicates,
         };
         self.stats_seq += 1;
         let msg = stats.message(self.cfg.run.run_id, 0, self.stats_seq);
@@ -392,5 +420,23 @@ impl<'a> Replay<'a> {
         } else {
             s.finish(encode)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_resent_episode_is_a_duplicate_and_a_restarted_actors_is_not() {
+        let t = 1_800_000_000_000_000_000u64;
+        assert!(!is_duplicate(None, t), "the first episode of an inbox");
+        assert!(!is_duplicate(Some(t), t + 1), "the next one");
+        assert!(is_duplicate(Some(t + 15), t), "sent again");
+        assert!(is_duplicate(Some(t), t), "sent again, the newest");
+        assert!(
+            !is_duplicate(Some(t), t - 10_000_000_000),
+            "ids from a clock ten seconds behind: a restart on another host"
+        );
     }
 }
