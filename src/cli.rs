@@ -47,6 +47,44 @@ enum Cmd {
         resume: Option<PathBuf>,
         #[arg(long, default_value = "runs")]
         runs: PathBuf,
+        /// Head of a run that spans hosts: listen for actor hosts on this
+        /// zenoh endpoint, e.g. `tcp/0.0.0.0:7447` (see `hindsight join`).
+        #[arg(long)]
+        listen: Option<String>,
+        /// With --listen: the actors this host runs itself, ids 0..K; the
+        /// run's others (K..run.actors) join from actor hosts [default: all].
+        #[arg(long, requires = "listen")]
+        local_actors: Option<usize>,
+        /// With --listen: the run's join token, 16 or more letters and
+        /// digits [default: a new random one, printed and kept in the run
+        /// folder's link-token].
+        #[arg(long, requires = "listen")]
+        token: Option<String>,
+        #[command(flatten)]
+        runner: Runner,
+    },
+    /// Run actors for the head of a run on another host: joins its run over
+    /// the network, waits for the head if it is not there (yet), and ends
+    /// with the run.
+    Join {
+        /// The head's endpoint, e.g. `tcp/10.0.0.1:7447`.
+        #[arg(long)]
+        head: String,
+        /// The run's join token, as the head printed it (or set HINDSIGHT_TOKEN).
+        #[arg(long)]
+        token: Option<String>,
+        /// Actors to run here.
+        #[arg(long)]
+        actors: usize,
+        /// The first of their ids: this host runs FIRST..FIRST+ACTORS.
+        #[arg(long)]
+        first_actor: usize,
+        /// This host's folder: the run's config.toml, logs, pids
+        /// [default: RUNS/join-DATE-TIME].
+        #[arg(long)]
+        run_dir: Option<PathBuf>,
+        #[arg(long, default_value = "runs")]
+        runs: PathBuf,
         #[command(flatten)]
         runner: Runner,
     },
@@ -188,6 +226,9 @@ pub fn main() -> ExitCode {
             run_dir,
             resume,
             runs,
+            listen,
+            local_actors,
+            token,
             runner,
         } => {
             let opts = crate::LaunchOptions {
@@ -198,8 +239,39 @@ pub fn main() -> ExitCode {
                 bin_dir: runner.bin_dir,
                 quiet: runner.quiet,
                 resume: resume.is_some(),
+                head: listen.map(|listen| crate::HeadOptions {
+                    listen,
+                    local_actors,
+                    token,
+                }),
             };
             outcome(crate::launch(&opts).map(|(o, _)| o))
+        }
+        Cmd::Join {
+            head,
+            token,
+            actors,
+            first_actor,
+            run_dir,
+            runs,
+            runner,
+        } => {
+            let Some(token) = token.or_else(|| std::env::var("HINDSIGHT_TOKEN").ok()) else {
+                return outcome(Err(anyhow::anyhow!(
+                    "--token: the run's join token is needed (the head printed it; or set HINDSIGHT_TOKEN)"
+                )));
+            };
+            let o = crate::join::JoinOptions {
+                head,
+                token,
+                actors,
+                first_actor,
+                run_dir,
+                runs_root: runs,
+                bin_dir: runner.bin_dir,
+                quiet: runner.quiet,
+            };
+            outcome(crate::join::join(&o))
         }
         Cmd::Sweep {
             preset,

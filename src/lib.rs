@@ -6,6 +6,7 @@ pub mod bench;
 pub mod cli;
 pub mod compare;
 pub mod curve;
+pub mod join;
 pub mod metrics;
 pub mod soak;
 mod supervisor;
@@ -37,6 +38,72 @@ pub struct LaunchOptions {
     /// Go on with the run in `run_dir` (its config, checkpoints, replay
     /// snapshot and metrics) instead of starting one from `preset`.
     pub resume: bool,
+    /// Head of a run that spans hosts: actor hosts join it over the network.
+    pub head: Option<HeadOptions>,
+}
+
+/// A head's link to its actor hosts.
+pub struct HeadOptions {
+    /// The zenoh endpoint it listens on, `tcp/ADDR:PORT`.
+    pub listen: String,
+    /// Actors this host runs itself (ids `0..local_actors`); the run's
+    /// others join from actor hosts. None: all of them.
+    pub local_actors: Option<usize>,
+    /// The join token; None: a new random one (a resumed run keeps its own).
+    pub token: Option<String>,
+}
+
+/// Where a head keeps its run's join token.
+pub const TOKEN_FILE: &str = "link-token";
+
+/// Checks a head's flags against its run, writes the token file, and says
+/// how actor hosts join. Returns the link's flags and the local actors.
+fn head_link(
+    h: &HeadOptions,
+    cfg: &RunConfig,
+    run_dir: &std::path::Path,
+    bin_dir: &std::path::Path,
+) -> Result<supervisor::HeadLink> {
+    protocol::hosts::check_endpoint("--listen", &h.listen)?;
+    let local = h.local_actors.unwrap_or(cfg.run.actors);
+    if local > cfg.run.actors {
+        bail!(
+            "--local-actors {local}: the run has run.actors = {}; the head runs ids 0..K of them",
+            cfg.run.actors
+        );
+    }
+    if !bin_dir.join("link").is_file() {
+        bail!(
+            "{} is missing: a run that spans hosts needs it; build with `cargo build --release -p hindsight-link`",
+            bin_dir.join("link").display()
+        );
+    }
+    let path = run_dir.join(TOKEN_FILE);
+    let token = match (&h.token, std::fs::read_to_string(&path)) {
+        (Some(t), _) => t.clone(),
+        (None, Ok(t)) => t.trim().to_string(),
+        (None, Err(_)) => protocol::hosts::new_token()?,
+    };
+    protocol::hosts::check_token(&token).context("--token")?;
+    protocol::hosts::write_secret(&path, &token)?;
+    if local < cfg.run.actors {
+        println!(
+            "head of run {}: actors {local}..{} join from actor hosts with\n  hindsight join --head {} --token {token} --first-actor {local} --actors {}",
+            cfg.domain().trim_end_matches('_'),
+            cfg.run.actors,
+            h.listen,
+            cfg.run.actors - local
+        );
+    }
+    Ok(supervisor::HeadLink {
+        args: vec![
+            "--listen".into(),
+            h.listen.clone(),
+            "--token-file".into(),
+            path.display().to_string(),
+        ],
+        local_actors: local,
+    })
 }
 
 /// The settings a resumed run may change: its budget, to go on further.
@@ -237,9 +304,20 @@ pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
             );
         }
     }
+    let head = match &opts.head {
+        Some(h) => Some(head_link(h, &cfg, &run_dir, &bin_dir)?),
+        None => None,
+    };
     let domain_name = cfg.domain();
-    let result =
-        supervisor::supervise(&cfg, &run_dir, &config_path, &bin_dir, opts.quiet, &earlier);
+    let result = supervisor::supervise(
+        &cfg,
+        &run_dir,
+        &config_path,
+        &bin_dir,
+        opts.quiet,
+        &earlier,
+        head,
+    );
     // Whatever happened, leave nothing of this run in shared memory.
     let removed = transport::remove_domain_files(&domain_name);
     if removed > 0 {

@@ -50,6 +50,9 @@ pub fn first_solved(evals: &[Evaluation]) -> Option<Evaluation> {
 #[derive(Default, Clone, Copy)]
 struct Mark {
     wall: f64,
+    /// Remote actors' published episodes, and when they were counted.
+    remote_published: f64,
+    remote_wall: f64,
     inserted: f64,
     updates: f64,
     episodes: f64,
@@ -60,6 +63,9 @@ pub struct Aggregator {
     run_id: u64,
     /// The run's actor count: stats from other actor ids are refused.
     actors: usize,
+    /// The ids of the actors on other hosts (behind a link): their stats
+    /// come from pids this launcher did not start, and count.
+    remote: std::ops::Range<u32>,
     start: Instant,
     /// Latest message per (source, id, pid): a restarted actor's
     /// predecessor keeps its last counters, so totals never go back.
@@ -100,6 +106,7 @@ impl Aggregator {
         Aggregator {
             run_id: cfg.run.run_id,
             actors: cfg.run.actors,
+            remote: 0..0,
             start: Instant::now(),
             latest: HashMap::new(),
             last: Mark::default(),
@@ -118,6 +125,39 @@ impl Aggregator {
             evals: Vec::new(),
             before: (0.0, 0.0, 0.0),
         }
+    }
+
+    /// Actors `ids` run on other hosts: their stats count from any pid
+    /// (each new one taken as a restart, so the table stays bounded).
+    pub fn remote_actors(&mut self, ids: std::ops::Range<u32>) {
+        self.remote = ids;
+    }
+
+    /// The newest counters of each remote actor that reported within the
+    /// silence limit.
+    fn live_remote(&self) -> Vec<ActorStats> {
+        let src = Source::Actor as u32;
+        self.remote
+            .clone()
+            .filter(|id| {
+                self.progress
+                    .get(&(src, *id))
+                    .is_some_and(|p| p.2.elapsed() <= self.silent_after)
+            })
+            .filter_map(|id| {
+                let pid = self.newest.get(&(src, id))?;
+                self.latest
+                    .get(&(src, id, *pid))
+                    .map(|m| ActorStats::decode(&m.values))
+            })
+            .collect()
+    }
+
+    /// With every actor on other hosts and none reporting now (none
+    /// joined yet, or the link is down): (live, expected) = (0, remote).
+    pub fn remote_waiting(&self) -> Option<(usize, usize)> {
+        let all_remote = self.remote.start == 0 && !self.remote.is_empty();
+        (all_remote && self.live_remote().is_empty()).then_some((0, self.remote.len()))
     }
 
     /// Goes on from the metrics lines earlier launches of this run wrote
@@ -151,6 +191,7 @@ impl Aggregator {
             updates: num(last, "updates"),
             episodes: 0.0,
             successes: 0.0,
+            ..Mark::default()
         };
     }
 
@@ -318,6 +359,13 @@ impl Aggregator {
             }
         };
         let key = (m.source, m.source_id, m.pid);
+        if !self.allowed.contains(&key)
+            && src == Source::Actor
+            && self.remote.contains(&m.source_id)
+        {
+            // An actor on another host, new to us or restarted there.
+            self.started(src, m.source_id, m.pid);
+        }
         if !self.allowed.contains(&key) {
             // Not a process this launcher started: its numbers do not count,
             // and the table stays bounded by what the launcher started.
@@ -401,8 +449,52 @@ impl Aggregator {
             updates,
             episodes,
             successes,
+            ..self.last
         };
         (steps_per_s, updates_per_s, train_success)
+    }
+
+    /// The remote actors' figures for a metrics line (keys `remote_*`)
+    /// and the progress line; none in a run without remote actors.
+    fn remote_figures(&mut self, version: f64, wall: f64) -> Option<(serde_json::Value, String)> {
+        if self.remote.is_empty() {
+            return None;
+        }
+        let live = self.live_remote();
+        let remote = self.remote.clone();
+        let published = self.sum_where(|id| remote.contains(&id), |a| a.published as f64);
+        let dt = (wall - self.last.remote_wall).max(1e-9);
+        let per_s = ((published - self.last.remote_published) / dt).max(0.0);
+        (self.last.remote_published, self.last.remote_wall) = (published, wall);
+        let mean = |f: &dyn Fn(&ActorStats) -> f64| mean_of(&live, f);
+        let lag = mean(&|a| (version - a.policy_version as f64).max(0.0));
+        let max = |f: &dyn Fn(&ActorStats) -> f64| live.iter().map(f).fold(0.0, f64::max);
+        let json = json!({
+            "remote_actors": live.len(),
+            "remote_published_episodes": published as u64,
+            "remote_episodes_per_s": per_s,
+            "remote_policy_lag": lag,
+            "remote_policy_latency_p50_ms": mean(&|a| a.policy_latency_p50_ms),
+            "remote_policy_latency_p99_ms": max(&|a| a.policy_latency_p99_ms),
+            "remote_resent_episodes": self.sum_where(|id| remote.contains(&id), |a| a.resent as f64) as u64,
+            "remote_unacked_episodes": live.iter().map(|a| a.unacked).sum::<u64>(),
+        });
+        let progress = format!(
+            " | remote {}/{} actors {per_s:.0} eps/s lag {lag:.1}",
+            live.len(),
+            self.remote.len()
+        );
+        Some((json, progress))
+    }
+
+    /// Like `sum`, over the actors whose id `which` admits (retired
+    /// incarnations are not kept per id, so they are left out).
+    fn sum_where(&self, which: impl Fn(u32) -> bool, f: impl Fn(&ActorStats) -> f64) -> f64 {
+        self.latest
+            .values()
+            .filter(|m| m.source == Source::Actor as u32 && which(m.source_id))
+            .map(|m| f(&ActorStats::decode(&m.values)))
+            .sum()
     }
 
     /// The live actors' newest counters: one (id, pid) each, the one with
@@ -441,14 +533,9 @@ impl Aggregator {
         let (steps_per_s, updates_per_s, train_success) = self.rates(e, wall);
         let version = self.one(|l: &LearnerStats| l.policy_version as f64);
         let actors = self.live_actors();
-        let mean_over_actors = |f: &dyn Fn(&ActorStats) -> f64| {
-            if actors.is_empty() {
-                0.0
-            } else {
-                actors.iter().map(f).sum::<f64>() / actors.len() as f64
-            }
-        };
+        let mean_over_actors = |f: &dyn Fn(&ActorStats) -> f64| mean_of(&actors, f);
         let lag = mean_over_actors(&|a| (version - a.policy_version as f64).max(0.0));
+        let remote = self.remote_figures(version, wall);
         let rejected = sum_values(&self.rejected_by());
         let (test, final_) = (e.success_rate.0, e.is_final);
         self.final_seen |= final_;
@@ -491,17 +578,26 @@ impl Aggregator {
             "actor_env_steps": self.actor_env_steps() as u64,
             "published_episodes": self.published() as u64,
             "replay_snapshots": self.sum(|r: &ReplayStats| r.snapshots as f64) as u64,
+            "replay_duplicate_episodes": self.sum(|r: &ReplayStats| r.duplicate_episodes as f64) as u64,
             "insert_wait_s": self.sum(|r: &ReplayStats| r.insert_wait_s),
             "sample_wait_s": self.sum(|r: &ReplayStats| r.sample_wait_s),
             "actor_blocked_s": self.sum(|a: &ActorStats| a.blocked_s),
             "learner_wait_s": self.one(|l: &LearnerStats| l.wait_s),
             "policy_latency_ms": mean_over_actors(&|a| a.policy_latency_ms),
+            "policy_latency_p50_ms": mean_over_actors(&|a| a.policy_latency_p50_ms),
+            "policy_latency_p99_ms": actors.iter().map(|a| a.policy_latency_p99_ms).fold(0.0, f64::max),
             "batch_latency_p50_ms": self.one(|l: &LearnerStats| l.batch_latency_p50_ms),
             "batch_latency_p99_ms": self.one(|l: &LearnerStats| l.batch_latency_p99_ms),
             "final": final_,
         });
+        let mut j = j;
+        if let Some((r, _)) = &remote {
+            for (k, v) in r.as_object().into_iter().flatten() {
+                j[k] = v.clone();
+            }
+        }
         let progress = format!(
-            "epoch {:>4} | env steps {:>9} | test success {:.2} | train {} | {:>7.0} steps/s | {:>6.0} updates/s | policy lag {:.1}{}",
+            "epoch {:>4} | env steps {:>9} | test success {:.2} | train {} | {:>7.0} steps/s | {:>6.0} updates/s | policy lag {:.1}{}{}",
             e.epoch,
             e.env_steps,
             test,
@@ -511,6 +607,7 @@ impl Aggregator {
             steps_per_s,
             updates_per_s,
             lag,
+            remote.as_ref().map(|(_, p)| p.as_str()).unwrap_or(""),
             if final_ { " | final" } else { "" }
         );
         Line {
@@ -585,6 +682,15 @@ impl Aggregator {
 }
 
 /// The sum of a JSON object's numbers.
+/// The mean of `f` over `actors` (0 with none).
+fn mean_of(actors: &[ActorStats], f: &dyn Fn(&ActorStats) -> f64) -> f64 {
+    if actors.is_empty() {
+        0.0
+    } else {
+        actors.iter().map(f).sum::<f64>() / actors.len() as f64
+    }
+}
+
 fn sum_values(v: &serde_json::Value) -> f64 {
     v.as_object()
         .map(|o| o.values().filter_map(|v| v.as_f64()).sum::<f64>())
@@ -640,6 +746,35 @@ mod tests {
         agg.take(&msg(cfg.run.actors as u32, 1));
         assert_eq!(agg.rejects.total(), 2);
         assert_eq!(agg.env_steps(), 10_000.0);
+    }
+
+    #[test]
+    fn a_remote_actors_stats_count_from_any_pid_and_a_local_ones_do_not() {
+        let mut cfg = RunConfig::load("bitflip15", &[]).unwrap();
+        cfg.run.run_id = 7;
+        let mut agg = Aggregator::new(&cfg);
+        agg.remote_actors(1..2);
+        assert_eq!(agg.remote_waiting(), None, "actor 0 runs on the head");
+        let msg = |id: u32, pid: u32| StatsMsg {
+            pid,
+            ..ActorStats {
+                env_steps: 10,
+                published: 3,
+                ..Default::default()
+            }
+            .message(7, id, 1)
+        };
+        agg.take(&msg(1, 40_000));
+        agg.take(&msg(1, 40_001));
+        agg.take(&msg(0, 40_002));
+        assert_eq!(agg.rejects.total(), 1, "actor 0 is local: a stranger's pid");
+        assert_eq!(agg.env_steps(), 20.0, "two incarnations of remote actor 1");
+        assert_eq!(agg.live_remote().len(), 1);
+        let mut all_remote = Aggregator::new(&cfg);
+        all_remote.remote_actors(0..2);
+        assert_eq!(all_remote.remote_waiting(), Some((0, 2)), "none joined yet");
+        all_remote.take(&msg(0, 40_000));
+        assert_eq!(all_remote.remote_waiting(), None);
     }
 
     #[test]

@@ -19,12 +19,12 @@ use std::time::{Duration, Instant};
 type Stats = protocol::transport::Subscriber<protocol::StatsMsg>;
 
 /// Restarts of one process before the run is given up.
-const MAX_RESTARTS: u32 = 20;
+pub(crate) const MAX_RESTARTS: u32 = 20;
 /// First restart delay; it doubles with every failure in a row, up to MAX_DELAY.
 const FIRST_DELAY: Duration = Duration::from_millis(250);
 const MAX_DELAY: Duration = Duration::from_secs(30);
 /// A process that lived this long before it died starts a fresh series of delays.
-const HEALTHY: Duration = Duration::from_secs(60);
+pub(crate) const HEALTHY: Duration = Duration::from_secs(60);
 /// How long a process that exits 0 ("done") before the run has ended may
 /// wait for the learner's final word before that exit counts as a crash.
 const DONE_GRACE: Duration = Duration::from_secs(30);
@@ -32,11 +32,13 @@ const DONE_GRACE: Duration = Duration::from_secs(30);
 const FINAL_REPORT: Duration = Duration::from_secs(120);
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-enum Role {
+pub(crate) enum Role {
     Replay,
     Learner,
     Actor(u32),
     Evaluator,
+    /// The link to other hosts (a head's, or an actor host's).
+    Link,
 }
 
 impl Role {
@@ -47,6 +49,8 @@ impl Role {
             Role::Learner => (protocol::Source::Learner, 0),
             Role::Actor(i) => (protocol::Source::Actor, i),
             Role::Evaluator => (protocol::Source::Evaluator, 0),
+            // Sends no stats.
+            Role::Link => (protocol::Source::Replay, u32::MAX),
         }
     }
 
@@ -57,50 +61,61 @@ impl Role {
             Role::Learner => "learner",
             Role::Actor(_) => "actor",
             Role::Evaluator => "evaluator",
+            Role::Link => "link",
         }
     }
 
-    fn name(self) -> String {
+    pub(crate) fn name(self) -> String {
         match self {
             Role::Replay => "replay".into(),
             Role::Learner => "learner".into(),
             Role::Actor(i) => format!("actor-{i}"),
             Role::Evaluator => "evaluator".into(),
+            Role::Link => "link".into(),
         }
     }
 }
 
-struct Proc {
-    child: Option<Child>,
+pub(crate) struct Proc {
+    pub child: Option<Child>,
     /// Restarts over the whole run.
-    restarts: u32,
+    pub restarts: u32,
     /// Failures in a row, for the restart delay.
-    in_a_row: u32,
-    started: Instant,
+    pub in_a_row: u32,
+    pub started: Instant,
     /// When a restart is due (after its back-off delay).
-    restart_at: Option<Instant>,
+    pub restart_at: Option<Instant>,
     /// It exited 0 before the run ended (restarted unless the run ends soon).
-    done_early: bool,
+    pub done_early: bool,
 }
 
-struct Spawner {
-    bin_dir: PathBuf,
-    run_dir: PathBuf,
-    config: PathBuf,
-    learner_threads: usize,
+pub(crate) struct Spawner {
+    pub bin_dir: PathBuf,
+    pub run_dir: PathBuf,
+    pub config: PathBuf,
+    pub learner_threads: usize,
     /// Added to every actor's incarnation: launch number × 1024, so that a
     /// resumed run's actors draw episodes no earlier launch drew.
-    incarnation_base: u32,
+    pub incarnation_base: u32,
+    /// The link's flags (its role, endpoint and token file); with them,
+    /// actors are started as behind a link (`actor --remote`) unless this
+    /// host is the head.
+    pub link: Option<LinkArgs>,
+}
+
+pub(crate) struct LinkArgs {
+    pub args: Vec<String>,
+    pub actors_remote: bool,
 }
 
 /// Incarnations one launch may use: restarts are bounded only by the
 /// crash-loop rule (20 in a row), so leave room for a long run's.
-const INCARNATIONS_PER_LAUNCH: u32 = 1 << 20;
+pub(crate) const INCARNATIONS_PER_LAUNCH: u32 = 1 << 20;
 
 impl Spawner {
     /// `incarnation`: how often this role was restarted before.
     /// `env_steps_seen`: the replay's last reported count, for a learner.
-    fn spawn(&self, role: Role, incarnation: u32, env_steps_seen: u64) -> Result<Child> {
+    pub(crate) fn spawn(&self, role: Role, incarnation: u32, env_steps_seen: u64) -> Result<Child> {
         let incarnation = self.incarnation_base.saturating_add(incarnation);
         let (bin, extra): (&str, Vec<String>) = match role {
             Role::Replay => (
@@ -119,16 +134,26 @@ impl Spawner {
                     env_steps_seen.to_string(),
                 ],
             ),
-            Role::Actor(i) => (
-                "actor",
-                vec![
+            Role::Actor(i) => {
+                let mut a = vec![
                     "--id".into(),
                     i.to_string(),
                     "--incarnation".into(),
                     incarnation.to_string(),
-                ],
-            ),
+                ];
+                if self.link.as_ref().is_some_and(|l| l.actors_remote) {
+                    a.push("--remote".into());
+                }
+                ("actor", a)
+            }
             Role::Evaluator => ("actor", vec!["--test".into()]),
+            Role::Link => (
+                "link",
+                self.link
+                    .as_ref()
+                    .map(|l| l.args.clone())
+                    .unwrap_or_default(),
+            ),
         };
         let exe = self.bin_dir.join(bin);
         let log = OpenOptions::new()
@@ -186,7 +211,7 @@ pub(crate) fn dies_with_parent(cmd: &mut Command, signal: libc::c_int) {
     }
 }
 
-fn stop_all(procs: &mut HashMap<Role, Proc>) {
+pub(crate) fn stop_all(procs: &mut HashMap<Role, Proc>) {
     for p in procs.values_mut() {
         if let Some(c) = &p.child {
             // SAFETY: plain kill(2) on a child we started and have not reaped.
@@ -229,7 +254,7 @@ pub(crate) fn backoff(n: u32) -> Duration {
 
 /// How a child's exit is read: 0 means it says its work is done; every
 /// process exits 130 when a signal stopped it, and non-zero on failure.
-fn said_done(s: &ExitStatus) -> bool {
+pub(crate) fn said_done(s: &ExitStatus) -> bool {
     s.success()
 }
 
@@ -446,6 +471,17 @@ impl<'a> Supervisor<'a> {
         if steps > self.progress.0 {
             self.progress = (steps, Instant::now());
         }
+        if let Some((live, expected)) = self.agg.remote_waiting() {
+            // Every actor is on other hosts and none reports: the run waits
+            // for them (an actor host not started yet, or a link down).
+            if self.progress.1.elapsed() >= Duration::from_secs(30) {
+                println!(
+                    "waiting for actor hosts: {live} of {expected} remote actors report (none of this host's actors step)"
+                );
+                self.progress.1 = Instant::now();
+            }
+            return None;
+        }
         if self.progress.1.elapsed() < limit {
             // Actors step; is anything learning from what they send?
             if let Some((still, updates)) = self.agg.updates_still()
@@ -535,6 +571,13 @@ pub(crate) struct Earlier {
     pub lines: Vec<serde_json::Value>,
 }
 
+/// A head's link: its flags, and how many of the run's actors it runs
+/// itself (ids `0..local_actors`; the rest join from actor hosts).
+pub(crate) struct HeadLink {
+    pub args: Vec<String>,
+    pub local_actors: usize,
+}
+
 pub(crate) fn supervise(
     cfg: &RunConfig,
     run_dir: &Path,
@@ -542,12 +585,19 @@ pub(crate) fn supervise(
     bin_dir: &Path,
     quiet: bool,
     earlier: &Earlier,
+    head: Option<HeadLink>,
 ) -> Result<Outcome> {
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "launcher")?;
     let stats = domain.stats_subscriber()?;
+    let local_actors = head.as_ref().map_or(cfg.run.actors, |h| h.local_actors);
     let mut roles = vec![Role::Replay, Role::Learner];
-    roles.extend((0..cfg.run.actors as u32).map(Role::Actor));
+    roles.extend((0..local_actors as u32).map(Role::Actor));
     roles.push(Role::Evaluator);
+    if head.is_some() {
+        roles.push(Role::Link);
+    }
+    let mut agg = Aggregator::new(cfg);
+    agg.remote_actors(local_actors as u32..cfg.run.actors as u32);
     let mut s = Supervisor {
         cfg,
         run_dir,
@@ -557,10 +607,14 @@ pub(crate) fn supervise(
             config: config.to_path_buf(),
             learner_threads: cfg.learner.threads,
             incarnation_base: earlier.launch.saturating_mul(INCARNATIONS_PER_LAUNCH),
+            link: head.map(|h| LinkArgs {
+                args: h.args,
+                actors_remote: false,
+            }),
         },
         roles,
         procs: HashMap::new(),
-        agg: Aggregator::new(cfg),
+        agg,
         // A resumed run appends to the lines its earlier launches wrote; a
         // new one starts the file afresh.
         metrics: if earlier.launch > 0 {

@@ -270,6 +270,7 @@ pub fn sweep(o: &SweepOptions) -> Result<Outcome> {
                 bin_dir: o.bin_dir.clone(),
                 quiet: o.quiet,
                 resume,
+                head: None,
             };
             match crate::launch(&launch)?.0 {
                 Outcome::Finished => {}

@@ -12,8 +12,8 @@ struct Args {
     /// draws new training episodes instead of its predecessor's.
     #[arg(long, default_value_t = 0)]
     incarnation: u32,
-    /// Behind a link on another host: sends at most an inbox's worth of
-    /// episodes the replay has not acknowledged, and sends again what it
+    /// Behind a link on another host: sends at most half an inbox's worth
+    /// of episodes the replay has not acknowledged, and sends again what it
     /// hears nothing of.
     #[arg(long)]
     remote: bool,

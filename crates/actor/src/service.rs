@@ -61,7 +61,7 @@ struct Actor<'a> {
 /// The episodes an actor behind a link has sent and the replay has not
 /// acknowledged (`InboxAck`). Locally a full inbox pushes back on the
 /// actor; across a link the link takes every episode at once, so the
-/// actor keeps at most an inbox's worth in flight itself, and sends again
+/// actor keeps at most `window_size` in flight itself, and sends again
 /// what is not acknowledged within `RESEND_AFTER` (lost with a link that
 /// went down, or with a replay that died).
 struct AckWindow {
@@ -70,6 +70,14 @@ struct AckWindow {
     /// Acknowledgements came, or episodes went out, at this time.
     moved: Instant,
     resent: u64,
+}
+
+/// Episodes an actor behind a link keeps unacknowledged at most: half its
+/// inbox, so that the inbox has room for what else arrives (a copy sent
+/// again after an outage, a stranger's message to be rejected) and the
+/// link never has to drop an episode for want of room.
+pub fn window_size(cfg: &RunConfig) -> usize {
+    (cfg.replay.inbox_episodes / 2).max(1)
 }
 
 /// How long an actor behind a link waits for an acknowledgement before it
@@ -226,7 +234,7 @@ impl<'a> Actor<'a> {
             None => 0,
         };
         if let Some(ep) = self.pending.front() {
-            let room = in_flight < self.cfg.replay.inbox_episodes;
+            let room = in_flight < window_size(self.cfg);
             let delivery = if room {
                 transport::send_slice(&self.publisher, ep.header, &ep.payload)?
             } else {

@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Each run twice, back to back: with its actors on this host, then with
+# every actor on a second host (a network namespace with its own /dev/shm,
+# deploy/netns.sh) that reaches the head only over the zenoh link. Needs
+# root. The run folders land in OUT (default runs/multihost-bench);
+# BENCHMARKS.md, "Several hosts", has the table.
+#   bench/multihost.sh [OUT]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+out=${1:-runs/multihost-bench}
+bin=target/release
+token=$(head -c 16 /dev/urandom | od -An -tx1 | tr -d ' \n')
+name=hsb$$
+export RAYON_NUM_THREADS=1
+deploy/netns.sh up "$name"
+trap 'deploy/netns.sh down "$name"' EXIT
+mkdir -p "$out"
+
+# pair LABEL PRESET ACTORS [--set …]
+pair() {
+    local label=$1 preset=$2 actors=$3
+    shift 3
+    echo "== $label: actors on the head's host"
+    "$bin/hindsight" launch --preset "$preset" --run-dir "$out/$label-local" --quiet "$@"
+    echo "== $label: every actor on the other host"
+    deploy/netns.sh head "$name" "$bin/hindsight" launch --preset "$preset" \
+        --run-dir "$out/$label-remote" --quiet --listen tcp/10.201.0.1:7447 \
+        --local-actors 0 --token "$token" "$@" &
+    local head=$!
+    deploy/netns.sh host "$name" "$bin/hindsight" join --head tcp/10.201.0.1:7447 \
+        --token "$token" --first-actor 0 --actors "$actors" --run-dir "$out/$label-host" --quiet
+    wait "$head"
+}
+
+pair reach reach 1
+pair bitflip15 bitflip15 2
+# The rate limiter out of the way: episodes go as fast as the actors and
+# the transport let them.
+pair bitflip15-open bitflip15 2 --set replay.samples_per_insert=0.01 --set run.total_env_steps=300000
+
+for r in "$out"/*-local "$out"/*-remote; do
+    echo "$r: $(tail -n 1 "$r/metrics.jsonl")"
+    echo "$r: $(tr -d '\n ' < "$r/summary.json")"
+done

@@ -1,0 +1,328 @@
+//! An actor host: runs some of a run's actors for a head on another host
+//! (`hindsight join`). Its link asks the head for the run's configuration,
+//! then carries the actors' episodes and stats to the head and the policy
+//! back; this launcher restarts whichever of its processes dies, and ends
+//! when its actors have the run's final policy.
+
+use crate::Outcome;
+use crate::supervisor::{self, LinkArgs, MAX_RESTARTS, Proc, Role, Spawner};
+use anyhow::{Context, Result, bail};
+use protocol::run_folder::{CONFIG, RunFolder, SUMMARY};
+use protocol::transport::{self, Domain};
+use protocol::{ActorStats, RunConfig, Source, Stats};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+pub struct JoinOptions {
+    /// The head's zenoh endpoint, `tcp/ADDR:PORT`.
+    pub head: String,
+    pub token: String,
+    /// Actors to run, with ids `first_actor..first_actor + actors`.
+    pub actors: usize,
+    pub first_actor: usize,
+    pub run_dir: Option<PathBuf>,
+    pub runs_root: PathBuf,
+    pub bin_dir: Option<PathBuf>,
+    pub quiet: bool,
+}
+
+/// How often an actor host says how it stands.
+const REPORT_EVERY: Duration = Duration::from_secs(10);
+
+/// One actor host's processes: the link, then its actors.
+struct Host {
+    spawner: Spawner,
+    procs: HashMap<Role, Proc>,
+    log_dir: PathBuf,
+}
+
+impl Host {
+    fn start(&mut self, r: Role) -> Result<()> {
+        let restarts = self.procs.get(&r).map_or(0, |p| p.restarts);
+        let child = self.spawner.spawn(r, restarts, 0)?;
+        self.procs.insert(
+            r,
+            Proc {
+                child: Some(child),
+                restarts,
+                in_a_row: self.procs.get(&r).map_or(0, |p| p.in_a_row),
+                started: Instant::now(),
+                restart_at: None,
+                done_early: false,
+            },
+        );
+        Ok(())
+    }
+
+    /// Reaps what exited: an actor that exits 0 holds the final policy and
+    /// is done; anything else restarts after its back-off. Err: one keeps
+    /// failing.
+    fn check(&mut self) -> Result<()> {
+        for (r, p) in self.procs.iter_mut() {
+            let Some(c) = &mut p.child else { continue };
+            let Ok(Some(status)) = c.try_wait() else {
+                continue;
+            };
+            p.child = None;
+            if supervisor::said_done(&status) && matches!(r, Role::Actor(_)) {
+                p.done_early = true;
+                continue;
+            }
+            if p.started.elapsed() >= supervisor::HEALTHY {
+                p.in_a_row = 0;
+            }
+            let log = self.log_dir.join(format!("{}.log", r.name()));
+            if p.in_a_row >= MAX_RESTARTS {
+                bail!(
+                    "{} keeps failing ({status}); giving up after {MAX_RESTARTS} restarts in a row; see {}",
+                    r.name(),
+                    log.display()
+                );
+            }
+            p.in_a_row += 1;
+            p.restarts += 1;
+            let delay = supervisor::backoff(p.in_a_row);
+            p.restart_at = Some(Instant::now() + delay);
+            eprintln!(
+                "{} exited ({status}); restarting it in {:.2} s (see {})",
+                r.name(),
+                delay.as_secs_f64(),
+                log.display()
+            );
+        }
+        Ok(())
+    }
+
+    fn restart_due(&mut self) -> Result<()> {
+        let due: Vec<Role> = self
+            .procs
+            .iter()
+            .filter(|(_, p)| p.child.is_none() && p.restart_at.is_some_and(|t| t <= Instant::now()))
+            .map(|(r, _)| *r)
+            .collect();
+        for r in due {
+            self.start(r)?;
+        }
+        Ok(())
+    }
+
+    /// Whether every actor has exited 0 (holds the final policy).
+    fn actors_done(&self) -> bool {
+        let mut actors = self
+            .procs
+            .iter()
+            .filter(|(r, _)| matches!(r, Role::Actor(_)));
+        actors.all(|(_, p)| p.done_early)
+    }
+}
+
+/// Joins the run of the head at `o.head` with `o.actors` actors, until the
+/// run's final policy or a termination signal.
+pub fn join(o: &JoinOptions) -> Result<Outcome> {
+    protocol::hosts::check_endpoint("--head", &o.head)?;
+    protocol::hosts::check_token(&o.token).context("--token")?;
+    if o.actors == 0 {
+        bail!("--actors 0: an actor host runs at least one actor");
+    }
+    for d in transport::remove_stale_domains() {
+        eprintln!(
+            "removed the shared memory of a dead run ({})",
+            d.trim_end_matches('_')
+        );
+    }
+    let run_dir = o
+        .run_dir
+        .clone()
+        .unwrap_or_else(|| o.runs_root.join(format!("join-{}", crate::timestamp())));
+    std::fs::create_dir_all(RunFolder(&run_dir).logs())?;
+    std::fs::create_dir_all(RunFolder(&run_dir).pids())?;
+    let bin_dir = match &o.bin_dir {
+        Some(d) => d.clone(),
+        None => crate::default_bin_dir()?,
+    };
+    for b in ["actor", "link"] {
+        if !bin_dir.join(b).is_file() {
+            bail!(
+                "{} is missing: build first with `cargo build --release -p hindsight-actor -p hindsight-link`",
+                bin_dir.join(b).display()
+            );
+        }
+    }
+    let token_file = run_dir.join(crate::TOKEN_FILE);
+    protocol::hosts::write_secret(&token_file, &o.token)?;
+    let config = run_dir.join(CONFIG);
+    // The head's configuration, not an earlier run's.
+    let _ = std::fs::remove_file(&config);
+    let mut host = Host {
+        spawner: Spawner {
+            bin_dir,
+            run_dir: run_dir.clone(),
+            config: config.clone(),
+            learner_threads: 1,
+            // A host started again draws episodes its earlier start did not.
+            incarnation_base: (crate::random_run_id() as u32)
+                & !(supervisor::INCARNATIONS_PER_LAUNCH - 1),
+            link: Some(LinkArgs {
+                args: vec![
+                    "--head".into(),
+                    o.head.clone(),
+                    "--token-file".into(),
+                    token_file.display().to_string(),
+                ],
+                actors_remote: true,
+            }),
+        },
+        procs: HashMap::new(),
+        log_dir: RunFolder(&run_dir).logs(),
+    };
+    let result = (|| {
+        host.start(Role::Link)?;
+        let Some(cfg) = wait_for_config(&mut host, o, &config)? else {
+            return Ok(Outcome::Interrupted);
+        };
+        run_actors(&mut host, o, &cfg, &run_dir)
+    })();
+    supervisor::stop_all(&mut host.procs);
+    if let Ok(cfg) = RunConfig::load(&config.display().to_string(), &[]) {
+        transport::remove_domain_files(&cfg.domain());
+    }
+    let outcome = *result.as_ref().unwrap_or(&Outcome::Failed);
+    if !o.quiet {
+        println!("actor host {:?}: {}", outcome, run_dir.display());
+    }
+    result
+}
+
+/// Waits until the link has the head's configuration of the run (it
+/// writes `config`); None when stopped first.
+fn wait_for_config(host: &mut Host, o: &JoinOptions, config: &Path) -> Result<Option<RunConfig>> {
+    let waiting = Domain::join(&transport::process_domain(), 0, "join-waiting")?;
+    let started = Instant::now();
+    let mut said = Duration::ZERO;
+    loop {
+        if config.is_file() {
+            let cfg = RunConfig::load(&config.display().to_string(), &[])
+                .context("the configuration the head sent is refused")?;
+            let end = o.first_actor + o.actors;
+            if end > cfg.run.actors {
+                bail!(
+                    "--first-actor {} --actors {}: the head's run has run.actors = {} (ids 0..{})",
+                    o.first_actor,
+                    o.actors,
+                    cfg.run.actors,
+                    cfg.run.actors
+                );
+            }
+            return Ok(Some(cfg));
+        }
+        if !o.quiet && started.elapsed() >= said {
+            println!(
+                "waiting for the head at {} ({:.0} s; see {})",
+                o.head,
+                started.elapsed().as_secs_f64(),
+                host.log_dir.join("link.log").display()
+            );
+            said += REPORT_EVERY;
+        }
+        host.check()?;
+        host.restart_due()?;
+        if !waiting.sleep(Duration::from_millis(100)) {
+            return Ok(None);
+        }
+    }
+}
+
+/// Runs this host's actors until each holds the final policy.
+fn run_actors(
+    host: &mut Host,
+    o: &JoinOptions,
+    cfg: &RunConfig,
+    run_dir: &Path,
+) -> Result<Outcome> {
+    let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "launcher")?;
+    let stats = domain.stats_subscriber()?;
+    let ids = o.first_actor as u32..(o.first_actor + o.actors) as u32;
+    for i in ids.clone() {
+        host.start(Role::Actor(i))?;
+    }
+    if !o.quiet {
+        println!(
+            "actor host of run {} ({}): actors {}..{} x {} envs",
+            cfg.run.name,
+            cfg.domain().trim_end_matches('_'),
+            ids.start,
+            ids.end,
+            cfg.run.envs_per_actor
+        );
+    }
+    // This host's actors' newest counters, per (id, pid). The head's
+    // processes' stats come over the link too; they are the head's to count.
+    let mut latest: HashMap<(u32, u32), (u64, ActorStats)> = HashMap::new();
+    let mut last_report = Instant::now();
+    let outcome = loop {
+        if !domain.sleep(Duration::from_millis(100)) {
+            break Outcome::Interrupted;
+        }
+        for _ in 0..4096 {
+            let Ok(Some(s)) = stats.receive() else { break };
+            let m = s.payload();
+            let ours = m.source == Source::Actor as u32 && ids.contains(&m.source_id);
+            if ours && protocol::validate_stats(m, cfg.run.run_id).is_ok() {
+                let e = latest.entry((m.source_id, m.pid)).or_default();
+                if m.seq > e.0 {
+                    *e = (m.seq, ActorStats::decode(&m.values));
+                }
+            }
+        }
+        host.check()?;
+        if host.actors_done() {
+            break Outcome::Finished;
+        }
+        host.restart_due()?;
+        if !o.quiet && last_report.elapsed() >= REPORT_EVERY {
+            last_report = Instant::now();
+            println!("{}", report(&latest));
+        }
+    };
+    let sum = |f: &dyn Fn(&ActorStats) -> u64| latest.values().map(|(_, a)| f(a)).sum::<u64>();
+    let summary = serde_json::json!({
+        "outcome": format!("{outcome:?}").to_lowercase(),
+        "run_id": cfg.run.run_id,
+        "actors": [ids.start, ids.end],
+        "env_steps": sum(&|a| a.env_steps),
+        "episodes": sum(&|a| a.episodes),
+        "published_episodes": sum(&|a| a.published),
+        "resent_episodes": sum(&|a| a.resent),
+        "unacked_episodes": sum(&|a| a.unacked),
+        "rejected": sum(&|a| a.rejected),
+        "restarts": host.procs.values().map(|p| p.restarts).sum::<u32>(),
+    });
+    std::fs::write(
+        run_dir.join(SUMMARY),
+        serde_json::to_string_pretty(&summary)? + "\n",
+    )?;
+    Ok(outcome)
+}
+
+/// One line on how this host's actors stand.
+fn report(latest: &HashMap<(u32, u32), (u64, ActorStats)>) -> String {
+    let a = latest.values().map(|(_, a)| a);
+    let (mut steps, mut published, mut unacked, mut resent) = (0, 0, 0, 0);
+    let mut version = u64::MAX;
+    for s in a {
+        steps += s.env_steps;
+        published += s.published;
+        unacked += s.unacked;
+        resent += s.resent;
+        version = version.min(s.policy_version);
+    }
+    format!(
+        "env steps {steps:>9} | published {published:>7} episodes | unacknowledged {unacked:>3} | resent {resent:>5} | policy {}",
+        if version == u64::MAX {
+            "none yet".to_string()
+        } else {
+            format!("v{version}")
+        }
+    )
+}

@@ -1,0 +1,242 @@
+//! A run across two hosts: the head (replay, learner, evaluator, no actor
+//! of its own) in one network namespace, an actor host with every training
+//! actor in another, with a /dev/shm of its own; they share nothing but the
+//! zenoh link over a veth pair (`deploy/netns.sh`). Mid-run the link goes
+//! down and comes back. Needs root for the namespaces; skipped, with the
+//! reason printed, where they cannot be made.
+
+mod common;
+use common::*;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const HEAD: &str = "tcp/10.201.0.1:7447";
+const TOKEN: &str = "0123456789abcdef0123456789abcdef";
+const BUDGET: u64 = 60_000;
+
+fn netns(args: &[&str]) -> std::io::Result<std::process::ExitStatus> {
+    Command::new(repo_root().join("deploy/netns.sh"))
+        .args(args)
+        .stdin(Stdio::null())
+        .status()
+}
+
+/// The two namespaces, removed (with whatever runs in them) on drop.
+struct Hosts(String);
+
+impl Hosts {
+    fn up() -> Result<Self, String> {
+        let name = format!("hs{}", std::process::id() % 100_000);
+        let _ = netns(&["down", &name]);
+        match netns(&["up", &name]) {
+            Ok(s) if s.success() => Ok(Hosts(name)),
+            Ok(s) => {
+                let _ = netns(&["down", &name]);
+                Err(format!(
+                    "deploy/netns.sh up failed ({s}): no root, or no iproute2"
+                ))
+            }
+            Err(e) => Err(format!("cannot run deploy/netns.sh: {e}")),
+        }
+    }
+
+    fn spawn(&self, side: &str, args: &[&str], env: &[(&str, String)]) -> Child {
+        let mut cmd = Command::new(repo_root().join("deploy/netns.sh"));
+        cmd.arg(side)
+            .arg(&self.0)
+            .arg(bin_dir().join("hindsight"))
+            .args(args)
+            .current_dir(repo_root())
+            .stdin(Stdio::null())
+            .stdout(Stdio::inherit())
+            .stderr(Stdio::inherit());
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        cmd.spawn().expect("start a host")
+    }
+}
+
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        let _ = netns(&["down", &self.0]);
+    }
+}
+
+#[test]
+fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
+    let hosts = match Hosts::up() {
+        Ok(h) => h,
+        Err(why) => {
+            eprintln!("skipped: {why}");
+            return;
+        }
+    };
+    assert!(bin_dir().join("link").is_file(), "the link binary is built");
+    let (head_dir, host_dir) = (TempDir::new("head"), TempDir::new("actor-host"));
+    let report = host_dir.0.join("shm-left.txt");
+    let budget = format!("run.total_env_steps={BUDGET}");
+    let run_dir = host_dir.0.join("run");
+    let mut host = hosts.spawn(
+        "host",
+        &[
+            "join",
+            "--head",
+            HEAD,
+            "--token",
+            TOKEN,
+            "--first-actor",
+            "0",
+            "--actors",
+            "2",
+            "--run-dir",
+            run_dir.to_str().unwrap(),
+        ],
+        &[("HS_SHM_REPORT", report.display().to_string())],
+    );
+    // The actor host starts first and waits for its head.
+    std::thread::sleep(Duration::from_secs(3));
+    let mut head = hosts.spawn(
+        "head",
+        &[
+            "launch",
+            "--preset",
+            "bitflip15",
+            "--run-dir",
+            head_dir.0.to_str().unwrap(),
+            "--listen",
+            HEAD,
+            "--local-actors",
+            "0",
+            "--token",
+            TOKEN,
+            "--quiet",
+            "--set",
+            &budget,
+        ],
+        &[],
+    );
+    // Two epochs in, the link goes down for longer than zenoh's lease (the
+    // session is lost, not just delayed), then comes back.
+    assert!(
+        wait_for_lines(&head_dir.0, 2, Duration::from_secs(300)),
+        "the head reports two epochs with its actors remote"
+    );
+    // Malformed episodes from the actor host's side, on actor 1's inbox.
+    let intruder = Command::new(repo_root().join("deploy/netns.sh"))
+        .args(["beside", &hosts.0])
+        .arg(std::env::current_exe().unwrap())
+        .args(["--ignored", "--exact", "remote_intruder", "--nocapture"])
+        .env("HS_INTRUDER_CONFIG", run_dir.join("config.toml"))
+        .stdin(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(intruder.success(), "the intruder sent its episodes");
+    let before = metrics(&head_dir.0).last().cloned().unwrap();
+    assert!(netns(&["cut", &hosts.0]).unwrap().success());
+    std::thread::sleep(Duration::from_secs(15));
+    assert!(netns(&["restore", &hosts.0]).unwrap().success());
+    let t = Instant::now();
+    let head_status = wait_timeout(&mut head, Duration::from_secs(600)).expect("head finished");
+    let host_status = wait_timeout(&mut host, Duration::from_secs(60)).expect("actor host ended");
+    assert!(head_status.success(), "head launcher exit: {head_status}");
+    assert!(host_status.success(), "actor host exit: {host_status}");
+    eprintln!(
+        "the run went on for {:.0} s after the link came back",
+        t.elapsed().as_secs_f64()
+    );
+
+    let lines = metrics(&head_dir.0);
+    let last = lines.last().unwrap();
+    assert_eq!(last["final"], true);
+    assert!(last["env_steps"].as_u64().unwrap() >= BUDGET);
+    assert!(
+        lines.iter().any(|l| l["remote_actors"] == 2),
+        "the head saw both remote actors: {last}"
+    );
+    assert!(
+        last["remote_published_episodes"].as_u64().unwrap()
+            > before["remote_published_episodes"].as_u64().unwrap(),
+        "episodes came after the link was back"
+    );
+    let head_summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(head_dir.0.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        head_summary["rejected_by"]["replay"], 3.0,
+        "the replay rejected the intruder's episodes, and nothing else: {head_summary}"
+    );
+    let success = final_success(&head_dir.0);
+    assert!(
+        success >= 0.9,
+        "DQN + HER with both actors on the other host: final test success {success}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap())
+            .unwrap();
+    eprintln!("actor host: {summary}");
+    eprintln!("head's last line: {last}");
+    assert_eq!(summary["outcome"], "finished");
+    assert!(
+        summary["resent_episodes"].as_u64().unwrap() > 0,
+        "what went out while the link was down was sent again: {summary}"
+    );
+    assert_clean(&head_dir.0);
+    let left = std::fs::read_to_string(&report).expect("the actor host reports its /dev/shm");
+    assert!(left.trim().is_empty(), "the actor host left: {left}");
+}
+
+/// Started by the test above on the actor host, beside its processes: three
+/// malformed episodes (another protocol version, a NaN, another run) on
+/// actor 1's inbox, which cross the link like the actor's own.
+#[test]
+#[ignore = "started by bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link"]
+fn remote_intruder() {
+    let Ok(config) = std::env::var("HS_INTRUDER_CONFIG") else {
+        return;
+    };
+    let cfg = protocol::RunConfig::load(&config, &[]).unwrap();
+    let protocol::RunShape { dims, .. } = cfg.shape();
+    let domain =
+        protocol::transport::Domain::join(&cfg.domain(), cfg.run.run_id, "intruder").unwrap();
+    let p = domain
+        .episode_publisher(1, cfg.replay.inbox_episodes, 4096)
+        .unwrap();
+    let steps = 3;
+    let good = protocol::EpisodeHeader::new(&dims, cfg.run.run_id, steps);
+    let data = vec![0.0f32; protocol::episode_len(&dims, steps)];
+    let mut nan = data.clone();
+    nan[0] = f32::NAN;
+    let bad = [
+        (
+            protocol::EpisodeHeader {
+                protocol_version: 2,
+                ..good
+            },
+            data.clone(),
+        ),
+        (good, nan),
+        (
+            protocol::EpisodeHeader {
+                run_id: cfg.run.run_id ^ 1,
+                ..good
+            },
+            data,
+        ),
+    ];
+    for (h, d) in bad {
+        let t = Instant::now();
+        while !matches!(
+            protocol::transport::send_slice(&p, h, &d).unwrap(),
+            protocol::transport::Delivery::Delivered(_)
+        ) {
+            assert!(
+                t.elapsed() < Duration::from_secs(30),
+                "the link took no episode"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    // The link takes them from this publisher's memory: keep it a moment.
+    std::thread::sleep(Duration::from_secs(2));
+}
