@@ -5,6 +5,7 @@
 # root. The run folders land in OUT (default runs/multihost-bench);
 # BENCHMARKS.md, "Several hosts", has the table.
 #   bench/multihost.sh [OUT]
+#   PAIRS="reach bitflip15" bench/multihost.sh OUT   # some of the pairs only
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-runs/multihost-bench}
@@ -20,6 +21,7 @@ mkdir -p "$out"
 pair() {
     local label=$1 preset=$2 actors=$3
     shift 3
+    case " ${PAIRS:-$label} " in *" $label "*) ;; *) return 0 ;; esac
     echo "== $label: actors on the head's host"
     "$bin/hindsight" launch --preset "$preset" --run-dir "$out/$label-local" --quiet "$@"
     echo "== $label: every actor on the other host"
@@ -37,8 +39,11 @@ pair bitflip15 bitflip15 2
 # The rate limiter out of the way: episodes go as fast as the actors and
 # the transport let them.
 pair bitflip15-open bitflip15 2 --set replay.samples_per_insert=0.01 --set run.total_env_steps=300000
+# The same with inboxes of 64 episodes: a window of 32 unacknowledged per actor.
+pair bitflip15-open-inbox64 bitflip15 2 --set replay.samples_per_insert=0.01 --set run.total_env_steps=300000 --set replay.inbox_episodes=64
 
 for r in "$out"/*-local "$out"/*-remote; do
+    [ -f "$r/summary.json" ] || continue
     echo "$r: $(tail -n 1 "$r/metrics.jsonl")"
     echo "$r: $(tr -d '\n ' < "$r/summary.json")"
 done

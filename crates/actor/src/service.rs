@@ -257,7 +257,10 @@ impl<'a> Actor<'a> {
                 Delivery::Full | Delivery::NoReceiver => {
                     // Backpressure: keep the episode and wait for replay to make room.
                     let t = Instant::now();
-                    transport::wait_for(&self.wake, Duration::from_millis(50));
+                    // Behind a link a wake-up may cross before the
+                    // acknowledgement it is about: look again soon.
+                    let wait = if self.window.is_some() { 2 } else { 50 };
+                    transport::wait_for(&self.wake, Duration::from_millis(wait));
                     self.blocked += t.elapsed();
                 }
             }

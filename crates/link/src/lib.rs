@@ -74,10 +74,15 @@ pub fn zenoh_config(role: &Role, token: &str, dictionary: &Path) -> Result<zenoh
             },
         },
         // A full send queue waits instead of dropping: episodes and
-        // snapshots are not to be lost on a busy network.
+        // snapshots are not to be lost on a busy network. Express: sent at
+        // once, not held back to fill a batch (an actor waits for the
+        // acknowledgement of what it sends).
         "qos": {
             "publication": [
-                { "key_exprs": ["iox2/v1/channel/**"], "config": { "congestion_control": "block" } },
+                {
+                    "key_exprs": ["iox2/v1/channel/**"],
+                    "config": { "congestion_control": "block", "express": true },
+                },
             ],
         },
     });

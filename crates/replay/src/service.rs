@@ -23,6 +23,9 @@ use std::time::{Duration, Instant};
 /// `learner.prefetch` (at most 8) in flight, a restarted one a few more.
 const MAX_PENDING: usize = 64;
 
+/// The longest the replay waits for a wake-up with nothing to do.
+const IDLE_WAIT: Duration = Duration::from_millis(5);
+
 /// How far below the newest episode id taken from an inbox a resent copy
 /// can be: an actor resends at most an inbox's worth, far fewer than this.
 const DUPLICATE_WINDOW: u64 = 1 << 16;
@@ -119,7 +122,9 @@ pub fn run(cfg: &RunConfig, snapshot_dir: Option<&Path>) -> Result<()> {
         replay.publish_stats(!running);
         replay.snapshot(running)?;
         if !progressed && running {
-            transport::wait_for(&replay.ports.wake, Duration::from_millis(50));
+            // Not long: an episode that came over a link may arrive after
+            // the wake-up its actor sent for it.
+            transport::wait_for(&replay.ports.wake, IDLE_WAIT);
         }
     }
     tracing::info!(
