@@ -51,8 +51,11 @@ host)
         exit $rc' host "$@"
     ;;
 beside)
-    # The newest process in NAMEb runs in the host's mount namespace.
-    pid=$(ip netns pids "$b" | sort -n | tail -n 1)
+    # A hindsight launcher (`join`) in NAMEb runs in the host's mount namespace.
+    pid=
+    for p in $(ip netns pids "$b"); do
+        if tr '\0' ' ' < "/proc/$p/cmdline" 2>/dev/null | grep -q 'hindsight join'; then pid=$p; break; fi
+    done
     [ -n "$pid" ] || { echo "nothing runs on $b" >&2; exit 1; }
     exec nsenter -t "$pid" -m -n "$@"
     ;;

@@ -233,6 +233,25 @@ fn wait_for_config(host: &mut Host, o: &JoinOptions, config: &Path) -> Result<Op
     }
 }
 
+/// An actor host on the head's own machine would bridge the run's domain
+/// to itself (and remove its files when it ends): refused, by the head's
+/// processes it finds in the domain.
+fn refuse_the_heads_machine(host: &Host, cfg: &RunConfig) -> Result<()> {
+    let mut ours: Vec<u32> = host
+        .procs
+        .values()
+        .filter_map(|p| p.child.as_ref().map(std::process::Child::id))
+        .collect();
+    ours.push(std::process::id());
+    let others = transport::foreign_nodes(&cfg.domain(), &ours);
+    if let Some((pid, node)) = others.first() {
+        bail!(
+            "the head of this run runs on this machine (process {pid}, node {node:?}): start an actor host on another machine, or give the head more actors (--local-actors)"
+        );
+    }
+    Ok(())
+}
+
 /// Runs this host's actors until each holds the final policy.
 fn run_actors(
     host: &mut Host,
@@ -241,6 +260,7 @@ fn run_actors(
     run_dir: &Path,
 ) -> Result<Outcome> {
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "launcher")?;
+    refuse_the_heads_machine(host, cfg)?;
     let stats = domain.stats_subscriber()?;
     let ids = o.first_actor as u32..(o.first_actor + o.actors) as u32;
     for i in ids.clone() {
@@ -260,6 +280,9 @@ fn run_actors(
     // processes' stats come over the link too; they are the head's to count.
     let mut latest: HashMap<(u32, u32), (u64, ActorStats)> = HashMap::new();
     let mut last_report = Instant::now();
+    // The head's processes' stats come over the link: word that it is there.
+    let mut head_heard = Instant::now();
+    let silence = Duration::from_secs(cfg.run.watchdog_s);
     let outcome = loop {
         if !domain.sleep(Duration::from_millis(100)) {
             break Outcome::Interrupted;
@@ -267,17 +290,30 @@ fn run_actors(
         for _ in 0..4096 {
             let Ok(Some(s)) = stats.receive() else { break };
             let m = s.payload();
+            if protocol::validate_stats(m, cfg.run.run_id).is_err() {
+                continue;
+            }
             let ours = m.source == Source::Actor as u32 && ids.contains(&m.source_id);
-            if ours && protocol::validate_stats(m, cfg.run.run_id).is_ok() {
-                let e = latest.entry((m.source_id, m.pid)).or_default();
-                if m.seq > e.0 {
-                    *e = (m.seq, ActorStats::decode(&m.values));
-                }
+            if !ours {
+                head_heard = Instant::now();
+                continue;
+            }
+            let e = latest.entry((m.source_id, m.pid)).or_default();
+            if m.seq > e.0 {
+                *e = (m.seq, ActorStats::decode(&m.values));
             }
         }
         host.check()?;
         if host.actors_done() {
             break Outcome::Finished;
+        }
+        if head_heard.elapsed() >= silence {
+            eprintln!(
+                "no word from the head at {} for {} s (run.watchdog_s): its run ended without this host, or it is gone; stopping",
+                o.head,
+                silence.as_secs()
+            );
+            break Outcome::Failed;
         }
         host.restart_due()?;
         if !o.quiet && last_report.elapsed() >= REPORT_EVERY {

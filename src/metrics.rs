@@ -364,6 +364,9 @@ impl Aggregator {
             && self.remote.contains(&m.source_id)
         {
             // An actor on another host, new to us or restarted there.
+            if self.started.contains_key(&(m.source, m.source_id)) {
+                self.count_restart("actor");
+            }
             self.started(src, m.source_id, m.pid);
         }
         if !self.allowed.contains(&key) {
@@ -578,7 +581,7 @@ impl Aggregator {
             "actor_env_steps": self.actor_env_steps() as u64,
             "published_episodes": self.published() as u64,
             "replay_snapshots": self.sum(|r: &ReplayStats| r.snapshots as f64) as u64,
-            "replay_duplicate_episodes": self.sum(|r: &ReplayStats| r.duplicate_episodes as f64) as u64,
+            "replay_out_of_order_episodes": self.sum(|r: &ReplayStats| r.out_of_order_episodes as f64) as u64,
             "insert_wait_s": self.sum(|r: &ReplayStats| r.insert_wait_s),
             "sample_wait_s": self.sum(|r: &ReplayStats| r.sample_wait_s),
             "actor_blocked_s": self.sum(|a: &ActorStats| a.blocked_s),

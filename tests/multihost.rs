@@ -12,7 +12,9 @@ use std::time::{Duration, Instant};
 
 const HEAD: &str = "tcp/10.201.0.1:7447";
 const TOKEN: &str = "0123456789abcdef0123456789abcdef";
-const BUDGET: u64 = 60_000;
+/// More than bit flipping n = 15 needs (about 30,000), so that the run is
+/// still going when the link comes back.
+const BUDGET: u64 = 150_000;
 
 fn netns(args: &[&str]) -> std::io::Result<std::process::ExitStatus> {
     Command::new(repo_root().join("deploy/netns.sh"))
@@ -116,8 +118,6 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
         ],
         &[],
     );
-    // Two epochs in, the link goes down for longer than zenoh's lease (the
-    // session is lost, not just delayed), then comes back.
     assert!(
         wait_for_lines(&head_dir.0, 2, Duration::from_secs(300)),
         "the head reports two epochs with its actors remote"
@@ -132,6 +132,8 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
         .status()
         .unwrap();
     assert!(intruder.success(), "the intruder sent its episodes");
+    // Then the link goes down for longer than zenoh's lease (the session is
+    // lost, not just delayed), and comes back.
     let before = metrics(&head_dir.0).last().cloned().unwrap();
     assert!(netns(&["cut", &hosts.0]).unwrap().success());
     std::thread::sleep(Duration::from_secs(15));
@@ -177,6 +179,17 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
     eprintln!("actor host: {summary}");
     eprintln!("head's last line: {last}");
     assert_eq!(summary["outcome"], "finished");
+    // Every episode the actor host published reached the replay, but for
+    // those still in flight when the run ended: unacknowledged, or taken
+    // from the inbox and waiting for the rate limiter (two inboxes' worth
+    // per actor at most).
+    let published = summary["published_episodes"].as_u64().unwrap();
+    let inserted = head_summary["episodes"].as_u64().unwrap();
+    let in_flight = summary["unacked_episodes"].as_u64().unwrap() + 2 * 2 * 16;
+    assert!(
+        published <= inserted + in_flight,
+        "{published} published, {inserted} stored, at most {in_flight} in flight at the end"
+    );
     assert!(
         summary["resent_episodes"].as_u64().unwrap() > 0,
         "what went out while the link was down was sent again: {summary}"

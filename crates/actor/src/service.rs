@@ -63,7 +63,9 @@ struct Actor<'a> {
 /// actor; across a link the link takes every episode at once, so the
 /// actor keeps at most `window_size` in flight itself, and sends again
 /// what is not acknowledged within `RESEND_AFTER` (lost with a link that
-/// went down, or with a replay that died).
+/// went down). The replay acknowledges only episodes taken in order, and
+/// again every half second while it holds an actor's episodes back, so
+/// silence means lost.
 struct AckWindow {
     acks: Subscriber<InboxAck>,
     unacked: VecDeque<Finished>,
@@ -108,7 +110,6 @@ impl AckWindow {
             }
         }
         if let Some(newest) = newest {
-            let before = self.unacked.len();
             while self
                 .unacked
                 .front()
@@ -116,9 +117,9 @@ impl AckWindow {
             {
                 self.unacked.pop_front();
             }
-            if self.unacked.len() < before {
-                self.moved = Instant::now();
-            }
+            // Any word from the replay: it has what is still unacknowledged
+            // and holds it back (for its rate limiter), or lets go of it now.
+            self.moved = Instant::now();
         }
         if !self.unacked.is_empty() && self.moved.elapsed() >= RESEND_AFTER {
             let n = self.unacked.len();

@@ -126,8 +126,8 @@ struct Learner<'a> {
     latencies: Vec<f64>,
     losses: Losses,
     last_stats: Instant,
-    /// When the newest snapshot went out, and the update count it holds.
-    policy_sent: (Instant, u64),
+    /// When the newest snapshot last went out.
+    policy_sent: Instant,
     stats_seq: u64,
     finished: bool,
     /// Last: fields drop in order, and the domain's node must outlive
@@ -186,6 +186,7 @@ impl<'a> Learner<'a> {
                 learner_id: cfg.run.learner_id,
                 dims,
                 layout_hash: layout,
+                last: None,
             },
             requests: domain.request_publisher()?,
             batches: domain.batch_subscriber()?,
@@ -222,7 +223,7 @@ impl<'a> Learner<'a> {
             latencies: Vec::with_capacity(1024),
             losses: Losses::default(),
             last_stats: Instant::now(),
-            policy_sent: (Instant::now(), 0),
+            policy_sent: Instant::now(),
             stats_seq: 0,
             finished: false,
         };
@@ -287,7 +288,7 @@ impl<'a> Learner<'a> {
         self.ports
             .policy
             .send(info, &self.norm, self.algo.policy_weights())?;
-        self.policy_sent = (Instant::now(), info.updates);
+        self.policy_sent = Instant::now();
         let _ = self.ports.wake_actors.notify();
         Ok(())
     }
@@ -297,9 +298,9 @@ impl<'a> Learner<'a> {
     /// behind a link that joined since has no history to take it from.
     /// Receivers that hold it skip it by its version.
     fn resend_policy(&mut self) -> Result<()> {
-        let unchanged = self.algo.updates() == self.policy_sent.1;
-        if !self.finished && unchanged && self.policy_sent.0.elapsed() >= POLICY_RESEND {
-            self.send_policy(false)?;
+        if !self.finished && self.policy_sent.elapsed() >= POLICY_RESEND {
+            self.ports.policy.resend()?;
+            self.policy_sent = Instant::now();
         }
         Ok(())
     }

@@ -38,11 +38,38 @@ pub struct PolicyOut {
     pub learner_id: u64,
     pub dims: Dims,
     pub layout_hash: u64,
+    /// The newest snapshot sent: what `resend` sends again.
+    pub last: Option<(SnapshotInfo, Vec<f32>, Vec<f32>)>,
 }
 
 impl PolicyOut {
-    /// Sends one snapshot: header, normaliser statistics, weights.
-    pub fn send(&self, info: SnapshotInfo, norm: &[f32], weights: &[f32]) -> Result<()> {
+    /// Sends one snapshot (header, normaliser statistics, weights) and
+    /// keeps a copy.
+    pub fn send(&mut self, info: SnapshotInfo, norm: &[f32], weights: &[f32]) -> Result<()> {
+        self.send_once(info, norm, weights)?;
+        let (n, w) = match self.last.take() {
+            Some((_, mut n, mut w)) => {
+                n.clear();
+                w.clear();
+                n.extend_from_slice(norm);
+                w.extend_from_slice(weights);
+                (n, w)
+            }
+            None => (norm.to_vec(), weights.to_vec()),
+        };
+        self.last = Some((info, n, w));
+        Ok(())
+    }
+
+    /// Sends the newest snapshot again, as it was; false with none sent yet.
+    pub fn resend(&self) -> Result<bool> {
+        match &self.last {
+            Some((info, norm, weights)) => self.send_once(*info, norm, weights).map(|()| true),
+            None => Ok(false),
+        }
+    }
+
+    fn send_once(&self, info: SnapshotInfo, norm: &[f32], weights: &[f32]) -> Result<()> {
         let d = &self.dims;
         let len = protocol::policy_len(d, weights.len());
         let header = PolicyHeader {

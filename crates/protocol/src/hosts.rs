@@ -23,8 +23,8 @@ pub fn check_token(token: &str) -> Result<()> {
     Ok(())
 }
 
-/// Refuses an endpoint that is not `tcp/HOST:PORT` (or another zenoh
-/// protocol), naming the flag it came from.
+/// Refuses an endpoint that is not `tcp/HOST:PORT`, naming the flag it
+/// came from.
 pub fn check_endpoint(flag: &str, endpoint: &str) -> Result<()> {
     let Some((proto, addr)) = endpoint.split_once('/') else {
         bail!("{flag} {endpoint:?}: an endpoint is PROTOCOL/HOST:PORT, e.g. tcp/10.0.0.1:7447");
@@ -32,10 +32,9 @@ pub fn check_endpoint(flag: &str, endpoint: &str) -> Result<()> {
     let port_ok = addr
         .rsplit_once(':')
         .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
-    if !["tcp", "tls", "quic"].contains(&proto) || !port_ok {
-        bail!(
-            "{flag} {endpoint:?}: an endpoint is tcp/HOST:PORT (or tls/, quic/), e.g. tcp/10.0.0.1:7447"
-        );
+    // The link is built with zenoh's TCP transport only.
+    if proto != "tcp" || !port_ok {
+        bail!("{flag} {endpoint:?}: an endpoint is tcp/HOST:PORT, e.g. tcp/10.0.0.1:7447");
     }
     Ok(())
 }
@@ -51,6 +50,9 @@ pub fn write_secret(path: &std::path::Path, text: &str) -> Result<()> {
         .mode(0o600)
         .open(path)
         .with_context(|| format!("cannot write {}", path.display()))?;
+    // A file that was there already keeps its mode through open.
+    use std::os::unix::fs::PermissionsExt;
+    f.set_permissions(std::fs::Permissions::from_mode(0o600))?;
     f.write_all(text.as_bytes())
         .with_context(|| format!("cannot write {}", path.display()))
 }
@@ -67,6 +69,10 @@ mod tests {
         assert!(e.to_string().contains("--head"), "{e}");
         assert!(check_endpoint("--head", "tcp/10.0.0.1").is_err());
         assert!(check_endpoint("--head", "udp/10.0.0.1:7447").is_err());
+        assert!(
+            check_endpoint("--head", "tls/10.0.0.1:7447").is_err(),
+            "not built in"
+        );
         assert!(check_token(&new_token().unwrap()).is_ok());
         assert!(check_token("short").is_err());
         assert!(check_token("0123456789abcdef:x").is_err());

@@ -230,9 +230,10 @@ stats! {
         snapshot_failures: u64,
         /// Transitions this replay found in its snapshot when it started.
         restored_transitions: u64,
-        /// Episodes an actor behind a link sent again that this replay had
-        /// already taken (its acknowledgement was lost or late): dropped.
-        duplicate_episodes: u64,
+        /// Episodes dropped for their place in their actor's sequence: a
+        /// copy of one already taken (its acknowledgement was lost or
+        /// late), or one ahead of a missing one (both are sent again).
+        out_of_order_episodes: u64,
     }
 }
 

@@ -26,16 +26,37 @@ const MAX_PENDING: usize = 64;
 /// The longest the replay waits for a wake-up with nothing to do.
 const IDLE_WAIT: Duration = Duration::from_millis(5);
 
-/// How far below the newest episode id taken from an inbox a resent copy
-/// can be: an actor resends at most an inbox's worth, far fewer than this.
-const DUPLICATE_WINDOW: u64 = 1 << 16;
+/// How far from the newest episode id taken from an inbox a resent copy
+/// or one ahead of a missing one can be: an actor keeps far fewer than
+/// this unacknowledged. Further off is a restarted actor (ids start from
+/// the clock in nanoseconds).
+const ORDER_WINDOW: u64 = 1 << 16;
 
-/// An episode sent again by an actor behind a link that this replay took
-/// already: its id is at most `DUPLICATE_WINDOW` below the newest taken
-/// from that inbox. One further below is a restarted actor's (ids start
-/// anew from the clock), not a copy.
-fn is_duplicate(newest_taken: Option<u64>, id: u64) -> bool {
-    newest_taken.is_some_and(|newest| id <= newest && newest - id < DUPLICATE_WINDOW)
+/// How often the replay tells an actor whose episodes it holds back (for
+/// the rate limiter) that it has them, so that it does not send them again.
+const KEEPALIVE_ACK: Duration = Duration::from_millis(500);
+
+/// Where an episode stands among those taken from its inbox before, by
+/// its id (an actor's ids rise by one per episode, and start anew far
+/// from the last ones when it restarts).
+#[derive(Debug, PartialEq, Eq)]
+enum Order {
+    /// The one after the newest taken, the first, or a restarted actor's.
+    Next,
+    /// At or below the newest taken: a copy sent again.
+    Copy,
+    /// Beyond the next: one before it went missing (on a link that went
+    /// down, say). Taking it would acknowledge the missing one too; its
+    /// actor sends both again, in order.
+    Ahead,
+}
+
+fn order(newest_taken: Option<u64>, id: u64) -> Order {
+    match newest_taken {
+        Some(n) if id <= n && n - id < ORDER_WINDOW => Order::Copy,
+        Some(n) if id > n.saturating_add(1) && id - n < ORDER_WINDOW => Order::Ahead,
+        _ => Order::Next,
+    }
 }
 
 struct Pending {
@@ -90,9 +111,11 @@ struct Replay<'a> {
     rejects: RejectCounter,
     /// Episodes taken from each actor's inbox, waiting for the limiter.
     local: Vec<VecDeque<(Episode, Instant)>>,
-    /// Per inbox, the newest episode id taken from it (see `InboxAck`).
+    /// Per inbox, the newest episode id taken from it (see `InboxAck`),
+    /// and when it was last acknowledged.
     newest_taken: Vec<Option<u64>>,
-    duplicates: u64,
+    acked_at: Vec<Instant>,
+    out_of_order: u64,
     next_inbox: usize,
     pending: VecDeque<Pending>,
     counters: Counters,
@@ -116,6 +139,7 @@ pub fn run(cfg: &RunConfig, snapshot_dir: Option<&Path>) -> Result<()> {
     while running {
         running = replay.domain.keep_running();
         let mut progressed = replay.take_episodes();
+        replay.keep_acks_alive();
         replay.take_requests();
         progressed |= replay.serve()?;
         // Also once more on the way out, so that the run's totals are exact.
@@ -163,7 +187,8 @@ impl<'a> Replay<'a> {
             rejects: RejectCounter::default(),
             local: (0..cfg.run.actors).map(|_| VecDeque::new()).collect(),
             newest_taken: vec![None; cfg.run.actors],
-            duplicates: 0,
+            acked_at: vec![Instant::now(); cfg.run.actors],
+            out_of_order: 0,
             next_inbox: 0,
             pending: VecDeque::new(),
             counters: Counters::default(),
@@ -276,7 +301,9 @@ impl<'a> Replay<'a> {
                     });
             match checked {
                 Ok(_) if h.flags & protocol::EPISODE_TEST != 0 => {} // a test episode: never stored
-                Ok(_) if is_duplicate(self.newest_taken[i], h.episode_id) => self.duplicates += 1,
+                Ok(_) if order(self.newest_taken[i], h.episode_id) != Order::Next => {
+                    self.out_of_order += 1
+                }
                 Ok(view) => {
                     self.newest_taken[i] = Some(h.episode_id);
                     self.local[i].push_back((Episode::from_view(&view), Instant::now()));
@@ -284,11 +311,30 @@ impl<'a> Replay<'a> {
                 Err(r) => self.rejects.record("episode", r),
             }
         }
-        if took_any && let Some(id) = self.newest_taken[i] {
-            let ack = protocol::InboxAck::new(self.cfg.run.run_id, i as u32, id);
-            let _ = transport::send_value(&self.ports.acks, ack);
+        if took_any {
+            self.ack(i);
         }
         took_any
+    }
+
+    /// Tells actor `i` the newest episode taken from its inbox.
+    fn ack(&mut self, i: usize) {
+        if let Some(id) = self.newest_taken[i] {
+            let ack = protocol::InboxAck::new(self.cfg.run.run_id, i as u32, id);
+            let _ = transport::send_value(&self.ports.acks, ack);
+            self.acked_at[i] = Instant::now();
+        }
+    }
+
+    /// Acknowledges again, every `KEEPALIVE_ACK`, to each actor whose
+    /// episodes wait in the local queue: its inbox is not emptied, nor
+    /// acknowledged, until they are inserted.
+    fn keep_acks_alive(&mut self) {
+        for i in 0..self.local.len() {
+            if !self.local[i].is_empty() && self.acked_at[i].elapsed() >= KEEPALIVE_ACK {
+                self.ack(i);
+            }
+        }
     }
 
     fn insert(&mut self, ep: Episode) {
@@ -403,7 +449,7 @@ impl<'a> Replay<'a> {
             snapshots: written,
             snapshot_failures: failed,
             restored_transitions: self.restored_transitions,
-            duplicate_episodes: self.duplicates,
+            out_of_order_episodes: self.out_of_order,
         };
         self.stats_seq += 1;
         let msg = stats.message(self.cfg.run.run_id, 0, self.stats_seq);
@@ -433,15 +479,27 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_resent_episode_is_a_duplicate_and_a_restarted_actors_is_not() {
+    fn an_episode_is_taken_in_order_or_sent_again() {
         let t = 1_800_000_000_000_000_000u64;
-        assert!(!is_duplicate(None, t), "the first episode of an inbox");
-        assert!(!is_duplicate(Some(t), t + 1), "the next one");
-        assert!(is_duplicate(Some(t + 15), t), "sent again");
-        assert!(is_duplicate(Some(t), t), "sent again, the newest");
-        assert!(
-            !is_duplicate(Some(t), t - 10_000_000_000),
+        assert_eq!(order(None, t), Order::Next, "the first episode of an inbox");
+        assert_eq!(order(Some(t), t + 1), Order::Next, "the next one");
+        assert_eq!(order(Some(t + 15), t), Order::Copy, "sent again");
+        assert_eq!(order(Some(t), t), Order::Copy, "sent again, the newest");
+        assert_eq!(
+            order(Some(t), t + 2),
+            Order::Ahead,
+            "one before it is missing"
+        );
+        assert_eq!(
+            order(Some(t), t - 10_000_000_000),
+            Order::Next,
             "ids from a clock ten seconds behind: a restart on another host"
         );
+        assert_eq!(
+            order(Some(t), t + 5_000_000),
+            Order::Next,
+            "a restart 5 ms later"
+        );
+        assert_eq!(order(Some(u64::MAX), 3), Order::Next);
     }
 }
