@@ -31,6 +31,7 @@ declare -A ROWS=(
     [bitflip15]="--preset bitflip15 --seeds 1,2,3 --axis replay.strategy=future,none"
     [bitflip30]="--preset bitflip15 --seeds 1,2,3 --set env.bits=30 --set run.total_env_steps=300000 --set run.epoch_env_steps=15000"
     [bitflip50]="--preset bitflip15 --seeds 1,2,3 --set env.bits=50 --set run.total_env_steps=1500000 --set run.epoch_env_steps=50000"
+    [bitflip50-4m]="--preset bitflip15 --seeds 1,2,3 --set env.bits=50 --set run.total_env_steps=4000000 --set run.epoch_env_steps=100000"
 )
 
 publish() { # name command...
