@@ -154,10 +154,10 @@ impl Aggregator {
     }
 
     /// With every actor on other hosts and none reporting now (none
-    /// joined yet, or the link is down): (live, expected) = (0, remote).
-    pub fn remote_waiting(&self) -> Option<(usize, usize)> {
+    /// joined yet, or the link is down): how many are expected.
+    pub fn remote_waiting(&self) -> Option<usize> {
         let all_remote = self.remote.start == 0 && !self.remote.is_empty();
-        (all_remote && self.live_remote().is_empty()).then_some((0, self.remote.len()))
+        (all_remote && self.live_remote().is_empty()).then_some(self.remote.len())
     }
 
     /// Goes on from the metrics lines earlier launches of this run wrote
@@ -775,7 +775,7 @@ mod tests {
         assert_eq!(agg.live_remote().len(), 1);
         let mut all_remote = Aggregator::new(&cfg);
         all_remote.remote_actors(0..2);
-        assert_eq!(all_remote.remote_waiting(), Some((0, 2)), "none joined yet");
+        assert_eq!(all_remote.remote_waiting(), Some(2), "none joined yet");
         all_remote.take(&msg(0, 40_000));
         assert_eq!(all_remote.remote_waiting(), None);
     }

@@ -42,15 +42,15 @@ pub(crate) enum Role {
 }
 
 impl Role {
-    /// Who the role's stats messages say they are from.
-    fn source(self) -> (protocol::Source, u32) {
+    /// Who the role's stats messages say they are from; none for the
+    /// link, which sends none.
+    fn source(self) -> Option<(protocol::Source, u32)> {
         match self {
-            Role::Replay => (protocol::Source::Replay, 0),
-            Role::Learner => (protocol::Source::Learner, 0),
-            Role::Actor(i) => (protocol::Source::Actor, i),
-            Role::Evaluator => (protocol::Source::Evaluator, 0),
-            // Sends no stats.
-            Role::Link => (protocol::Source::Replay, u32::MAX),
+            Role::Replay => Some((protocol::Source::Replay, 0)),
+            Role::Learner => Some((protocol::Source::Learner, 0)),
+            Role::Actor(i) => Some((protocol::Source::Actor, i)),
+            Role::Evaluator => Some((protocol::Source::Evaluator, 0)),
+            Role::Link => None,
         }
     }
 
@@ -283,8 +283,9 @@ impl<'a> Supervisor<'a> {
     fn start_all(&mut self) -> Result<()> {
         for &r in &self.roles.clone() {
             let child = self.spawner.spawn(r, 0, 0)?;
-            let (src, id) = r.source();
-            self.agg.started(src, id, child.id());
+            if let Some((src, id)) = r.source() {
+                self.agg.started(src, id, child.id());
+            }
             self.procs.insert(
                 r,
                 Proc {
@@ -452,8 +453,9 @@ impl<'a> Supervisor<'a> {
             self.agg.count_restart(r.kind());
             let seen = self.agg.replay_inserted();
             let child = self.spawner.spawn(r, p.restarts, seen)?;
-            let (src, id) = r.source();
-            self.agg.started(src, id, child.id());
+            if let Some((src, id)) = r.source() {
+                self.agg.started(src, id, child.id());
+            }
             p.child = Some(child);
             p.started = Instant::now();
         }
@@ -471,12 +473,12 @@ impl<'a> Supervisor<'a> {
         if steps > self.progress.0 {
             self.progress = (steps, Instant::now());
         }
-        if let Some((live, expected)) = self.agg.remote_waiting() {
+        if let Some(expected) = self.agg.remote_waiting() {
             // Every actor is on other hosts and none reports: the run waits
             // for them (an actor host not started yet, or a link down).
             if self.progress.1.elapsed() >= Duration::from_secs(30) {
                 println!(
-                    "waiting for actor hosts: {live} of {expected} remote actors report (none of this host's actors step)"
+                    "waiting for actor hosts: none of the {expected} remote actors reports (this host runs no actor)"
                 );
                 self.progress.1 = Instant::now();
             }
