@@ -26,6 +26,7 @@ fi
 declare -A ROWS=(
     [reach]="--preset reach --seeds 1,2,3"
     [push]="--preset push --seeds 1,2 --axis replay.strategy=future,none"
+    [push-1m]="--preset push --seeds 2,1 --set run.total_env_steps=1000000"
     [slide]="--preset slide --seeds 1,2"
     [pick_and_place]="--preset pick_and_place --seeds 1,2"
     [bitflip15]="--preset bitflip15 --seeds 1,2,3 --axis replay.strategy=future,none"
