@@ -15,6 +15,7 @@ Setup (a scratch venv outside the project's own tooling):
 Run:
 
     .venv-peer/bin/python bench/peer/fetch_resets.py --resets 2000 > docs/results/fetch/fetch_resets.json
+    .venv-peer/bin/python bench/peer/fetch_resets.py --grasp > docs/results/fetch/fetch_grasp.json
 """
 
 import argparse
@@ -183,6 +184,42 @@ def action_probe(env):
     return probe
 
 
+def grasp_probe(env, seeds=10):
+    """FetchPickAndPlace: a scripted grasp (over the cube with the fingers
+    open, down, close, lift 0.2 m) from resets 0..seeds-1. Reports each
+    finger's opening while the lifted cube is held, and how far it rose."""
+    u = env.unwrapped
+    out = []
+    for seed in range(seeds):
+        obs, _ = env.reset(seed=seed)
+
+        def go(target, grip_action, steps):
+            nonlocal obs
+            for _ in range(steps):
+                grip = obs["observation"][:3]
+                move = np.clip((np.asarray(target) - grip) / 0.033, -1, 1)
+                obs, *_ = env.step(np.append(move, grip_action).astype(np.float32))
+
+        cube = obs["observation"][3:6].copy()
+        go(cube + [0, 0, 0.08], 1.0, 15)
+        go(cube, 1.0, 10)
+        go(cube, -1.0, 6)
+        start_z = obs["observation"][5]
+        held = []
+        for _ in range(12):
+            go(cube + [0, 0, 0.21], -1.0, 1)
+            held.append(obs["observation"][9:11].tolist())
+        out.append(
+            {
+                "seed": seed,
+                "finger_openings_held": held,
+                "lifted_m": float(obs["observation"][5] - start_z),
+                "cube_width_m": float(2 * u.model.geom("object0").size[0]),
+            }
+        )
+    return out
+
+
 def object_joint(env):
     m = env.unwrapped.model
     joint = m.joint("object0:joint")
@@ -333,8 +370,14 @@ def measure_task(name, n_resets):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--resets", type=int, default=2000, help="seeded resets per task (seeds 0..N-1)")
+    parser.add_argument("--grasp", action="store_true", help="only the FetchPickAndPlace grasp probe")
     args = parser.parse_args()
     gym.register_envs(gymnasium_robotics)
+    if args.grasp:
+        env = gym.make("FetchPickAndPlace-v4")
+        json.dump({"grasp_probe": grasp_probe(env)}, sys.stdout, indent=1)
+        sys.stdout.write("\n")
+        return
     report = {
         "versions": {"mujoco": mujoco.__version__, "gymnasium_robotics": gymnasium_robotics.__version__, "gymnasium": gym.__version__},
         "tasks": {name: measure_task(name, args.resets) for name in TASKS},

@@ -161,6 +161,15 @@ impl Task {
     }
 }
 
+/// Where a reset puts the object.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Place {
+    /// Resting on the table at (x, y).
+    Table([f32; 2]),
+    /// Between the fingers at the start pose (PickAndPlace's grasped start).
+    Held,
+}
+
 /// Rendering and tests read the scene through this.
 #[derive(Debug, Clone, Copy)]
 pub struct Snapshot {
@@ -186,6 +195,8 @@ pub struct Fetch {
     obs: Obs,
     t: usize,
     prev_grip: Vector3<f32>,
+    /// Share of resets that start with the cube held (training aid, 0 by default).
+    grasped_start: f64,
 }
 
 /// Link `i` as a capsule: from joint i towards joint i+1, radius. The last
@@ -243,13 +254,30 @@ impl Fetch {
             obs: Obs::default(),
             t: 0,
             prev_grip: Vector3::from(task.grip_start()),
+            grasped_start: 0.0,
         };
         env.reset(0);
         env
     }
 
-    /// Builds the scene afresh: resets are exact because nothing survives them.
-    fn build(&mut self, object_xy: Option<[f32; 2]>) {
+    /// PickAndPlace whose resets start, with probability `share`, with
+    /// the cube squeezed between the fingers at the start pose (the goal
+    /// drawn as always). The HER paper starts half of its pick-and-place
+    /// training episodes from such a state to make lifting reachable by
+    /// exploration; test episodes never start so.
+    pub fn with_grasped_start(task: Task, share: f64) -> Self {
+        assert!(
+            task == Task::PickAndPlace && (0.0..=1.0).contains(&share),
+            "a grasped start needs PickAndPlace and a share in [0, 1]"
+        );
+        let mut env = Fetch::new(task);
+        env.grasped_start = share;
+        env
+    }
+
+    /// Builds the scene afresh: resets are exact because nothing survives
+    /// them. `Held` puts the cube between the fingers, which squeeze it.
+    fn build(&mut self, object: Option<Place>) {
         let mut w = PhysicsWorld::new();
         w.gravity = Vec3::new(0.0, 0.0, -9.81);
         w.integration_parameters.dt = CONTROL_DT / SUBSTEPS as f32;
@@ -265,6 +293,12 @@ impl Fetch {
         w.integration_parameters
             .static_contact_softness
             .natural_frequency = 200.0;
+        if self.task.gripper_free() {
+            // As stiff between bodies: at rapier's default (30 Hz, scaled
+            // by the bodies' masses) fingers squeezing at their 20 N sank
+            // through a held cube, where Fetch's stop on its faces.
+            w.integration_parameters.contact_softness.natural_frequency = 200.0;
+        }
         let slide = self.task == Task::Slide;
         let (centre, half) = self.task.table();
         let table =
@@ -322,14 +356,22 @@ impl Fetch {
                 .motor_max_force(axis, HAND_MAX_FORCE);
         }
         w.insert_impulse_joint(self.mocap, self.palm, weld);
-        // Fingers start closed, as Fetch's finger joints start at 0.
-        let open = 0.0;
+        // Fingers start closed, as Fetch's finger joints start at 0; on a
+        // held cube's faces, squeezing, when it starts in the gripper.
+        let held = object == Some(Place::Held);
+        let open = if held { CUBE_HALF } else { 0.0 };
         for (k, side) in [1.0f32, -1.0].into_iter().enumerate() {
             let axis = Vec3::new(0.0, side, 0.0);
             let col = ColliderBuilder::cuboid(PAD_HALF[0], PAD_HALF[1], PAD_HALF[2])
                 .translation(axis * PAD_HALF[1])
                 .friction(1.5)
-                .density(800.0)
+                // Free fingers as heavy as the cube and more: a light pad
+                // jitters on a squeezed cube, which then creeps out.
+                .density(if self.task.gripper_free() {
+                    8000.0
+                } else {
+                    800.0
+                })
                 .collision_groups(groups(G_HAND, G_OBJECT | G_TABLE));
             if !self.task.gripper_free() {
                 // Blocked closed, as Fetch blocks them for these tasks: the
@@ -349,14 +391,14 @@ impl Fetch {
                 .local_anchor1(Vec3::ZERO)
                 .local_anchor2(Vec3::ZERO)
                 .limits([0.0, MAX_OPEN])
-                .motor_position(open, 4000.0, 120.0)
+                .motor_position(0.0, 4000.0, 120.0)
                 .motor_model(MotorModel::ForceBased)
                 .motor_max_force(20.0)
                 .contacts_enabled(false);
             self.finger_joints[k] = w.insert_impulse_joint(self.palm, h, joint);
             self.fingers[k] = h;
         }
-        self.object = object_xy.map(|[x, y]| {
+        self.object = object.map(|place| {
             let (col, z) = if slide {
                 (
                     ColliderBuilder::cylinder(PUCK_HALF_HEIGHT, PUCK_RADIUS)
@@ -374,13 +416,21 @@ impl Fetch {
                 .density(600.0)
                 .restitution(0.0)
                 .collision_groups(groups(G_OBJECT, G_TABLE | G_ARM | G_HAND));
-            let body = RigidBodyBuilder::dynamic()
-                .translation(Vec3::new(x, y, TABLE_TOP + z))
-                .can_sleep(false);
+            // Held: square to the pads, as a grasp leaves it.
+            let pose = match place {
+                Place::Table([x, y]) => Pose::from_translation(Vec3::new(x, y, TABLE_TOP + z)),
+                Place::Held => Pose::from_parts(grip, tool),
+            };
+            let body = RigidBodyBuilder::dynamic().pose(pose).can_sleep(false);
             w.insert(body, col).0
         });
         self.world = w;
         self.grip = Vector3::new(grip.x, grip.y, grip.z);
+        if held {
+            // One control period at the start pose: the squeeze takes hold
+            // before the first observation.
+            self.advance(self.grip, [0.0; 2]);
+        }
         self.prev_grip = self.grip;
     }
 
@@ -573,13 +623,19 @@ impl Fetch {
                     CUBE_HALF
                 };
             let mut goal = [gx + offset + u(target_range), gy + u(target_range), rest];
+            let mut place = Place::Table(obj);
             if self.task == Task::PickAndPlace {
                 let (coin, lift) = (rng.random_bool(0.5), rng.random_range(0.0..0.45f32));
                 if coin {
                     goal[2] += lift;
                 }
+                // Drawn last, and only when asked for: every other reset
+                // stays the one its seed always made.
+                if self.grasped_start > 0.0 && rng.random_bool(self.grasped_start) {
+                    place = Place::Held;
+                }
             }
-            (Some(obj), goal)
+            (Some(place), goal)
         } else {
             (
                 None,

@@ -138,7 +138,7 @@ impl Scripted {
 const SLIDE_DECEL: f32 = 0.981;
 
 fn pick_and_place(grip: [f32; 3], obj: [f32; 3], fingers: [f32; 2], goal: [f32; 3]) -> [f32; 4] {
-    let held = dist(grip, obj) < 0.02 && fingers[0] + fingers[1] < 2.0 * CUBE_HALF + 0.01;
+    let held = dist(grip, obj) < 0.03 && fingers[0] + fingers[1] < 2.0 * CUBE_HALF + 0.01;
     if held {
         let m = towards(grip, goal, 1.0);
         return [m[0], m[1], m[2], -1.0];

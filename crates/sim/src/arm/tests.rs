@@ -76,8 +76,9 @@ fn trace() {
 /// Grasps the cube at the start position with a fixed script: over it,
 /// down, close, lift 0.2 m, carry 0.2 m sideways. Returns the largest
 /// distance from the cube's centre to the point between the fingers while
-/// it was held, and the cube's final height gain.
-fn scripted_grasp(seed: u64) -> (f32, f32) {
+/// it was held, the cube's final height gain, and the narrowest the
+/// fingers stood apart while holding it.
+fn scripted_grasp(seed: u64) -> (f32, f32, f32) {
     let mut env = Fetch::new(Task::PickAndPlace);
     env.reset(seed);
     let cube = env.object_pos();
@@ -93,7 +94,7 @@ fn scripted_grasp(seed: u64) -> (f32, f32) {
     go(&mut env, cube, 1.0, 6);
     go(&mut env, cube, -1.0, 4);
     let start_z = env.object_pos()[2];
-    let mut worst = 0.0f32;
+    let (mut worst, mut narrowest) = (0.0f32, f32::MAX);
     let lift = [cube[0], cube[1], cube[2] + 0.21];
     let carry = [
         cube[0],
@@ -103,25 +104,40 @@ fn scripted_grasp(seed: u64) -> (f32, f32) {
     for (target, steps) in [(lift, 12), (carry, 12)] {
         for _ in 0..steps {
             go(&mut env, target, -1.0, 1);
-            let s = env.snapshot();
-            let mid: [f32; 3] = std::array::from_fn(|i| 0.5 * (s.fingers[0][i] + s.fingers[1][i]));
-            let o = env.object_pos();
-            let d = (0..3).map(|i| (o[i] - mid[i]).powi(2)).sum::<f32>().sqrt();
-            worst = worst.max(d);
+            worst = worst.max(offset_from_fingers(&env));
+            let [a, b] = env.finger_openings();
+            narrowest = narrowest.min(a + b);
         }
     }
-    (worst, env.object_pos()[2] - start_z)
+    (worst, env.object_pos()[2] - start_z, narrowest)
+}
+
+/// The cube's distance from the point midway between the pads.
+fn offset_from_fingers(env: &Fetch) -> f32 {
+    let s = env.snapshot();
+    let mid: [f32; 3] = std::array::from_fn(|i| 0.5 * (s.fingers[0][i] + s.fingers[1][i]));
+    let o = env.object_pos();
+    (0..3).map(|i| (o[i] - mid[i]).powi(2)).sum::<f32>().sqrt()
 }
 
 #[test]
 fn closed_gripper_lifts_and_carries_the_cube_without_slipping() {
     for seed in 0..10 {
-        let (worst, gain) = scripted_grasp(seed);
-        eprintln!("seed {seed}: worst offset {worst:.4} m, lifted {gain:.3} m");
+        let (worst, gain, narrowest) = scripted_grasp(seed);
+        eprintln!(
+            "seed {seed}: worst offset {worst:.4} m, lifted {gain:.3} m, fingers at least {narrowest:.4} m apart"
+        );
         assert!(gain >= 0.2, "seed {seed}: cube lifted only {gain} m");
         assert!(
             worst < 0.01,
             "seed {seed}: cube {worst} m from between the fingers"
+        );
+        // The pads stop on the cube's faces, as Fetch's do: a squeezed
+        // cube is not sunk into.
+        assert!(
+            narrowest > 2.0 * CUBE_HALF - 0.003,
+            "seed {seed}: fingers {narrowest} m apart on a {} m cube",
+            2.0 * CUBE_HALF
         );
     }
 }
@@ -293,4 +309,64 @@ fn compute_reward_agrees_with_is_success_and_takes_achieved_then_desired() {
             assert_eq!(env.is_success(a, d), dist <= DISTANCE_THRESHOLD);
         }
     }
+}
+
+#[test]
+fn a_grasped_start_holds_the_cube_while_squeezed_and_drops_it_when_opened() {
+    for seed in 0..10 {
+        let mut env = Fetch::with_grasped_start(Task::PickAndPlace, 1.0);
+        let obs = env.reset(seed).clone();
+        // The goal is the one this seed always draws.
+        assert_eq!(
+            obs.desired_goal,
+            Fetch::new(Task::PickAndPlace).reset(seed).desired_goal
+        );
+        let rel = &obs.observation[6..9];
+        assert!(rel.iter().all(|v| v.abs() < 0.005), "seed {seed}: {rel:?}");
+        for o in env.finger_openings() {
+            assert!((o - CUBE_HALF).abs() < 0.003, "seed {seed}: finger at {o}");
+        }
+        assert_eq!(env.grip(), obs.observation[..3]);
+        // Squeezing, it carries the cube up and sideways.
+        let start_z = env.object_pos()[2];
+        for _ in 0..10 {
+            env.step(&[0.0, 0.5, 0.5, -1.0]);
+            let d = offset_from_fingers(&env);
+            assert!(d < 0.01, "seed {seed}: cube {d} m from between the fingers");
+        }
+        assert!(
+            env.object_pos()[2] > start_z + 0.1,
+            "seed {seed}: not lifted"
+        );
+        // Opened, it falls to the table.
+        for _ in 0..15 {
+            env.step(&[0.0, 0.0, 0.0, 1.0]);
+        }
+        let z = env.object_pos()[2];
+        assert!(
+            (z - (TABLE_TOP + CUBE_HALF)).abs() < 0.005,
+            "seed {seed}: dropped cube at z = {z}"
+        );
+    }
+}
+
+#[test]
+fn grasped_starts_come_at_their_share_and_leave_other_resets_as_they_were() {
+    let mut plain = Fetch::new(Task::PickAndPlace);
+    let mut none = Fetch::with_grasped_start(Task::PickAndPlace, 0.0);
+    let mut half = Fetch::with_grasped_start(Task::PickAndPlace, 0.5);
+    let mut held = 0;
+    let n = 400;
+    for seed in 0..n {
+        let expected = plain.reset(seed).clone();
+        assert_eq!(&expected, none.reset(seed));
+        let obs = half.reset(seed).clone();
+        assert_eq!(obs.desired_goal, expected.desired_goal);
+        if obs != expected {
+            held += 1;
+            assert!(obs.observation[6..9].iter().all(|v| v.abs() < 0.005));
+        }
+    }
+    let share = held as f64 / n as f64;
+    assert!((0.43..=0.57).contains(&share), "share held {share}");
 }
