@@ -31,6 +31,8 @@ declare -A ROWS=(
     [push-1m]="--preset push --seeds 2,1 --set run.total_env_steps=1000000"
     [slide]="--preset slide --seeds 1,2"
     [pick_and_place]="--preset pick_and_place --seeds 1,2"
+    # The HER paper's aid: half the training episodes start with the cube held.
+    [pick_and_place-grasped]="--preset pick_and_place --seeds 1,2 --set env.grasped_start=0.5"
     [bitflip15]="--preset bitflip15 --seeds 1,2,3 --axis replay.strategy=future,none"
     [bitflip30]="--preset bitflip15 --seeds 1,2,3 --set env.bits=30 --set run.total_env_steps=300000 --set run.epoch_env_steps=15000"
     [bitflip50]="--preset bitflip15 --seeds 1,2,3 --set env.bits=50 --set run.total_env_steps=1500000 --set run.epoch_env_steps=50000"

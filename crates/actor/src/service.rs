@@ -22,8 +22,11 @@ fn setup(
     Ok((domain, dims, PolicyIn::new(net), sub))
 }
 
-fn envs(cfg: &RunConfig, n: usize) -> Vec<Box<dyn sim::GoalEnv>> {
-    (0..n).map(|_| cfg.env.kind.make(cfg.env.bits)).collect()
+fn training_envs(cfg: &RunConfig, n: usize) -> Vec<Box<dyn sim::GoalEnv>> {
+    let e = &cfg.env;
+    (0..n)
+        .map(|_| e.kind.make_training(e.bits, e.grasped_start))
+        .collect()
 }
 
 /// A training actor's ports, stepper and counters.
@@ -180,7 +183,7 @@ impl<'a> Actor<'a> {
             protocol::episode_len(&dims, dims.max_steps),
         )?;
         let seed = crate::seeds::training_stream(cfg.run.seed, id, incarnation);
-        let envs = envs(cfg, cfg.run.envs_per_actor);
+        let envs = training_envs(cfg, cfg.run.envs_per_actor);
         let stepper = Stepper::new(envs, dims, cfg.run.run_id, id, seed, false);
         tracing::info!(
             id,
@@ -323,7 +326,7 @@ pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
     let stats_out = domain.stats_publisher()?;
     let wake = domain.listener(transport::ACTOR_WAKE)?;
     let mut stepper = Stepper::new(
-        envs(cfg, 1),
+        vec![cfg.env.kind.make(cfg.env.bits)],
         dims,
         cfg.run.run_id,
         u32::MAX,

@@ -57,6 +57,15 @@ pub struct EnvSection {
     pub kind: EnvKind,
     #[serde(default)]
     pub bits: usize,
+    /// PickAndPlace only: the share of training episodes that start with
+    /// the cube held between the fingers (the HER paper's aid to
+    /// exploration); test episodes always start as Fetch's do.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub grasped_start: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 /// `learner.algo`: DQN for discrete actions, DDPG for continuous ones.
@@ -391,6 +400,18 @@ impl RunConfig {
         int("run.watchdog_s", r.watchdog_s, 1, 7 * 86_400)?;
         if self.env.kind == EnvKind::Bitflip {
             int("env.bits", self.env.bits, 1, 256)?;
+        }
+        real(
+            "env.grasped_start",
+            self.env.grasped_start,
+            Closed(0.0),
+            Closed(1.0),
+        )?;
+        if self.env.grasped_start > 0.0 && self.env.kind != EnvKind::PickAndPlace {
+            bail!(
+                "env.grasped_start is for env.kind \"pick_and_place\" only, not \"{}\"",
+                self.env.kind
+            );
         }
         let fits = Algo::fitting(&self.shape().spec);
         if l.algo != fits {
@@ -773,6 +794,8 @@ random_eps = 0.1
             ("run.watchdog_s=0", "run.watchdog_s"),
             ("run.eval_episodes=0", "run.eval_episodes"),
             ("env.bits=0", "env.bits"),
+            ("env.grasped_start=1.5", "env.grasped_start"),
+            ("env.grasped_start=nan", "env.grasped_start"),
         ] {
             let e = RunConfig::from_toml_str(BASE, &[set.into()]).unwrap_err();
             assert!(format!("{e:#}").contains(key), "{set}: {e:#}");
@@ -802,6 +825,25 @@ random_eps = 0.1
             RunConfig::from_toml_str(BASE, &["env.kind=push".into(), "learner.algo=ddpg".into()])
                 .unwrap();
         assert_eq!(c.max_episode_steps(), 50);
+    }
+
+    #[test]
+    fn a_grasped_start_is_pick_and_place_only_and_absent_from_other_configs() {
+        let ddpg = |kind: &str| {
+            vec![
+                format!("env.kind={kind}"),
+                "learner.algo=ddpg".into(),
+                "env.grasped_start=0.5".into(),
+            ]
+        };
+        let e = RunConfig::from_toml_str(BASE, &ddpg("push")).unwrap_err();
+        assert!(format!("{e:#}").contains("env.grasped_start"), "{e:#}");
+        let c = RunConfig::from_toml_str(BASE, &ddpg("pick_and_place")).unwrap();
+        assert_eq!(c.env.grasped_start, 0.5);
+        assert!(c.to_toml().contains("grasped_start = 0.5"));
+        // Runs without it write the config they always wrote.
+        let plain = RunConfig::from_toml_str(BASE, &[]).unwrap();
+        assert!(!plain.to_toml().contains("grasped_start"));
     }
 
     #[test]

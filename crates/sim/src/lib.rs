@@ -129,10 +129,42 @@ impl EnvKind {
             None => Box::new(BitFlip::new(bits)),
         }
     }
+
+    /// A training actor's environment: as [`EnvKind::make`], but with
+    /// PickAndPlace starting that share of its episodes with the cube held
+    /// ([`Fetch::with_grasped_start`]). Test episodes come from `make`.
+    pub fn make_training(self, bits: usize, grasped_start: f64) -> Box<dyn GoalEnv> {
+        match self.task() {
+            Some(Task::PickAndPlace) if grasped_start > 0.0 => {
+                Box::new(Fetch::with_grasped_start(Task::PickAndPlace, grasped_start))
+            }
+            _ => self.make(bits),
+        }
+    }
 }
 
 impl std::fmt::Display for EnvKind {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn training_envs_start_held_only_where_asked_and_test_envs_never() {
+        let mut held = EnvKind::PickAndPlace.make_training(0, 1.0);
+        let mut test = EnvKind::PickAndPlace.make(0);
+        for seed in 0..5 {
+            let rel = held.reset(seed).observation[6..9].to_vec();
+            assert!(rel.iter().all(|v| v.abs() < 0.005), "{rel:?}");
+            // Fetch's resets keep the cube 0.1 m or more from the gripper.
+            let rel = &test.reset(seed).observation[6..9];
+            assert!(rel[0].hypot(rel[1]) >= arm::MIN_OBJECT_GRIP_DISTANCE - 1e-3);
+        }
+        let mut plain = EnvKind::PickAndPlace.make_training(0, 0.0);
+        assert_eq!(plain.reset(3), test.reset(3));
     }
 }
