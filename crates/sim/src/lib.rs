@@ -136,7 +136,7 @@ impl EnvKind {
     pub fn make_training(self, bits: usize, grasped_start: f64) -> Box<dyn GoalEnv> {
         match self.task() {
             Some(Task::PickAndPlace) if grasped_start > 0.0 => {
-                Box::new(Fetch::with_grasped_start(Task::PickAndPlace, grasped_start))
+                Box::new(Fetch::with_grasped_start(grasped_start))
             }
             _ => self.make(bits),
         }

@@ -265,12 +265,12 @@ impl Fetch {
     /// drawn as always). The HER paper starts half of its pick-and-place
     /// training episodes from such a state to make lifting reachable by
     /// exploration; test episodes never start so.
-    pub fn with_grasped_start(task: Task, share: f64) -> Self {
+    pub fn with_grasped_start(share: f64) -> Self {
         assert!(
-            task == Task::PickAndPlace && (0.0..=1.0).contains(&share),
-            "a grasped start needs PickAndPlace and a share in [0, 1]"
+            (0.0..=1.0).contains(&share),
+            "a grasped start's share must be in [0, 1]"
         );
-        let mut env = Fetch::new(task);
+        let mut env = Fetch::new(Task::PickAndPlace);
         env.grasped_start = share;
         env
     }

@@ -314,7 +314,7 @@ fn compute_reward_agrees_with_is_success_and_takes_achieved_then_desired() {
 #[test]
 fn a_grasped_start_holds_the_cube_while_squeezed_and_drops_it_when_opened() {
     for seed in 0..10 {
-        let mut env = Fetch::with_grasped_start(Task::PickAndPlace, 1.0);
+        let mut env = Fetch::with_grasped_start(1.0);
         let obs = env.reset(seed).clone();
         // The goal is the one this seed always draws.
         assert_eq!(
@@ -353,8 +353,8 @@ fn a_grasped_start_holds_the_cube_while_squeezed_and_drops_it_when_opened() {
 #[test]
 fn grasped_starts_come_at_their_share_and_leave_other_resets_as_they_were() {
     let mut plain = Fetch::new(Task::PickAndPlace);
-    let mut none = Fetch::with_grasped_start(Task::PickAndPlace, 0.0);
-    let mut half = Fetch::with_grasped_start(Task::PickAndPlace, 0.5);
+    let mut none = Fetch::with_grasped_start(0.0);
+    let mut half = Fetch::with_grasped_start(0.5);
     let mut held = 0;
     let n = 400;
     for seed in 0..n {
