@@ -64,10 +64,10 @@ Setup (a scratch venv beside the checkout, ignored by git; see bench/peer/README
 cores: on cores that are busy elsewhere, torch's threads wait on each other
 and updates slow down many times over (use --threads 1 there).
 
-Side-by-side run (our Push preset's budget, 300000 env steps):
+Side-by-side run (our Push preset's budget, 400000 env steps):
 
     .venv-peer/bin/python bench/peer/her_fetch.py --env FetchPush-v4 --seed 1 \
-        --total-env-steps 300000 --out docs/results/fetch-her-baselines/push-seed-1.jsonl
+        --total-env-steps 400000 --out docs/results/fetch-her-baselines/push-seed-1.jsonl
 """
 import argparse
 import json
