@@ -42,15 +42,18 @@ pub fn draw(cfg: &RunConfig, points: &[(f64, f64, Option<f64>)], out: &Path) -> 
             .collect(),
     );
     train.width = 1;
+    let x_range = (0.0, cfg.run.total_env_steps as f64);
+    let lines = vec![test, train];
+    let legend = plot::clearest_corner(&lines, x_range, (0.0, 1.0));
     let chart = Chart {
         title: format!("{}, seed {}", describe(cfg), cfg.run.seed),
         x_label: "environment steps".into(),
         y_label: "success rate".into(),
-        x_range: (0.0, cfg.run.total_env_steps as f64),
+        x_range,
         y_range: (0.0, 1.0),
-        lines: vec![test, train],
+        lines,
         size: (720, 420),
-        legend: plot::plotters::prelude::SeriesLabelPosition::LowerRight,
+        legend,
     };
     plot::draw_chart(&chart, out)
 }

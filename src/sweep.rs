@@ -581,15 +581,17 @@ fn draw_mean_curves(
             .collect();
         format!("{} by {}, seeds {seeds}", cfg.env.kind, by.join(", "))
     };
+    let x_range = (0.0, cfg.run.total_env_steps as f64);
+    let legend = plot::clearest_corner(&lines, x_range, (0.0, 1.0));
     let chart = Chart {
         title,
         x_label: "environment steps".into(),
         y_label: "test success (mean; band: lowest to highest seed)".into(),
-        x_range: (0.0, cfg.run.total_env_steps as f64),
+        x_range,
         y_range: (0.0, 1.0),
         lines,
         size: (760, 440),
-        legend: plot::plotters::prelude::SeriesLabelPosition::LowerRight,
+        legend,
     };
     plot::draw_chart(&chart, out)
 }

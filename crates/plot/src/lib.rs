@@ -104,8 +104,65 @@ pub struct Chart {
     pub y_range: (f64, f64),
     pub lines: Vec<Line>,
     pub size: (u32, u32),
-    /// Where the legend goes: where the lines leave room.
+    /// Where the legend goes: where the lines leave room (`clearest_corner` finds it).
     pub legend: SeriesLabelPosition,
+}
+
+/// The corner of the plot that `lines` (and their bands) cross least, for
+/// the legend: learning curves fill different corners (a solved task's the
+/// top, an unsolved one's the bottom), so no fixed corner suits them all.
+/// Ties go to the lower right, then the upper left.
+pub fn clearest_corner(
+    lines: &[Line],
+    x_range: (f64, f64),
+    y_range: (f64, f64),
+) -> SeriesLabelPosition {
+    // A legend box's share of the plot, from each corner.
+    const W: f64 = 0.5;
+    const H: f64 = 0.3;
+    let nx = |x: f64| (x - x_range.0) / (x_range.1 - x_range.0).max(1e-12);
+    let ny = |y: f64| (y - y_range.0) / (y_range.1 - y_range.0).max(1e-12);
+    let corners = [
+        (SeriesLabelPosition::LowerRight, (1.0 - W, 1.0), (0.0, H)),
+        (SeriesLabelPosition::UpperLeft, (0.0, W), (1.0 - H, 1.0)),
+        (
+            SeriesLabelPosition::UpperRight,
+            (1.0 - W, 1.0),
+            (1.0 - H, 1.0),
+        ),
+        (SeriesLabelPosition::LowerLeft, (0.0, W), (0.0, H)),
+    ];
+    let mut cover = [0usize; 4];
+    // Vertical spans (x, low, high) sampled along each line and band, so
+    // sparse points still count the segments between them.
+    let mut spans = Vec::new();
+    for l in lines {
+        for w in l.points.windows(2) {
+            for i in 0..16 {
+                let t = i as f64 / 16.0;
+                let y = w[0].1 + t * (w[1].1 - w[0].1);
+                spans.push((w[0].0 + t * (w[1].0 - w[0].0), y, y));
+            }
+        }
+        spans.extend(l.points.last().map(|p| (p.0, p.1, p.1)));
+        for w in l.band.windows(2) {
+            for i in 0..16 {
+                let t = i as f64 / 16.0;
+                let at = |a: f64, b: f64| a + t * (b - a);
+                spans.push((at(w[0].0, w[1].0), at(w[0].1, w[1].1), at(w[0].2, w[1].2)));
+            }
+        }
+    }
+    for &(x, lo, hi) in &spans {
+        let (x, lo, hi) = (nx(x), ny(lo.min(hi)), ny(lo.max(hi)));
+        for (c, (_, (x0, x1), (y0, y1))) in corners.iter().enumerate() {
+            if (*x0..=*x1).contains(&x) && lo <= *y1 && hi >= *y0 {
+                cover[c] += 1;
+            }
+        }
+    }
+    let best = (0..4).min_by_key(|&c| (cover[c], c)).unwrap_or(0);
+    corners[best].0.clone()
 }
 
 /// Tick numbers as people write them: 250k, 1.5M.
@@ -199,6 +256,29 @@ mod tests {
         assert_eq!(short_number(1_500_000.0), "1.5M");
         assert_eq!(short_number(0.0), "0");
         assert_eq!(short_number(40.0), "40");
+    }
+
+    #[test]
+    fn the_legend_goes_where_the_curves_are_not() {
+        let rising = Line::new(
+            "solved",
+            PALETTE[0],
+            vec![(0.0, 0.1), (2.0, 1.0), (10.0, 1.0)],
+        );
+        assert_eq!(
+            clearest_corner(&[rising], (0.0, 10.0), (0.0, 1.0)),
+            SeriesLabelPosition::LowerRight
+        );
+        let mut late = Line::new(
+            "late",
+            PALETTE[1],
+            vec![(0.0, 0.05), (8.0, 0.1), (10.0, 0.5)],
+        );
+        late.band = vec![(0.0, 0.0, 0.1), (8.0, 0.0, 0.2), (10.0, 0.1, 0.9)];
+        assert_eq!(
+            clearest_corner(&[late], (0.0, 10.0), (0.0, 1.0)),
+            SeriesLabelPosition::UpperLeft
+        );
     }
 
     #[test]
