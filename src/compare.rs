@@ -117,7 +117,6 @@ pub fn compare(o: &CompareOptions) -> Result<String> {
             &slices,
         ));
     }
-    let legend = plot::clearest_corner(&lines, (0.0, o.budget as f64), (0.0, 1.0));
     let chart = Chart {
         title: o.title.clone(),
         x_label: "environment steps".into(),
@@ -126,7 +125,7 @@ pub fn compare(o: &CompareOptions) -> Result<String> {
         y_range: (0.0, 1.0),
         lines,
         size: (760, 440),
-        legend,
+        legend: None,
     };
     plot::draw_chart(&chart, &o.out)?;
     let md = o.out.with_extension("md");

@@ -42,18 +42,15 @@ pub fn draw(cfg: &RunConfig, points: &[(f64, f64, Option<f64>)], out: &Path) -> 
             .collect(),
     );
     train.width = 1;
-    let x_range = (0.0, cfg.run.total_env_steps as f64);
-    let lines = vec![test, train];
-    let legend = plot::clearest_corner(&lines, x_range, (0.0, 1.0));
     let chart = Chart {
         title: format!("{}, seed {}", describe(cfg), cfg.run.seed),
         x_label: "environment steps".into(),
         y_label: "success rate".into(),
-        x_range,
+        x_range: (0.0, cfg.run.total_env_steps as f64),
         y_range: (0.0, 1.0),
-        lines,
+        lines: vec![test, train],
         size: (720, 420),
-        legend,
+        legend: None,
     };
     plot::draw_chart(&chart, out)
 }

@@ -581,17 +581,15 @@ fn draw_mean_curves(
             .collect();
         format!("{} by {}, seeds {seeds}", cfg.env.kind, by.join(", "))
     };
-    let x_range = (0.0, cfg.run.total_env_steps as f64);
-    let legend = plot::clearest_corner(&lines, x_range, (0.0, 1.0));
     let chart = Chart {
         title,
         x_label: "environment steps".into(),
         y_label: "test success (mean; band: lowest to highest seed)".into(),
-        x_range,
+        x_range: (0.0, cfg.run.total_env_steps as f64),
         y_range: (0.0, 1.0),
         lines,
         size: (760, 440),
-        legend,
+        legend: None,
     };
     plot::draw_chart(&chart, out)
 }
@@ -674,7 +672,7 @@ pub fn draw_bits_figure(o: &SweepOptions, bits: &[usize], steps_per_bit: u64) ->
         lines,
         size: (760, 440),
         // Success falls to the right: the middle is free.
-        legend: plot::plotters::prelude::SeriesLabelPosition::MiddleMiddle,
+        legend: Some(plot::plotters::prelude::SeriesLabelPosition::MiddleMiddle),
     };
     plot::draw_chart(&chart, &dir.join("bits.png"))
 }

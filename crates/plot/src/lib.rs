@@ -104,8 +104,8 @@ pub struct Chart {
     pub y_range: (f64, f64),
     pub lines: Vec<Line>,
     pub size: (u32, u32),
-    /// Where the legend goes: where the lines leave room (`clearest_corner` finds it).
-    pub legend: SeriesLabelPosition,
+    /// Where the legend goes; `None`: the corner the lines leave clearest.
+    pub legend: Option<SeriesLabelPosition>,
 }
 
 /// The corner of the plot that `lines` (and their bands) cross least, for
@@ -133,23 +133,18 @@ pub fn clearest_corner(
         (SeriesLabelPosition::LowerLeft, (0.0, W), (0.0, H)),
     ];
     let mut cover = [0usize; 4];
-    // Vertical spans (x, low, high) sampled along each line and band, so
-    // sparse points still count the segments between them.
+    // Vertical spans (x, low, high) sampled along each line (a span of no
+    // height) and band, so sparse points still count the segments between them.
     let mut spans = Vec::new();
     for l in lines {
-        for w in l.points.windows(2) {
-            for i in 0..16 {
-                let t = i as f64 / 16.0;
-                let y = w[0].1 + t * (w[1].1 - w[0].1);
-                spans.push((w[0].0 + t * (w[1].0 - w[0].0), y, y));
-            }
-        }
-        spans.extend(l.points.last().map(|p| (p.0, p.1, p.1)));
-        for w in l.band.windows(2) {
-            for i in 0..16 {
-                let t = i as f64 / 16.0;
-                let at = |a: f64, b: f64| a + t * (b - a);
-                spans.push((at(w[0].0, w[1].0), at(w[0].1, w[1].1), at(w[0].2, w[1].2)));
+        let line: Vec<(f64, f64, f64)> = l.points.iter().map(|&(x, y)| (x, y, y)).collect();
+        for track in [&line, &l.band] {
+            for w in track.windows(2) {
+                for i in 0..=16 {
+                    let t = i as f64 / 16.0;
+                    let at = |a: f64, b: f64| a + t * (b - a);
+                    spans.push((at(w[0].0, w[1].0), at(w[0].1, w[1].1), at(w[0].2, w[1].2)));
+                }
             }
         }
     }
@@ -238,7 +233,12 @@ fn draw_on(chart: &Chart, root: &Area) -> Result<()> {
         .label_font((FONT, 13))
         .background_style(WHITE.mix(0.85))
         .border_style(RGBColor(160, 160, 160))
-        .position(chart.legend.clone())
+        .position(
+            chart
+                .legend
+                .clone()
+                .unwrap_or_else(|| clearest_corner(&chart.lines, chart.x_range, chart.y_range)),
+        )
         .draw()
         .map_err(err)?;
     Ok(())
@@ -301,7 +301,7 @@ mod tests {
             y_range: (0.0, 1.0),
             lines: vec![a],
             size: (400, 300),
-            legend: SeriesLabelPosition::LowerRight,
+            legend: None,
         };
         draw_chart(&chart, &out).unwrap();
         let bytes = std::fs::read(&out).unwrap();
