@@ -48,8 +48,11 @@ or normaliser averaging across workers); the test count is --test-episodes
 rollout_batch_size = 20; the run stops at --total-env-steps (counted as
 baselines counts total_timesteps: T = 50 per episode per env, training
 rollouts only) or --epochs; the info_is_success column is not stored (Fetch's
-compute_reward ignores info); no policy pickles. `epoch` in the output counts
-completed epochs from 1 (baselines logs from 0).
+compute_reward ignores info); no policy pickles, but --checkpoint FILE keeps the
+whole run state after every epoch so that a run longer than a sitting can be
+stopped and resumed (rerun the same command; a resumed run takes the same
+steps, bit for bit, as one that was never stopped). `epoch` in the output
+counts completed epochs from 1 (baselines logs from 0).
 
 Output: --out FILE gets one JSON line per epoch with the keys of our
 metrics.jsonl that the plots read: epoch, env_steps, updates, wall_s,
@@ -68,11 +71,19 @@ Side-by-side run (our Push preset's budget, 400000 env steps):
 
     .venv-peer/bin/python bench/peer/her_fetch.py --env FetchPush-v4 --seed 1 \
         --total-env-steps 400000 --out docs/results/fetch-her-baselines/push-seed-1.jsonl
+
+A run of hours, resumable (the checkpoint holds the replay buffer: up to about
+300 MB on Slide; keep it out of the repository):
+
+    .venv-peer/bin/python bench/peer/her_fetch.py --env FetchSlide-v4 --seed 1 \
+        --total-env-steps 1000000 --out docs/results/fetch-her-baselines/slide-seed-1.jsonl \
+        --checkpoint runs/her-fetch/slide-seed-1.pkl
 """
 import argparse
 import json
 import math
 import os
+import pickle
 import sys
 import time
 from collections import deque
@@ -568,6 +579,107 @@ class RolloutWorker:
         return float(np.mean(self.success_history))
 
 
+# ---------------------------------------------------------------- checkpoint (not in baselines)
+# The arguments that shape a run: a checkpoint made under other values is
+# refused. The budget (--epochs, --total-env-steps) may grow on resume.
+RUN_KEYS = ('env', 'seed', 'cycles', 'rollouts_per_cycle', 'batches', 'test_episodes')
+# The MjData fields that hold state between steps.
+MJ_DATA_KEYS = ('time', 'qpos', 'qvel', 'act', 'ctrl', 'qacc_warmstart', 'mocap_pos',
+                'mocap_quat', 'qfrc_applied', 'xfrc_applied')
+
+
+def normalizer_state(n):
+    return {k: getattr(n, k) for k in ('local_sum', 'local_sumsq', 'local_count', 'sum',
+                                       'sumsq', 'count', 'mean', 'std')}
+
+
+def adam_state(a):
+    return {'m': a.m, 'v': a.v, 't': a.t}
+
+
+def load_adam(a, st):
+    with torch.no_grad():
+        for dst, src in zip(a.m + a.v, st['m'] + st['v']):
+            dst.copy_(src)
+    a.t = st['t']
+
+
+def save_checkpoint(path, args, policy, venv, rollout_worker, evaluator, progress):
+    """Everything the next epoch depends on: networks, Adam moments, normaliser
+    sums, the stored episodes, every random stream (numpy's global one, torch's,
+    each env's) and each env's MuJoCo state (a reset sets the rest, but the
+    solver's warm start carries over between episodes), so a resumed run takes
+    the steps an uninterrupted one would have taken. Written beside the target
+    and renamed over it."""
+    buf = policy.buffer
+    state = {
+        'run': {k: getattr(args, k) for k in RUN_KEYS},
+        'progress': progress,
+        'main': policy.main.state_dict(),
+        'target': policy.target.state_dict(),
+        'Q_adam': adam_state(policy.Q_adam),
+        'pi_adam': adam_state(policy.pi_adam),
+        'o_stats': normalizer_state(policy.o_stats),
+        'g_stats': normalizer_state(policy.g_stats),
+        'buffer': {'current_size': buf.current_size,
+                   'n_transitions_stored': buf.n_transitions_stored,
+                   'buffers': {k: v[:buf.current_size] for k, v in buf.buffers.items()}},
+        'workers': [{'env_steps': w.env_steps, 'n_episodes': w.n_episodes}
+                    for w in (rollout_worker, evaluator)],
+        'np_random': np.random.get_state(),
+        'torch_random': torch.get_rng_state(),
+        'envs': [{'np_random': e.unwrapped.np_random.bit_generator.state,
+                  'data': {k: np.copy(getattr(e.unwrapped.data, k)) for k in MJ_DATA_KEYS}}
+                 for e in venv.envs],
+        'venv_seeds': venv._seeds,
+    }
+    part = path + '.part'
+    with open(part, 'wb') as f:
+        pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL)
+    os.replace(part, path)
+
+
+def load_checkpoint(path, args, policy, venv, rollout_worker, evaluator):
+    with open(path, 'rb') as f:
+        state = pickle.load(f)
+    for k in RUN_KEYS:
+        if state['run'][k] != getattr(args, k):
+            sys.exit(f"her_fetch: {path} was made with --{k.replace('_', '-')} "
+                     f"{state['run'][k]}, not {getattr(args, k)}: refusing to resume")
+    policy.main.load_state_dict(state['main'])
+    policy.target.load_state_dict(state['target'])
+    load_adam(policy.Q_adam, state['Q_adam'])
+    load_adam(policy.pi_adam, state['pi_adam'])
+    for n, st in ((policy.o_stats, state['o_stats']), (policy.g_stats, state['g_stats'])):
+        for k, v in st.items():
+            setattr(n, k, v)
+    buf, st = policy.buffer, state['buffer']
+    buf.current_size, buf.n_transitions_stored = st['current_size'], st['n_transitions_stored']
+    for k, v in st['buffers'].items():
+        buf.buffers[k][:buf.current_size] = v
+    for w, st in zip((rollout_worker, evaluator), state['workers']):
+        w.env_steps, w.n_episodes = st['env_steps'], st['n_episodes']
+    np.random.set_state(state['np_random'])
+    torch.set_rng_state(state['torch_random'])
+    for e, st in zip(venv.envs, state['envs']):
+        e.unwrapped.np_random.bit_generator.state = st['np_random']
+        for k, v in st['data'].items():
+            setattr(e.unwrapped.data, k, v)
+    venv._seeds = state['venv_seeds']
+    return state['progress']
+
+
+def keep_epochs_up_to(out, epoch):
+    """Drops the lines of epochs after the checkpoint's (finished after it was
+    written, before the run stopped): the resumed run writes them again."""
+    if not os.path.exists(out):
+        return
+    with open(out) as f:
+        lines = [line for line in f if line.strip() and json.loads(line)['epoch'] <= epoch]
+    with open(out, 'w') as f:
+        f.writelines(lines)
+
+
 # ---------------------------------------------------------------- her.py train, config.py
 def main():
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
@@ -583,6 +695,9 @@ def main():
     p.add_argument('--test-episodes', type=int, default=50, help='deterministic test episodes per epoch')
     p.add_argument('--threads', type=int, default=2, help='torch.set_num_threads')
     p.add_argument('--out', default=None, help='append one JSON line per epoch here')
+    p.add_argument('--checkpoint', default=None,
+                   help='save the whole run state here after every epoch; if the file exists, '
+                        'resume from it (the same run arguments are required)')
     args = p.parse_args()
     if args.epochs is None and args.total_env_steps is None:
         p.error('give --epochs or --total-env-steps (or both)')
@@ -641,11 +756,20 @@ def main():
     if args.out:
         os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
 
-    updates = 0
-    start = time.perf_counter()
-    t_train = t_roll = t_upd = 0.0
-    epoch = 0
-    done = False
+    progress = {'updates': 0, 'epoch': 0, 'wall_s': 0.0,
+                't_train': 0.0, 't_roll': 0.0, 't_upd': 0.0}
+    if args.checkpoint and os.path.exists(args.checkpoint):
+        progress = load_checkpoint(args.checkpoint, args, policy, venv, rollout_worker, evaluator)
+        if args.out:
+            keep_epochs_up_to(args.out, progress['epoch'])
+        print(f"her_fetch: resumed from {args.checkpoint} after epoch {progress['epoch']} "
+              f"({rollout_worker.env_steps} env steps)", flush=True)
+    updates, epoch = progress['updates'], progress['epoch']
+    done = ((args.epochs is not None and epoch >= args.epochs) or
+            (args.total_env_steps is not None and rollout_worker.env_steps >= args.total_env_steps))
+    t_train, t_roll, t_upd = progress['t_train'], progress['t_roll'], progress['t_upd']
+    # wall_s counts the epochs that finished, across resumes.
+    start = time.perf_counter() - progress['wall_s']
     while not done:
         # train
         rollout_worker.clear_history()
@@ -688,6 +812,10 @@ def main():
         if args.out:
             with open(args.out, 'a') as f:
                 f.write(json.dumps(line) + '\n')
+        if args.checkpoint:
+            progress = {'updates': updates, 'epoch': epoch, 'wall_s': line['wall_s'],
+                        't_train': t_train, 't_roll': t_roll, 't_upd': t_upd}
+            save_checkpoint(args.checkpoint, args, policy, venv, rollout_worker, evaluator, progress)
 
     print(f"her_fetch: done, {rollout_worker.env_steps} env steps, {updates} updates, "
           f"{time.perf_counter() - start:.1f} s ({t_train:.1f} s in training cycles: "
