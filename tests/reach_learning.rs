@@ -66,4 +66,5 @@ fn ddpg_her_solves_reach_within_10k_steps() {
     let s = e["all"]["success"].as_f64().unwrap();
     assert!(s >= 0.9, "checkpoint success {s} on 200 fresh episodes");
     assert!(e["goal_in_the_air"].is_null(), "Reach has no object: {e}");
+    assert!(e["by_goal_distance"].is_null(), "Reach has no object: {e}");
 }

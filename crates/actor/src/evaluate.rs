@@ -1,6 +1,8 @@
 //! A trained arm policy scored on many fresh test episodes after its run:
 //! a tighter figure than an epoch's 50 episodes, and, for PickAndPlace,
-//! split by where the goal lies, which tells pushing from carrying.
+//! split by where the goal lies, which tells pushing from carrying; for
+//! every object task, split by how far the goal starts from the object,
+//! which tells a short push or strike from a long one.
 
 use crate::render::TrainedArmPolicy;
 use anyhow::{Result, bail};
@@ -49,6 +51,46 @@ pub struct Evaluation {
     /// Present when some goals lay on the table and some in the air.
     pub goal_on_the_table: Option<Share>,
     pub goal_in_the_air: Option<Share>,
+    /// Object tasks: by the goal's distance from the object at reset, in the
+    /// table plane, in bins of `DISTANCE_BIN_CM`; bins no episode fell in are left out.
+    pub by_goal_distance: Option<Vec<DistanceBin>>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct DistanceBin {
+    pub from_m: f64,
+    pub to_m: f64,
+    #[serde(flatten)]
+    pub share: Share,
+}
+
+pub const DISTANCE_BIN_CM: usize = 10;
+
+/// The goal's distance from the object in the table plane (x, y).
+fn goal_distance(obs: &sim::Obs) -> f64 {
+    let object = &obs.observation[3..5];
+    let goal = &obs.desired_goal[..2];
+    (goal[0] as f64 - object[0] as f64).hypot(goal[1] as f64 - object[1] as f64)
+}
+
+/// The bin of a distance in metres: `floor(distance / DISTANCE_BIN_CM cm)`.
+fn distance_bin(distance_m: f64) -> usize {
+    (distance_m * 100.0 / DISTANCE_BIN_CM as f64) as usize
+}
+
+/// (episodes, successes) per bin as the non-empty bins; bounds in metres
+/// made by one division, so that they print as 0.3, not 0.30000000000000004.
+fn distance_bins(counts: &[(usize, usize)]) -> Vec<DistanceBin> {
+    counts
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| c.0 > 0)
+        .map(|(i, &(episodes, successes))| DistanceBin {
+            from_m: (i * DISTANCE_BIN_CM) as f64 / 100.0,
+            to_m: ((i + 1) * DISTANCE_BIN_CM) as f64 / 100.0,
+            share: Share::of(successes, episodes),
+        })
+        .collect()
 }
 
 /// Plays `episodes` deterministic episodes of the checkpoint's policy from
@@ -65,11 +107,13 @@ pub fn evaluate_policy(config: &Path, checkpoint: &Path, episodes: usize) -> Res
     let mut env = Fetch::new(task);
     // (episodes, successes) with the goal on the table, then in the air.
     let mut by_goal = [(0usize, 0usize); 2];
+    let mut by_distance: Vec<(usize, usize)> = Vec::new();
     for i in 0..episodes as u64 {
         let mut obs = env
             .reset(crate::seeds::checkpoint_test_episode(run_seed, i))
             .clone();
         let side = &mut by_goal[task.goal_in_the_air(&obs) as usize];
+        let bin = distance_bin(goal_distance(&obs));
         let mut success = false;
         for _ in 0..sim::arm::MAX_STEPS {
             let a = policy.act(&obs);
@@ -78,6 +122,13 @@ pub fn evaluate_policy(config: &Path, checkpoint: &Path, episodes: usize) -> Res
         }
         side.0 += 1;
         side.1 += success as usize;
+        if task.has_object() {
+            if by_distance.len() <= bin {
+                by_distance.resize(bin + 1, (0, 0));
+            }
+            by_distance[bin].0 += 1;
+            by_distance[bin].1 += success as usize;
+        }
     }
     let [table, air] = by_goal;
     let split = table.0 > 0 && air.0 > 0;
@@ -87,6 +138,7 @@ pub fn evaluate_policy(config: &Path, checkpoint: &Path, episodes: usize) -> Res
         all: Share::of(table.1 + air.1, episodes),
         goal_on_the_table: split.then(|| Share::of(table.1, table.0)),
         goal_in_the_air: split.then(|| Share::of(air.1, air.0)),
+        by_goal_distance: task.has_object().then(|| distance_bins(&by_distance)),
     })
 }
 
@@ -108,5 +160,28 @@ mod tests {
         let none = Share::of(0, 20);
         assert_eq!(none.interval_95[0], 0.0);
         assert!(none.interval_95[1] > 0.1, "{none:?}");
+    }
+
+    #[test]
+    fn goal_distance_is_in_the_table_plane_and_bins_skip_the_empty() {
+        let mut obs = sim::Obs {
+            observation: vec![0.0; 25],
+            achieved_goal: vec![0.0; 3],
+            desired_goal: vec![0.0; 3],
+        };
+        obs.observation[3..6].copy_from_slice(&[1.0, 0.5, 0.42]);
+        // 0.3 m ahead and 0.4 m to the side, lifted: 0.5 m in the plane.
+        obs.desired_goal.copy_from_slice(&[1.3, 0.9, 0.7]);
+        assert!((goal_distance(&obs) - 0.5).abs() < 1e-6);
+        let bins = distance_bins(&[(3, 1), (0, 0), (2, 2)]);
+        assert_eq!(bins.len(), 2);
+        assert_eq!((bins[0].from_m, bins[0].to_m), (0.0, 0.1));
+        assert_eq!(bins[0].share.successes, 1);
+        assert_eq!((bins[1].from_m, bins[1].to_m), (0.2, 0.3));
+        assert_eq!(
+            (distance_bin(0.0), distance_bin(0.0999), distance_bin(0.31)),
+            (0, 0, 3)
+        );
+        assert_eq!(bins[1].share.episodes, 2);
     }
 }
