@@ -11,6 +11,13 @@ use std::path::Path;
 pub fn describe(cfg: &RunConfig) -> String {
     let task = match cfg.env.kind {
         EnvKind::Bitflip => format!("bitflip n = {}", cfg.env.bits),
+        // The paper's aid changes what the agent trains on: the figure says so.
+        EnvKind::PickAndPlace if cfg.env.grasped_start > 0.0 => {
+            format!(
+                "pick_and_place, {} of training starts held",
+                cfg.env.grasped_start
+            )
+        }
         kind => kind.to_string(),
     };
     let her = match cfg.replay.strategy {
@@ -53,4 +60,22 @@ pub fn draw(cfg: &RunConfig, points: &[(f64, f64, Option<f64>)], out: &Path) -> 
         legend: None,
     };
     plot::draw_chart(&chart, out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_title_names_the_task_its_aid_and_the_strategy() {
+        let pnp = RunConfig::load("pick_and_place", &[]).unwrap();
+        assert_eq!(describe(&pnp), "pick_and_place, HER future (k = 4)");
+        let held = RunConfig::load("pick_and_place", &["env.grasped_start=0.5".into()]).unwrap();
+        assert_eq!(
+            describe(&held),
+            "pick_and_place, 0.5 of training starts held, HER future (k = 4)"
+        );
+        let bits = RunConfig::load("bitflip15", &["replay.strategy=none".into()]).unwrap();
+        assert_eq!(describe(&bits), "bitflip n = 15, no HER");
+    }
 }
