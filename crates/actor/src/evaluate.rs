@@ -4,7 +4,7 @@
 //! every object task, split by how far the goal starts from the object,
 //! which tells a short push or strike from a long one.
 
-use crate::render::TrainedArmPolicy;
+use crate::trained::TrainedArmPolicy;
 use anyhow::{Result, bail};
 use serde::Serialize;
 use sim::{Fetch, GoalEnv};

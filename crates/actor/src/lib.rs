@@ -7,3 +7,4 @@ pub mod render;
 pub mod seeds;
 pub mod service;
 pub mod stepper;
+pub mod trained;
