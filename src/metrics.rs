@@ -99,7 +99,7 @@ pub struct Aggregator {
 }
 
 /// The restart counters a metrics line carries, by process kind.
-const RESTART_KINDS: [&str; 4] = ["actor", "learner", "replay", "evaluator"];
+const RESTART_KINDS: [&str; 5] = ["actor", "learner", "replay", "evaluator", "link"];
 
 impl Aggregator {
     pub fn new(cfg: &RunConfig) -> Self {
@@ -574,6 +574,7 @@ impl Aggregator {
             "learner_restarts": self.restarts_of("learner"),
             "replay_restarts": self.restarts_of("replay"),
             "evaluator_restarts": self.restarts_of("evaluator"),
+            "link_restarts": self.restarts_of("link"),
             "replay_restored": replay.restored_transitions,
             // So far, line by line: when each replay restart lost what.
             "replay_lost_episodes": self.replay_lost.0 as u64,
@@ -648,6 +649,7 @@ impl Aggregator {
             "learner_restarts": self.restarts_of("learner"),
             "replay_restarts": self.restarts_of("replay"),
             "evaluator_restarts": self.restarts_of("evaluator"),
+            "link_restarts": self.restarts_of("link"),
             "epochs": self.evals.len(),
             "final_test_success": final_test_success(&self.evals),
             "final_epochs": self.evals.len().min(FINAL_EPOCHS),
@@ -800,6 +802,30 @@ mod tests {
         let (who, why) = agg.stalled();
         assert_eq!(who, "actor-1", "{why}");
         assert!(why.starts_with("has sent no stats for 30 s"), "{why}");
+    }
+
+    #[test]
+    fn every_kind_of_restart_is_counted_and_survives_a_resume() {
+        let cfg = RunConfig::load("bitflip15", &[]).unwrap();
+        let mut agg = Aggregator::new(&cfg);
+        for kind in ["actor", "actor", "learner", "link"] {
+            agg.count_restart(kind);
+        }
+        let t = agg.totals("finished");
+        let counts: Vec<u64> = RESTART_KINDS
+            .iter()
+            .map(|k| t[format!("{k}_restarts")].as_u64().unwrap())
+            .collect();
+        assert_eq!(counts, [2, 1, 0, 0, 1], "{t}");
+        // A resumed launch goes on from its last line's counts.
+        let mut resumed = Aggregator::new(&cfg);
+        resumed.resume(&[json!({"epoch": 1, "actor_restarts": 2, "link_restarts": 1})]);
+        resumed.count_restart("link");
+        let t = resumed.totals("finished");
+        assert_eq!(
+            (t["actor_restarts"].as_u64(), t["link_restarts"].as_u64()),
+            (Some(2), Some(2))
+        );
     }
 
     #[test]
