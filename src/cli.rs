@@ -209,7 +209,7 @@ enum Cmd {
     },
     /// Score a trained arm policy on many fresh test episodes (JSON on
     /// stdout); for PickAndPlace, also split by goals on the table and in
-    /// the air.
+    /// the air; for every object task, by the goal's distance from the object.
     Evaluate {
         /// A run folder: its config.toml and checkpoints/policy-final.safetensors.
         #[arg(long)]

@@ -11,13 +11,13 @@ use std::path::Path;
 pub fn describe(cfg: &RunConfig) -> String {
     let task = match cfg.env.kind {
         EnvKind::Bitflip => format!("bitflip n = {}", cfg.env.bits),
-        // The paper's aid changes what the agent trains on: the figure says so.
-        EnvKind::PickAndPlace if cfg.env.grasped_start > 0.0 => {
-            format!(
-                "pick_and_place, {} of training starts held",
-                cfg.env.grasped_start
-            )
-        }
+        // The HER paper's aid to exploration on this task (some training
+        // episodes start with the cube between the fingers) changes what the
+        // agent trains on: the figure says so.
+        EnvKind::PickAndPlace if cfg.env.grasped_start > 0.0 => format!(
+            "pick_and_place, cube held at {} of training starts",
+            cfg.env.grasped_start
+        ),
         kind => kind.to_string(),
     };
     let her = match cfg.replay.strategy {
@@ -73,7 +73,7 @@ mod tests {
         let held = RunConfig::load("pick_and_place", &["env.grasped_start=0.5".into()]).unwrap();
         assert_eq!(
             describe(&held),
-            "pick_and_place, 0.5 of training starts held, HER future (k = 4)"
+            "pick_and_place, cube held at 0.5 of training starts, HER future (k = 4)"
         );
         let bits = RunConfig::load("bitflip15", &["replay.strategy=none".into()]).unwrap();
         assert_eq!(describe(&bits), "bitflip n = 15, no HER");

@@ -51,7 +51,8 @@ rollouts only) or --epochs; the info_is_success column is not stored (Fetch's
 compute_reward ignores info); no policy pickles, but --checkpoint FILE keeps the
 whole run state after every epoch so that a run longer than a sitting can be
 stopped and resumed (rerun the same command; a resumed run takes the same
-steps, bit for bit, as one that was never stopped). `epoch` in the output
+steps, bit for bit, as one that was never stopped; wall_s leaves out the
+time spent writing checkpoints). `epoch` in the output
 counts completed epochs from 1 (baselines logs from 0).
 
 Output: --out FILE gets one JSON line per epoch with the keys of our
@@ -72,12 +73,11 @@ Side-by-side run (our Push preset's budget, 400000 env steps):
     .venv-peer/bin/python bench/peer/her_fetch.py --env FetchPush-v4 --seed 1 \
         --total-env-steps 400000 --out docs/results/fetch-her-baselines/push-seed-1.jsonl
 
-A run of hours, resumable (the checkpoint holds the replay buffer: up to about
-300 MB on Slide; keep it out of the repository):
+Runs of hours go through bench/peer/references.sh, which checkpoints each
+(the checkpoint holds the replay buffer: about 300 MB on Slide) and resumes
+it when rerun:
 
-    .venv-peer/bin/python bench/peer/her_fetch.py --env FetchSlide-v4 --seed 1 \
-        --total-env-steps 1000000 --out docs/results/fetch-her-baselines/slide-seed-1.jsonl \
-        --checkpoint runs/her-fetch/slide-seed-1.pkl
+    bench/peer/references.sh slide
 """
 import argparse
 import json
@@ -582,10 +582,9 @@ class RolloutWorker:
 # ---------------------------------------------------------------- checkpoint (not in baselines)
 # The arguments that shape a run: a checkpoint made under other values is
 # refused. The budget (--epochs, --total-env-steps) may grow on resume.
-RUN_KEYS = ('env', 'seed', 'cycles', 'rollouts_per_cycle', 'batches', 'test_episodes')
-# The MjData fields that hold state between steps.
-MJ_DATA_KEYS = ('time', 'qpos', 'qvel', 'act', 'ctrl', 'qacc_warmstart', 'mocap_pos',
-                'mocap_quat', 'qfrc_applied', 'xfrc_applied')
+# --threads too: torch's sums may round differently on another thread count.
+RUN_KEYS = ('env', 'seed', 'cycles', 'rollouts_per_cycle', 'batches', 'test_episodes',
+            'threads')
 
 
 def normalizer_state(n):
@@ -606,11 +605,11 @@ def load_adam(a, st):
 
 def save_checkpoint(path, args, policy, venv, rollout_worker, evaluator, progress):
     """Everything the next epoch depends on: networks, Adam moments, normaliser
-    sums, the stored episodes, every random stream (numpy's global one, torch's,
-    each env's) and each env's MuJoCo state (a reset sets the rest, but the
-    solver's warm start carries over between episodes), so a resumed run takes
-    the steps an uninterrupted one would have taken. Written beside the target
-    and renamed over it."""
+    sums, the stored episodes and every random stream (numpy's global one,
+    torch's, each env's), so a resumed run takes the steps an uninterrupted one
+    would have taken. Every epoch starts by resetting the envs, and Fetch's
+    reset clears MuJoCo's data (mj_resetData), so no simulator state is kept.
+    Written beside the target and renamed over it."""
     buf = policy.buffer
     state = {
         'run': {k: getattr(args, k) for k in RUN_KEYS},
@@ -628,9 +627,7 @@ def save_checkpoint(path, args, policy, venv, rollout_worker, evaluator, progres
                     for w in (rollout_worker, evaluator)],
         'np_random': np.random.get_state(),
         'torch_random': torch.get_rng_state(),
-        'envs': [{'np_random': e.unwrapped.np_random.bit_generator.state,
-                  'data': {k: np.copy(getattr(e.unwrapped.data, k)) for k in MJ_DATA_KEYS}}
-                 for e in venv.envs],
+        'envs': [e.unwrapped.np_random.bit_generator.state for e in venv.envs],
         'venv_seeds': venv._seeds,
     }
     part = path + '.part'
@@ -662,22 +659,29 @@ def load_checkpoint(path, args, policy, venv, rollout_worker, evaluator):
     np.random.set_state(state['np_random'])
     torch.set_rng_state(state['torch_random'])
     for e, st in zip(venv.envs, state['envs']):
-        e.unwrapped.np_random.bit_generator.state = st['np_random']
-        for k, v in st['data'].items():
-            setattr(e.unwrapped.data, k, v)
+        e.unwrapped.np_random.bit_generator.state = st
     venv._seeds = state['venv_seeds']
     return state['progress']
 
 
+def epoch_of(line):
+    try:
+        return json.loads(line)['epoch']
+    except (ValueError, KeyError, TypeError):
+        return None  # cut short by a kill mid-write
+
+
 def keep_epochs_up_to(out, epoch):
-    """Drops the lines of epochs after the checkpoint's (finished after it was
-    written, before the run stopped): the resumed run writes them again."""
+    """Keeps the lines of the epochs the checkpoint holds (none for a run that
+    starts afresh): those after it, and a line cut short, are dropped, and the
+    resumed run writes them again. Rewritten beside and renamed over."""
     if not os.path.exists(out):
         return
     with open(out) as f:
-        lines = [line for line in f if line.strip() and json.loads(line)['epoch'] <= epoch]
-    with open(out, 'w') as f:
+        lines = [line for line in f if (epoch_of(line) or epoch + 1) <= epoch]
+    with open(out + '.part', 'w') as f:
         f.writelines(lines)
+    os.replace(out + '.part', out)
 
 
 # ---------------------------------------------------------------- her.py train, config.py
@@ -753,17 +757,19 @@ def main():
           f"cycles={args.cycles} rollouts/cycle={params['rollout_batch_size']} "
           f"batches={args.batches} test_episodes={args.test_episodes} threads={args.threads} "
           f"torch {torch.__version__}", flush=True)
-    if args.out:
-        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    for path in (args.out, args.checkpoint):
+        if path:
+            os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
 
     progress = {'updates': 0, 'epoch': 0, 'wall_s': 0.0,
                 't_train': 0.0, 't_roll': 0.0, 't_upd': 0.0}
     if args.checkpoint and os.path.exists(args.checkpoint):
         progress = load_checkpoint(args.checkpoint, args, policy, venv, rollout_worker, evaluator)
-        if args.out:
-            keep_epochs_up_to(args.out, progress['epoch'])
         print(f"her_fetch: resumed from {args.checkpoint} after epoch {progress['epoch']} "
               f"({rollout_worker.env_steps} env steps)", flush=True)
+    if args.checkpoint and args.out:
+        # The curve holds what the checkpoint holds: nothing for a fresh start.
+        keep_epochs_up_to(args.out, progress['epoch'])
     updates, epoch = progress['updates'], progress['epoch']
     done = ((args.epochs is not None and epoch >= args.epochs) or
             (args.total_env_steps is not None and rollout_worker.env_steps >= args.total_env_steps))
@@ -813,9 +819,12 @@ def main():
             with open(args.out, 'a') as f:
                 f.write(json.dumps(line) + '\n')
         if args.checkpoint:
+            t_save = time.perf_counter()
             progress = {'updates': updates, 'epoch': epoch, 'wall_s': line['wall_s'],
                         't_train': t_train, 't_roll': t_roll, 't_upd': t_upd}
             save_checkpoint(args.checkpoint, args, policy, venv, rollout_worker, evaluator, progress)
+            # wall_s is the algorithm's time: writing the checkpoint is left out.
+            start += time.perf_counter() - t_save
 
     print(f"her_fetch: done, {rollout_worker.env_steps} env steps, {updates} updates, "
           f"{time.perf_counter() - start:.1f} s ({t_train:.1f} s in training cycles: "

@@ -5,26 +5,32 @@
 # each run keeps its whole state in runs/her-fetch/ENV-seed-S.pkl after every
 # epoch, so rerunning the same line goes on where it stopped; a seed whose
 # curve is already in docs/results/fetch-her-baselines/ is skipped. A
-# finished run's curve is copied there (one JSON line per epoch).
+# finished run's curve is copied there (one JSON line per epoch). To run a
+# seed again from scratch, remove its curve there and its two files
+# (NAME-seed-S.pkl, NAME-seed-S.jsonl) in runs/her-fetch/.
 #   bench/peer/references.sh slide                    # one task, its seeds
 #   bench/peer/references.sh slide pick_and_place     # several, in turn
-# Needs the scratch venv of bench/peer/README.md; THREADS (default 2) is
-# torch's thread count: give it no more than the idle cores.
+# Needs bash 4 or later and the scratch venv of bench/peer/README.md;
+# THREADS (default 2) is torch's thread count: give it no more than the idle
+# cores, and the same on every rerun (a checkpoint refuses another).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 py=.venv-peer/bin/python
 [ -x "$py" ] || { echo "no $py: make the scratch venv first (bench/peer/README.md)" >&2; exit 2; }
 
 # name -> Fetch env, env-step budget, seeds, extra flags (our preset's schedule)
+NAMES="reach push slide pick_and_place"
 declare -A ENV=([reach]=FetchReach-v4 [push]=FetchPush-v4 [slide]=FetchSlide-v4 [pick_and_place]=FetchPickAndPlace-v4)
 declare -A BUDGET=([reach]=10000 [push]=400000 [slide]=1000000 [pick_and_place]=1000000)
 declare -A SEEDS=([reach]="1 2 3" [push]="1 2" [slide]="1 2" [pick_and_place]="1 2")
 # Reach's preset evaluates every 1,000 env steps: 10 cycles of 2 episodes.
+# (Expanded unquoted below on purpose: "--cycles 10" is two words, "" none.)
 declare -A EXTRA=([reach]="--cycles 10" [push]="" [slide]="" [pick_and_place]="")
 
-[ $# -gt 0 ] || { echo "usage: $0 NAME... (names: ${!ENV[*]})" >&2; exit 2; }
+[ $# -gt 0 ] || { echo "usage: $0 NAME... (names: $NAMES)" >&2; exit 2; }
 for name in "$@"; do
-    [ -n "${ENV[$name]:-}" ] || { echo "unknown name '$name' (names: ${!ENV[*]})" >&2; exit 2; }
+    [ -n "${ENV[$name]:-}" ] && [ -n "${BUDGET[$name]:-}" ] && [ -n "${SEEDS[$name]:-}" ] &&
+        [ -n "${EXTRA[$name]+set}" ] || { echo "unknown name '$name' (names: $NAMES)" >&2; exit 2; }
 done
 
 dst=docs/results/fetch-her-baselines
@@ -43,7 +49,7 @@ for name in "$@"; do
         echo "== $name seed $seed: ${cmd[*]}"
         "${cmd[@]}"
         cp "$work/$curve" "$dst/$curve"
-        echo "bench/peer/references.sh $name   # seed $seed ran: ${cmd[*]}; then its curve was copied here" >> "$dst/COMMAND"
+        echo "THREADS=${THREADS:-2} bench/peer/references.sh $name   # its seed $seed ran: ${cmd[*]}; then its curve was copied here" >> "$dst/COMMAND"
         echo "== $name seed $seed: finished, $dst/$curve"
     done
 done

@@ -66,9 +66,10 @@ pub struct DistanceBin {
 
 pub const DISTANCE_BIN_CM: usize = 10;
 
-/// The goal's distance from the object in the table plane (x, y).
+/// The goal's distance from the object in the table plane (x, y); an
+/// object task's achieved goal is the object's position.
 fn goal_distance(obs: &sim::Obs) -> f64 {
-    let object = &obs.observation[3..5];
+    let object = &obs.achieved_goal[..2];
     let goal = &obs.desired_goal[..2];
     (goal[0] as f64 - object[0] as f64).hypot(goal[1] as f64 - object[1] as f64)
 }
@@ -113,7 +114,8 @@ pub fn evaluate_policy(config: &Path, checkpoint: &Path, episodes: usize) -> Res
             .reset(crate::seeds::checkpoint_test_episode(run_seed, i))
             .clone();
         let side = &mut by_goal[task.goal_in_the_air(&obs) as usize];
-        let bin = distance_bin(goal_distance(&obs));
+        // At reset: where the goal starts from the object.
+        let bin = task.has_object().then(|| distance_bin(goal_distance(&obs)));
         let mut success = false;
         for _ in 0..sim::arm::MAX_STEPS {
             let a = policy.act(&obs);
@@ -122,7 +124,7 @@ pub fn evaluate_policy(config: &Path, checkpoint: &Path, episodes: usize) -> Res
         }
         side.0 += 1;
         side.1 += success as usize;
-        if task.has_object() {
+        if let Some(bin) = bin {
             if by_distance.len() <= bin {
                 by_distance.resize(bin + 1, (0, 0));
             }
@@ -169,7 +171,7 @@ mod tests {
             achieved_goal: vec![0.0; 3],
             desired_goal: vec![0.0; 3],
         };
-        obs.observation[3..6].copy_from_slice(&[1.0, 0.5, 0.42]);
+        obs.achieved_goal.copy_from_slice(&[1.0, 0.5, 0.42]);
         // 0.3 m ahead and 0.4 m to the side, lifted: 0.5 m in the plane.
         obs.desired_goal.copy_from_slice(&[1.3, 0.9, 0.7]);
         assert!((goal_distance(&obs) - 0.5).abs() < 1e-6);
