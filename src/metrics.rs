@@ -212,6 +212,15 @@ impl Aggregator {
         self.restarts.get(kind).copied().unwrap_or(0)
     }
 
+    /// `KIND_restarts` for every kind in `RESTART_KINDS`, added to a line or
+    /// the totals: one list, so a new kind cannot be counted and not written.
+    fn with_restarts(&self, mut j: serde_json::Value) -> serde_json::Value {
+        for kind in RESTART_KINDS {
+            j[format!("{kind}_restarts")] = self.restarts_of(kind).into();
+        }
+        j
+    }
+
     /// How long the learner's update count has stood still, and where (from
     /// its first report; None before it).
     pub fn updates_still(&self) -> Option<(std::time::Duration, f64)> {
@@ -570,11 +579,6 @@ impl Aggregator {
             "sampled_transitions": replay.sampled_transitions,
             "evicted_episodes": replay.evicted_episodes,
             "rejected": rejected as u64,
-            "actor_restarts": self.restarts_of("actor"),
-            "learner_restarts": self.restarts_of("learner"),
-            "replay_restarts": self.restarts_of("replay"),
-            "evaluator_restarts": self.restarts_of("evaluator"),
-            "link_restarts": self.restarts_of("link"),
             "replay_restored": replay.restored_transitions,
             // So far, line by line: when each replay restart lost what.
             "replay_lost_episodes": self.replay_lost.0 as u64,
@@ -594,7 +598,7 @@ impl Aggregator {
             "batch_latency_p99_ms": self.one(|l: &LearnerStats| l.batch_latency_p99_ms),
             "final": final_,
         });
-        let mut j = j;
+        let mut j = self.with_restarts(j);
         if let Some((r, _)) = &remote {
             for (k, v) in r.as_object().into_iter().flatten() {
                 j[k] = v.clone();
@@ -626,7 +630,7 @@ impl Aggregator {
     pub fn totals(&self, outcome: &str) -> serde_json::Value {
         let rejected_by = self.rejected_by();
         let replay = self.live_replay();
-        json!({
+        self.with_restarts(json!({
             "outcome": outcome,
             "wall_s": self.wall(),
             "env_steps": replay.inserted_transitions,
@@ -645,17 +649,12 @@ impl Aggregator {
             "learner_rollbacks": self.sum(|l: &LearnerStats| l.rollbacks as f64) as u64,
             "rejected": sum_values(&rejected_by) as u64,
             "rejected_by": rejected_by,
-            "actor_restarts": self.restarts_of("actor"),
-            "learner_restarts": self.restarts_of("learner"),
-            "replay_restarts": self.restarts_of("replay"),
-            "evaluator_restarts": self.restarts_of("evaluator"),
-            "link_restarts": self.restarts_of("link"),
             "epochs": self.evals.len(),
             "final_test_success": final_test_success(&self.evals),
             "final_epochs": self.evals.len().min(FINAL_EPOCHS),
             "best_test_success": self.best(),
             "first_solved": first_solved(&self.evals),
-        })
+        }))
     }
 
     fn best(&self) -> f64 {
