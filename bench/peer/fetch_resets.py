@@ -16,6 +16,7 @@ Run:
 
     .venv-peer/bin/python bench/peer/fetch_resets.py --resets 2000 > docs/results/fetch/fetch_resets.json
     .venv-peer/bin/python bench/peer/fetch_resets.py --grasp > docs/results/fetch/fetch_grasp.json
+    .venv-peer/bin/python bench/peer/fetch_resets.py --strike > docs/results/fetch/fetch_strike.json
 """
 
 import argparse
@@ -220,6 +221,52 @@ def grasp_probe(env, seeds=10):
     return out
 
 
+STRIKE_ACTIONS = (0.25, 0.5, 1.0)
+STRIKE_HOLDS = (2, 3, 4, 5, 6, 8, 10, 12)
+STRIKE_SIDE_OFFSETS = (0.005, 0.01, 0.02)
+
+
+def strike_run(env, a, k, dy):
+    """FetchSlide: the puck at rest 0.1 m ahead of the grip site (dy to the
+    side), action a along +x held k steps, then zero until the puck stops,
+    falls or MAX_COAST_S pass. The same strike as `sim fidelity`'s."""
+    u = env.unwrapped
+    m, d = u.model, u.data
+    qa, va, _ = object_joint(env)
+    site = m.site("robot0:grip").id
+    env.reset(seed=0)
+    g = d.site_xpos[site].copy()
+    d.qpos[qa : qa + 7] = [g[0] + 0.1, g[1] + dy, u.height_offset, 1.0, 0.0, 0.0, 0.0]
+    d.qvel[va : va + 6] = 0.0
+    mujoco.mj_forward(m, d)
+    start = d.qpos[qa : qa + 3].copy()
+    grip_peak = puck_peak = 0.0
+    for step in range(int(round(MAX_COAST_S / u.dt))):
+        before = d.site_xpos[site].copy()
+        env.step(np.array([a if step < k else 0.0, 0.0, 0.0, 0.0], dtype=np.float32))
+        grip_peak = max(grip_peak, float(np.linalg.norm(d.site_xpos[site] - before)) / u.dt)
+        v = float(np.linalg.norm(d.qvel[va : va + 2]))
+        puck_peak = max(puck_peak, v)
+        fell = bool(d.qpos[qa + 2] < u.height_offset - 0.05)
+        if fell or (step > k and v < STOP_SPEED):
+            break
+    return {
+        "a": a,
+        "k": k,
+        "dy": dy,
+        "grip_peak_speed": grip_peak,
+        "puck_peak_speed": puck_peak,
+        "dx": float(d.qpos[qa] - start[0]),
+        "dy_out": float(d.qpos[qa + 1] - start[1]),
+        "fell": fell,
+    }
+
+
+def strike_probe(env):
+    runs = [strike_run(env, a, k, 0.0) for a in STRIKE_ACTIONS for k in STRIKE_HOLDS]
+    return runs + [strike_run(env, 1.0, 6, dy) for dy in STRIKE_SIDE_OFFSETS]
+
+
 def object_joint(env):
     m = env.unwrapped.model
     joint = m.joint("object0:joint")
@@ -371,8 +418,14 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--resets", type=int, default=2000, help="seeded resets per task (seeds 0..N-1)")
     parser.add_argument("--grasp", action="store_true", help="only the FetchPickAndPlace grasp probe")
+    parser.add_argument("--strike", action="store_true", help="only the FetchSlide strike probe")
     args = parser.parse_args()
     gym.register_envs(gymnasium_robotics)
+    if args.strike:
+        env = gym.make("FetchSlide-v4")
+        json.dump({"versions": {"mujoco": mujoco.__version__}, "slide_strike": strike_probe(env)}, sys.stdout, indent=1)
+        sys.stdout.write("\n")
+        return
     if args.grasp:
         env = gym.make("FetchPickAndPlace-v4")
         json.dump({"grasp_probe": grasp_probe(env)}, sys.stdout, indent=1)

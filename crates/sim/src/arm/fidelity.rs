@@ -1,7 +1,7 @@
 //! Figures to set beside Gymnasium-Robotics' MuJoCo Fetch tasks: the reset
 //! distributions (gripper, object and goal, relative to the initial
-//! gripper, since the two arms stand in different frames), and how far a
-//! puck coasts on the Slide table from a given speed.
+//! gripper, since the two arms stand in different frames), how far a puck
+//! coasts on the Slide table from a given speed, and how a strike sends it.
 
 use super::{Fetch, TABLE_TOP, Task};
 use crate::GoalEnv;
@@ -130,6 +130,72 @@ pub fn coast(speed: f64) -> Coast {
         }
         if s < 1e-3 {
             out.stopped_after_s = Some(t);
+            break;
+        }
+    }
+    out
+}
+
+/// A strike on the Slide puck: the puck at rest 0.1 m ahead of the
+/// gripper (and `dy` to the side), the action `a` along +x held for `k`
+/// env steps, then zero until the puck stops, falls or 5 s pass. Set beside
+/// the same strike in MuJoCo (`bench/peer/fetch_resets.py --strike`).
+#[derive(Debug, Clone, Serialize)]
+pub struct Strike {
+    pub a: f64,
+    pub k: usize,
+    pub dy: f64,
+    /// The gripper's fastest step, m/s.
+    pub grip_peak_speed: f64,
+    /// The puck's fastest, m/s: its speed when the strike lets it go.
+    pub puck_peak_speed: f64,
+    /// Where the puck ended, from where it started.
+    pub dx: f64,
+    pub dy_out: f64,
+    pub fell: bool,
+}
+
+pub fn strike(a: f64, k: usize, dy: f64) -> Strike {
+    let mut env = Fetch::new(Task::Slide);
+    env.reset(0);
+    let g = env.grip();
+    let start = [
+        g[0] + 0.1,
+        g[1] + dy as f32,
+        TABLE_TOP + super::PUCK_HALF_HEIGHT,
+    ];
+    env.set_object_motion(start, [0.0; 3]);
+    let mut out = Strike {
+        a,
+        k,
+        dy,
+        grip_peak_speed: 0.0,
+        puck_peak_speed: 0.0,
+        dx: 0.0,
+        dy_out: 0.0,
+        fell: false,
+    };
+    let steps = (5.0 / super::CONTROL_DT) as usize;
+    for step in 0..steps {
+        let before = env.grip();
+        let x = if step < k { a as f32 } else { 0.0 };
+        env.step(&[x, 0.0, 0.0, 0.0]);
+        let after = env.grip();
+        let moved: f32 = (0..3)
+            .map(|i| (after[i] - before[i]).powi(2))
+            .sum::<f32>()
+            .sqrt();
+        out.grip_peak_speed = out.grip_peak_speed.max((moved / super::CONTROL_DT) as f64);
+        let (p, v) = env.object_motion();
+        let s = ((v[0] * v[0] + v[1] * v[1]) as f64).sqrt();
+        out.puck_peak_speed = out.puck_peak_speed.max(s);
+        out.dx = (p[0] - start[0]) as f64;
+        out.dy_out = (p[1] - start[1]) as f64;
+        if p[2] < TABLE_TOP - 0.05 {
+            out.fell = true;
+            break;
+        }
+        if step > k && s < 1e-3 {
             break;
         }
     }
@@ -356,6 +422,19 @@ mod tests {
                 "{a:?}: {s:?}"
             );
         }
+    }
+
+    #[test]
+    fn a_strike_sends_the_puck_off_as_fetchs_does() {
+        // FetchSlide-v4 (`fetch_resets.py --strike`): a full-speed strike
+        // from 0.1 m sends the puck off at 1.26 times the gripper's speed,
+        // and where it ends does not depend on how long the action is held.
+        let short = strike(1.0, 3, 0.0);
+        let long = strike(1.0, 12, 0.0);
+        let ratio = short.puck_peak_speed / short.grip_peak_speed;
+        assert!((1.18..=1.34).contains(&ratio), "{short:?}");
+        assert!((short.dx - long.dx).abs() < 0.01, "{short:?} {long:?}");
+        assert!(short.dx > 0.45 && short.dy_out.abs() < 0.02, "{short:?}");
     }
 
     #[test]

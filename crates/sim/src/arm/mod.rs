@@ -42,6 +42,12 @@ pub const CONTROL_DT: f32 = 0.04;
 pub const GRIP_STEP: f32 = 0.033;
 const SUBSTEPS: usize = 7;
 pub const DISTANCE_THRESHOLD: f32 = 0.05;
+/// Fetch's puck leaves a full-speed strike at 1.26 times the gripper's
+/// speed (MuJoCo's soft contact gives some back), where a dead contact here
+/// carried it at the gripper's speed for as long as the gripper pushed; 0.5
+/// makes ours leave at 1.26 times too (`sim fidelity`, beside
+/// `bench/peer/fetch_resets.py --strike`).
+pub const SLIDE_PAD_RESTITUTION: f32 = 0.5;
 /// The hand's pull towards its target: N/m, N·s/m, and the most force (N).
 const HAND_STIFFNESS: f32 = 6000.0;
 const HAND_DAMPING: f32 = 150.0;
@@ -365,6 +371,10 @@ impl Fetch {
             let col = ColliderBuilder::cuboid(PAD_HALF[0], PAD_HALF[1], PAD_HALF[2])
                 .translation(axis * PAD_HALF[1])
                 .friction(1.5)
+                // Max: the pads' restitution, not its mean with the puck's 0,
+                // is what a strike sees; the table's contacts stay dead.
+                .restitution(if slide { SLIDE_PAD_RESTITUTION } else { 0.0 })
+                .restitution_combine_rule(CoefficientCombineRule::Max)
                 // Free fingers as heavy as the cube and more: a light pad
                 // jitters on a squeezed cube, which then creeps out.
                 .density(if self.task.gripper_free() {

@@ -32,7 +32,7 @@ enum Cmd {
         #[arg(long, default_value_t = 5.0)]
         seconds: f64,
     },
-    /// Reset distributions per task and the Slide puck's coast, as JSON: the
+    /// Reset distributions per task and the Slide puck's coast and strike, as JSON: the
     /// figures docs/FETCH.md sets beside MuJoCo Fetch's (bench/peer/fetch_resets.py).
     Fidelity {
         #[arg(long, default_value_t = 2000)]
@@ -85,7 +85,20 @@ fn main() -> std::process::ExitCode {
                 .into_iter()
                 .map(fidelity::coast)
                 .collect();
-            let out = serde_json::json!({ "resets": tasks, "slide_coast": coast });
+            let mut strikes: Vec<fidelity::Strike> = Vec::new();
+            for a in [0.25, 0.5, 1.0] {
+                for k in [2, 3, 4, 5, 6, 8, 10, 12] {
+                    strikes.push(fidelity::strike(a, k, 0.0));
+                }
+            }
+            for dy in [0.005, 0.01, 0.02] {
+                strikes.push(fidelity::strike(1.0, 6, dy));
+            }
+            let out = serde_json::json!({
+                "resets": tasks,
+                "slide_coast": coast,
+                "slide_strike": strikes,
+            });
             println!("{}", serde_json::to_string_pretty(&out).unwrap_or_default());
             std::process::ExitCode::SUCCESS
         }
