@@ -55,6 +55,11 @@ steps, bit for bit, as one that was never stopped; wall_s leaves out the
 time spent writing checkpoints). `epoch` in the output
 counts completed epochs from 1 (baselines logs from 0).
 
+--evaluate N trains nothing: it loads --checkpoint (with the run's arguments)
+and scores its policy, deterministic, on N fresh episodes, success at the last
+step, also split by the goal's distance from the object at reset (10 cm bins
+in the table plane), the split `hindsight evaluate` makes of ours.
+
 Output: --out FILE gets one JSON line per epoch with the keys of our
 metrics.jsonl that the plots read: epoch, env_steps, updates, wall_s,
 test_success, train_success.
@@ -684,6 +689,55 @@ def keep_epochs_up_to(out, epoch):
     os.replace(out + '.part', out)
 
 
+def wilson(successes, n, z=1.96):
+    """95 % Wilson interval of a success share, as `hindsight evaluate` gives it."""
+    if n == 0:
+        return [0.0, 1.0]
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return [max(0.0, centre - half), min(1.0, centre + half)]
+
+
+def share(successes, n):
+    return {'episodes': n, 'successes': successes, 'success': successes / n if n else 0.0,
+            'interval_95': wilson(successes, n)}
+
+
+EVALUATE_SEED_BASE = 1_000_000  # far from the training envs' seed + i
+
+
+def evaluate(env_id, policy, episodes, seed):
+    """The checkpoint's policy, deterministic, on `episodes` fresh episodes
+    (env reset seeds EVALUATE_SEED_BASE + seed * episodes + i), success at the
+    episode's last step; also split by the goal's distance from the object at
+    reset in the table plane, 10 cm bins, as `hindsight evaluate` splits ours."""
+    env = gym.make(env_id)
+    bins = {}
+    total = 0
+    for i in range(episodes):
+        obs, _ = env.reset(seed=EVALUATE_SEED_BASE + seed * episodes + i)
+        d = float(np.linalg.norm(obs['achieved_goal'][:2] - obs['desired_goal'][:2]))
+        info = {}
+        done = False
+        while not done:
+            u = policy.get_actions(obs['observation'], obs['achieved_goal'], obs['desired_goal'])
+            obs, _, term, trunc, info = env.step(np.clip(u, env.action_space.low, env.action_space.high))
+            done = term or trunc
+        ok = int(info.get('is_success', 0.0) > 0.5)
+        total += ok
+        b = int(d / 0.1)
+        n, k = bins.get(b, (0, 0))
+        bins[b] = (n + 1, k + ok)
+    return {
+        'env': env_id,
+        'run_seed': seed,
+        'all': share(total, episodes),
+        'by_goal_distance': [dict(from_m=round(b * 0.1, 1), to_m=round((b + 1) * 0.1, 1), **share(k, n))
+                             for b, (n, k) in sorted(bins.items())],
+    }
+
+
 # ---------------------------------------------------------------- her.py train, config.py
 def main():
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
@@ -702,7 +756,12 @@ def main():
     p.add_argument('--checkpoint', default=None,
                    help='save the whole run state here after every epoch; if the file exists, '
                         'resume from it (the same run arguments are required)')
+    p.add_argument('--evaluate', type=int, default=None, metavar='N',
+                   help='train nothing: score the --checkpoint\'s policy on N fresh test episodes, '
+                        'split by goal distance, as JSON on stdout (the run arguments are required)')
     args = p.parse_args()
+    if args.evaluate is not None and not (args.checkpoint and os.path.exists(args.checkpoint)):
+        p.error('--evaluate needs an existing --checkpoint')
     if args.epochs is None and args.total_env_steps is None:
         p.error('give --epochs or --total-env-steps (or both)')
 
@@ -753,10 +812,11 @@ def main():
                               use_target_net=params['test_with_polyak'], **common)
     n_test_rollouts = -(-args.test_episodes // params['rollout_batch_size'])
 
+    log = sys.stderr if args.evaluate is not None else sys.stdout  # stdout: the report
     print(f"her_fetch: {args.env} T={T} gamma={gamma:.4f} dims={dims} seed={args.seed} "
           f"cycles={args.cycles} rollouts/cycle={params['rollout_batch_size']} "
           f"batches={args.batches} test_episodes={args.test_episodes} threads={args.threads} "
-          f"torch {torch.__version__}", flush=True)
+          f"torch {torch.__version__}", flush=True, file=log)
     for path in (args.out, args.checkpoint):
         if path:
             os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
@@ -766,7 +826,13 @@ def main():
     if args.checkpoint and os.path.exists(args.checkpoint):
         progress = load_checkpoint(args.checkpoint, args, policy, venv, rollout_worker, evaluator)
         print(f"her_fetch: resumed from {args.checkpoint} after epoch {progress['epoch']} "
-              f"({rollout_worker.env_steps} env steps)", flush=True)
+              f"({rollout_worker.env_steps} env steps)", flush=True, file=log)
+    if args.evaluate is not None:
+        report = evaluate(args.env, policy, args.evaluate, args.seed)
+        report['after_env_steps'] = rollout_worker.env_steps
+        json.dump(report, sys.stdout, indent=1)
+        sys.stdout.write('\n')
+        return
     if args.checkpoint and args.out:
         # The curve holds what the checkpoint holds: nothing for a fresh start.
         keep_epochs_up_to(args.out, progress['epoch'])

@@ -5,7 +5,8 @@
 # each run keeps its whole state in runs/her-fetch/ENV-seed-S.pkl after every
 # epoch, so rerunning the same line goes on where it stopped; a seed whose
 # curve is already in docs/results/fetch-her-baselines/ is skipped. A
-# finished run's curve is copied there (one JSON line per epoch). To run a
+# finished run's curve is copied there (one JSON line per epoch), beside its
+# final policy's score on 1,000 fresh test episodes (NAME-seed-S.evaluate.json). To run a
 # seed again from scratch, remove its curve there and its two files
 # (NAME-seed-S.pkl, NAME-seed-S.jsonl) in runs/her-fetch/.
 #   bench/peer/references.sh slide                    # one task, its seeds
@@ -48,8 +49,12 @@ for name in "$@"; do
             --out "$work/$curve" --checkpoint "$work/$name-seed-$seed.pkl")
         echo "== $name seed $seed: ${cmd[*]}"
         "${cmd[@]}"
+        # Its final policy on 1,000 fresh test episodes, split by goal
+        # distance, as `hindsight evaluate` scores ours.
+        "${cmd[@]}" --evaluate 1000 > "$work/$name-seed-$seed.evaluate.json.part"
+        mv "$work/$name-seed-$seed.evaluate.json.part" "$dst/$name-seed-$seed.evaluate.json"
         cp "$work/$curve" "$dst/$curve"
-        echo "THREADS=${THREADS:-2} bench/peer/references.sh $name   # its seed $seed ran: ${cmd[*]}; then its curve was copied here" >> "$dst/COMMAND"
+        echo "THREADS=${THREADS:-2} bench/peer/references.sh $name   # its seed $seed ran: ${cmd[*]}; then the same with --evaluate 1000 > $dst/$name-seed-$seed.evaluate.json; then its curve was copied here" >> "$dst/COMMAND"
         echo "== $name seed $seed: finished, $dst/$curve"
     done
 done
