@@ -726,7 +726,7 @@ def evaluate(env_id, policy, episodes, seed):
             done = term or trunc
         ok = int(info.get('is_success', 0.0) > 0.5)
         total += ok
-        b = int(d / 0.1)
+        b = int(d * 100 / 10)  # as hindsight evaluate bins: floor(cm / 10)
         n, k = bins.get(b, (0, 0))
         bins[b] = (n + 1, k + ok)
     return {
@@ -760,6 +760,8 @@ def main():
                    help='train nothing: score the --checkpoint\'s policy on N fresh test episodes, '
                         'split by goal distance, as JSON on stdout (the run arguments are required)')
     args = p.parse_args()
+    if args.evaluate is not None and args.evaluate < 1:
+        p.error('--evaluate needs at least 1 episode')
     if args.evaluate is not None and not (args.checkpoint and os.path.exists(args.checkpoint)):
         p.error('--evaluate needs an existing --checkpoint')
     if args.epochs is None and args.total_env_steps is None:

@@ -372,7 +372,8 @@ impl Fetch {
                 .translation(axis * PAD_HALF[1])
                 .friction(1.5)
                 // Max: the pads' restitution, not its mean with the puck's 0,
-                // is what a strike sees; the table's contacts stay dead.
+                // is what a strike sees; the puck's contact with the table
+                // stays dead (and the pads are held above the table).
                 .restitution(if slide { SLIDE_PAD_RESTITUTION } else { 0.0 })
                 .restitution_combine_rule(CoefficientCombineRule::Max)
                 // Free fingers as heavy as the cube and more: a light pad

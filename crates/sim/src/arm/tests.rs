@@ -26,7 +26,8 @@ fn scripted_controllers_solve_every_task() {
         (Task::Reach, 0.95),
         (Task::Push, 0.95),
         (Task::PickAndPlace, 0.95),
-        (Task::Slide, 0.5),
+        // The scripted strike solves 0.99 of these: hold it near there.
+        (Task::Slide, 0.95),
     ]
     .into_iter()
     .map(|(task, need)| (task, success_rate(task, 100), need))
