@@ -81,6 +81,9 @@ pub fn reset_stats(task: Task, n: usize) -> ResetStats {
     }
 }
 
+/// How long a coast or a strike is followed before it counts as ended, s.
+const PROBE_SECONDS: f32 = 5.0;
+
 /// A puck on the Slide table set moving along +x at `speed` (m/s) from
 /// 0.1 m inside the table's near end, the gripper idle elsewhere.
 #[derive(Debug, Clone, Serialize)]
@@ -113,7 +116,7 @@ pub fn coast(speed: f64) -> Coast {
         stopped_after_s: None,
         fell_off: false,
     };
-    let steps = (5.0 / super::CONTROL_DT) as usize;
+    let steps = (PROBE_SECONDS / super::CONTROL_DT) as usize;
     for k in 1..=steps {
         env.step(&[0.0; 4]);
         let (p, v) = env.object_motion();
@@ -175,7 +178,7 @@ pub fn strike(a: f64, k: usize, dy: f64) -> Strike {
         dy_out: 0.0,
         fell: false,
     };
-    let steps = (5.0 / super::CONTROL_DT) as usize;
+    let steps = (PROBE_SECONDS / super::CONTROL_DT) as usize;
     for step in 0..steps {
         let before = env.grip();
         let x = if step < k { a as f32 } else { 0.0 };
@@ -200,6 +203,17 @@ pub fn strike(a: f64, k: usize, dy: f64) -> Strike {
         }
     }
     out
+}
+
+/// The strikes `sim fidelity` reports, the grid of `fetch_resets.py
+/// --strike`: three action sizes held 2 to 12 steps, then a full-speed
+/// strike 6 steps long from three offsets to the side.
+pub fn strike_probe() -> Vec<Strike> {
+    let square = [0.25, 0.5, 1.0]
+        .into_iter()
+        .flat_map(|a| [2, 3, 4, 5, 6, 8, 10, 12].map(|k| strike(a, k, 0.0)));
+    let offset = [0.005, 0.01, 0.02].map(|dy| strike(1.0, 6, dy));
+    square.chain(offset).collect()
 }
 
 #[cfg(test)]

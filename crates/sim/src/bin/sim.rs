@@ -85,19 +85,10 @@ fn main() -> std::process::ExitCode {
                 .into_iter()
                 .map(fidelity::coast)
                 .collect();
-            let mut strikes: Vec<fidelity::Strike> = Vec::new();
-            for a in [0.25, 0.5, 1.0] {
-                for k in [2, 3, 4, 5, 6, 8, 10, 12] {
-                    strikes.push(fidelity::strike(a, k, 0.0));
-                }
-            }
-            for dy in [0.005, 0.01, 0.02] {
-                strikes.push(fidelity::strike(1.0, 6, dy));
-            }
             let out = serde_json::json!({
                 "resets": tasks,
                 "slide_coast": coast,
-                "slide_strike": strikes,
+                "slide_strike": fidelity::strike_probe(),
             });
             println!("{}", serde_json::to_string_pretty(&out).unwrap_or_default());
             std::process::ExitCode::SUCCESS
