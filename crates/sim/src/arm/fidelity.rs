@@ -440,15 +440,23 @@ mod tests {
 
     #[test]
     fn a_strike_sends_the_puck_off_as_fetchs_does() {
-        // FetchSlide-v4 (`fetch_resets.py --strike`): a full-speed strike
-        // from 0.1 m sends the puck off at 1.26 times the gripper's speed,
-        // and where it ends does not depend on how long the action is held.
-        let short = strike(1.0, 3, 0.0);
-        let long = strike(1.0, 12, 0.0);
-        let ratio = short.puck_peak_speed / short.grip_peak_speed;
-        assert!((1.18..=1.34).contains(&ratio), "{short:?}");
-        assert!((short.dx - long.dx).abs() < 0.01, "{short:?} {long:?}");
-        assert!(short.dx > 0.45 && short.dy_out.abs() < 0.02, "{short:?}");
+        // FetchSlide-v4 (`fetch_resets.py --strike`): a strike from 0.1 m
+        // sends the puck off at 1.26 times the gripper's speed at full
+        // action, 1.38 at half and 1.58 at a quarter, and where it ends does
+        // not depend on how long the action is held.
+        for (a, k_short, k_long, lo, hi) in [
+            (1.0, 3, 12, 1.18, 1.34),
+            (0.5, 6, 12, 1.30, 1.48),
+            (0.25, 10, 12, 1.45, 1.65),
+        ] {
+            let short = strike(a, k_short, 0.0);
+            let long = strike(a, k_long, 0.0);
+            let ratio = short.puck_peak_speed / short.grip_peak_speed;
+            assert!((lo..=hi).contains(&ratio), "{ratio:.2}: {short:?}");
+            assert!((short.dx - long.dx).abs() < 0.01, "{short:?} {long:?}");
+            assert!(short.dy_out.abs() < 0.02, "{short:?}");
+        }
+        assert!(strike(1.0, 3, 0.0).dx > 0.45);
     }
 
     #[test]

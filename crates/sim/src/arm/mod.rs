@@ -42,12 +42,47 @@ pub const CONTROL_DT: f32 = 0.04;
 pub const GRIP_STEP: f32 = 0.033;
 const SUBSTEPS: usize = 7;
 pub const DISTANCE_THRESHOLD: f32 = 0.05;
-/// Fetch's puck leaves a full-speed strike at 1.26 times the gripper's
-/// speed (MuJoCo's soft contact gives some back), where a dead contact here
-/// carried it at the gripper's speed for as long as the gripper pushed; 0.5
-/// makes ours leave at 1.26 times too (`sim fidelity`, beside
-/// `bench/peer/fetch_resets.py --strike`).
-pub const SLIDE_PAD_RESTITUTION: f32 = 0.5;
+/// How much a Slide strike gives back: the pad–puck pair's restitution at
+/// approach speed `v` (m/s), `STRIKE_BOUNCE.0 · v^STRIKE_BOUNCE.1`, at most
+/// `STRIKE_BOUNCE_MAX`. Fetch's puck leaves a strike at 1.26 times the
+/// gripper's speed at full action, 1.38 at half and 1.58 at a quarter
+/// (MuJoCo's soft contact gives more back the slower it is hit); one
+/// coefficient here gave 1.26, 1.12 and 1.0. This curve gives 1.25, 1.41
+/// and 1.55 (`sim fidelity`, beside `bench/peer/fetch_resets.py --strike`).
+pub const STRIKE_BOUNCE: (f32, f32) = (0.26, -0.85);
+/// Below 1: rapier bounces a contact of restitution 1 or more even at rest.
+pub const STRIKE_BOUNCE_MAX: f32 = 0.95;
+/// Slide's contacts are made within 2 mm instead of rapier's default 2 cm:
+/// with the default, a strike slower than about 0.3 m/s gave no bounce at
+/// any restitution (0.9 still sent the puck off at the gripper's speed).
+pub const SLIDE_PREDICTION_DISTANCE: f32 = 0.002;
+
+/// The restitution of a strike at approach speed `v` (m/s).
+pub fn strike_restitution(v: f32) -> f32 {
+    (STRIKE_BOUNCE.0 * v.max(1e-3).powf(STRIKE_BOUNCE.1)).min(STRIKE_BOUNCE_MAX)
+}
+
+/// Sets the Slide pads' restitution with the puck from each contact's
+/// approach speed (`strike_restitution`). Only the pads ask for it, and
+/// only their pairs with a moving body (the puck) bounce: with the table
+/// and the floor they stay dead.
+struct StrikeBounce;
+
+impl PhysicsHooks for StrikeBounce {
+    fn modify_solver_contacts(&self, ctx: &mut ContactModificationContext) {
+        let (Some(b1), Some(b2)) = (ctx.rigid_body1, ctx.rigid_body2) else {
+            return;
+        };
+        let (r1, r2) = (&ctx.bodies[b1], &ctx.bodies[b2]);
+        if !(r1.is_dynamic() && r2.is_dynamic()) {
+            return;
+        }
+        let dv = r1.linvel() - r2.linvel();
+        if let Some(m) = ctx.rigid_mut() {
+            *m.restitution = strike_restitution(dv.dot(*m.normal).abs());
+        }
+    }
+}
 /// The hand's pull towards its target: N/m, N·s/m, and the most force (N).
 const HAND_STIFFNESS: f32 = 6000.0;
 const HAND_DAMPING: f32 = 150.0;
@@ -306,6 +341,9 @@ impl Fetch {
             w.integration_parameters.contact_softness.natural_frequency = 200.0;
         }
         let slide = self.task == Task::Slide;
+        if slide {
+            w.integration_parameters.normalized_prediction_distance = SLIDE_PREDICTION_DISTANCE;
+        }
         let (centre, half) = self.task.table();
         let table =
             RigidBodyBuilder::fixed().translation(Vec3::new(centre[0], centre[1], TABLE_TOP - 0.2));
@@ -371,11 +409,11 @@ impl Fetch {
             let col = ColliderBuilder::cuboid(PAD_HALF[0], PAD_HALF[1], PAD_HALF[2])
                 .translation(axis * PAD_HALF[1])
                 .friction(1.5)
-                // Max: the pads' restitution, not its mean with the puck's 0,
-                // is what a strike sees; the puck's contact with the table
-                // stays dead (and the pads are held above the table).
-                .restitution(if slide { SLIDE_PAD_RESTITUTION } else { 0.0 })
-                .restitution_combine_rule(CoefficientCombineRule::Max)
+                .active_hooks(if slide {
+                    ActiveHooks::MODIFY_SOLVER_CONTACTS
+                } else {
+                    ActiveHooks::empty()
+                })
                 // Free fingers as heavy as the cube and more: a light pad
                 // jitters on a squeezed cube, which then creeps out.
                 .density(if self.task.gripper_free() {
@@ -695,7 +733,7 @@ impl Fetch {
         let tool = |f: &kinematics::Frames| Pose::from_parts(v3(&f.points[7]), quat(&f.tool));
         self.glide(self.mocap, tool(&from), tool(&to));
         for _ in 0..SUBSTEPS {
-            self.world.step();
+            self.world.step_with_events(&StrikeBounce, &());
         }
         self.prev_grip = self.grip;
         let g = self.world.bodies[self.palm].translation();
@@ -803,7 +841,7 @@ pub fn bench(task: Task, seconds: f64, allocs: impl Fn() -> u64) -> BenchResult 
     let before = allocs();
     let t = std::time::Instant::now();
     for _ in 0..1000 * SUBSTEPS {
-        env.world.step();
+        env.world.step_with_events(&StrikeBounce, &());
     }
     let physics_us_per_step = t.elapsed().as_secs_f64() * 1e6 / 1000.0;
     let physics = (allocs() - before) as f64 / 1000.0;
