@@ -224,10 +224,15 @@ def grasp_probe(env, seeds=10):
 STRIKE_ACTIONS = (0.25, 0.5, 1.0)
 STRIKE_HOLDS = (2, 3, 4, 5, 6, 8, 10, 12)
 STRIKE_SIDE_OFFSETS = (0.005, 0.01, 0.02)
+# Where in its stride the gripper meets the puck changes the bounce: the
+# start distances of the gap probe (`fidelity::STRIKE_GAPS`), each action
+# held 16 steps, long enough to reach the furthest at a quarter action.
+STRIKE_GAPS = (0.07, 0.08, 0.09, 0.1, 0.11, 0.12, 0.13)
+STRIKE_GAP_HOLD = 16
 
 
-def strike_run(env, a, k, dy):
-    """FetchSlide: the puck at rest 0.1 m ahead of the grip site (dy to the
+def strike_run(env, a, k, dy, gap=0.1):
+    """FetchSlide: the puck at rest gap (m) ahead of the grip site (dy to the
     side), action a along +x held k steps, then zero until the puck stops,
     falls or MAX_COAST_S pass. The same strike as `sim fidelity`'s."""
     u = env.unwrapped
@@ -236,7 +241,7 @@ def strike_run(env, a, k, dy):
     site = m.site("robot0:grip").id
     env.reset(seed=0)
     g = d.site_xpos[site].copy()
-    d.qpos[qa : qa + 7] = [g[0] + 0.1, g[1] + dy, u.height_offset, 1.0, 0.0, 0.0, 0.0]
+    d.qpos[qa : qa + 7] = [g[0] + gap, g[1] + dy, u.height_offset, 1.0, 0.0, 0.0, 0.0]
     d.qvel[va : va + 6] = 0.0
     mujoco.mj_forward(m, d)
     start = d.qpos[qa : qa + 3].copy()
@@ -254,6 +259,7 @@ def strike_run(env, a, k, dy):
         "a": a,
         "k": k,
         "dy": dy,
+        "gap": gap,
         "grip_peak_speed": grip_peak,
         "puck_peak_speed": puck_peak,
         "dx": float(d.qpos[qa] - start[0]),
@@ -265,6 +271,10 @@ def strike_run(env, a, k, dy):
 def strike_probe(env):
     runs = [strike_run(env, a, k, 0.0) for a in STRIKE_ACTIONS for k in STRIKE_HOLDS]
     return runs + [strike_run(env, 1.0, 6, dy) for dy in STRIKE_SIDE_OFFSETS]
+
+
+def strike_gap_probe(env):
+    return [strike_run(env, a, STRIKE_GAP_HOLD, 0.0, gap) for a in STRIKE_ACTIONS for gap in STRIKE_GAPS]
 
 
 def object_joint(env):
@@ -423,7 +433,7 @@ def main():
     gym.register_envs(gymnasium_robotics)
     if args.strike:
         env = gym.make("FetchSlide-v4")
-        json.dump({"versions": {"mujoco": mujoco.__version__}, "slide_strike": strike_probe(env)}, sys.stdout, indent=1)
+        json.dump({"versions": {"mujoco": mujoco.__version__}, "slide_strike": strike_probe(env), "slide_strike_gaps": strike_gap_probe(env)}, sys.stdout, indent=1)
         sys.stdout.write("\n")
         return
     if args.grasp:

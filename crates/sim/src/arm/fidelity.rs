@@ -139,7 +139,7 @@ pub fn coast(speed: f64) -> Coast {
     out
 }
 
-/// A strike on the Slide puck: the puck at rest 0.1 m ahead of the
+/// A strike on the Slide puck: the puck at rest `gap` ahead of the
 /// gripper (and `dy` to the side), the action `a` along +x held for `k`
 /// env steps, then zero until the puck stops, falls or 5 s pass. Set beside
 /// the same strike in MuJoCo (`bench/peer/fetch_resets.py --strike`).
@@ -148,6 +148,7 @@ pub struct Strike {
     pub a: f64,
     pub k: usize,
     pub dy: f64,
+    pub gap: f64,
     /// The gripper's fastest step, m/s.
     pub grip_peak_speed: f64,
     /// The puck's fastest, m/s: its speed when the strike lets it go.
@@ -159,11 +160,16 @@ pub struct Strike {
 }
 
 pub fn strike(a: f64, k: usize, dy: f64) -> Strike {
+    strike_from(0.1, a, k, dy)
+}
+
+/// `strike` with the puck `gap` (m) ahead of the gripper.
+pub fn strike_from(gap: f64, a: f64, k: usize, dy: f64) -> Strike {
     let mut env = Fetch::new(Task::Slide);
     env.reset(0);
     let g = env.grip();
     let start = [
-        g[0] + 0.1,
+        g[0] + gap as f32,
         g[1] + dy as f32,
         TABLE_TOP + super::PUCK_HALF_HEIGHT,
     ];
@@ -172,6 +178,7 @@ pub fn strike(a: f64, k: usize, dy: f64) -> Strike {
         a,
         k,
         dy,
+        gap,
         grip_peak_speed: 0.0,
         puck_peak_speed: 0.0,
         dx: 0.0,
@@ -214,6 +221,21 @@ pub fn strike_probe() -> Vec<Strike> {
         .flat_map(|a| [2, 3, 4, 5, 6, 8, 10, 12].map(|k| strike(a, k, 0.0)));
     let offset = [0.005, 0.01, 0.02].map(|dy| strike(1.0, 6, dy));
     square.chain(offset).collect()
+}
+
+/// Where in its stride the gripper meets the puck changes the bounce, in
+/// MuJoCo as here: the strikes of `strike_gap_probe` start the puck at
+/// these distances (m) ahead of the gripper.
+pub const STRIKE_GAPS: [f64; 7] = [0.07, 0.08, 0.09, 0.1, 0.11, 0.12, 0.13];
+
+/// The three action sizes, held 16 steps (long enough to reach the
+/// furthest puck at a quarter action), from each of `STRIKE_GAPS`: the
+/// grid of `fetch_resets.py --strike`'s `slide_strike_gaps`.
+pub fn strike_gap_probe() -> Vec<Strike> {
+    [0.25, 0.5, 1.0]
+        .into_iter()
+        .flat_map(|a| STRIKE_GAPS.map(|gap| strike_from(gap, a, 16, 0.0)))
+        .collect()
 }
 
 #[cfg(test)]
@@ -440,19 +462,27 @@ mod tests {
 
     #[test]
     fn a_strike_sends_the_puck_off_as_fetchs_does() {
-        // FetchSlide-v4 (`fetch_resets.py --strike`): a strike from 0.1 m
-        // sends the puck off at 1.26 times the gripper's speed at full
-        // action, 1.38 at half and 1.58 at a quarter, and where it ends does
-        // not depend on how long the action is held.
-        for (a, k_short, k_long, lo, hi) in [
-            (1.0, 3, 12, 1.18, 1.34),
-            (0.5, 6, 12, 1.30, 1.48),
-            (0.25, 10, 12, 1.45, 1.65),
-        ] {
+        // FetchSlide-v4 (`fetch_resets.py --strike`, `slide_strike_gaps`):
+        // over start distances 0.07 - 0.13 m the puck leaves a strike at
+        // 1.32 times the gripper's speed on average at full action, 1.41 at
+        // half and 1.58 at a quarter.
+        let probe = strike_gap_probe();
+        for (a, lo, hi) in [(1.0, 1.24, 1.40), (0.5, 1.30, 1.50), (0.25, 1.40, 1.70)] {
+            let ratios: Vec<f64> = probe
+                .iter()
+                .filter(|s| s.a == a)
+                .map(|s| s.puck_peak_speed / s.grip_peak_speed)
+                .collect();
+            let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
+            assert!(
+                (lo..=hi).contains(&mean),
+                "{a}: {mean:.2} from {ratios:.2?}"
+            );
+        }
+        // Where it ends does not depend on how long the action is held.
+        for (a, k_short, k_long) in [(1.0, 3, 12), (0.5, 6, 12), (0.25, 10, 12)] {
             let short = strike(a, k_short, 0.0);
             let long = strike(a, k_long, 0.0);
-            let ratio = short.puck_peak_speed / short.grip_peak_speed;
-            assert!((lo..=hi).contains(&ratio), "{ratio:.2}: {short:?}");
             assert!((short.dx - long.dx).abs() < 0.01, "{short:?} {long:?}");
             assert!(short.dy_out.abs() < 0.02, "{short:?}");
         }

@@ -44,13 +44,16 @@ const SUBSTEPS: usize = 7;
 pub const DISTANCE_THRESHOLD: f32 = 0.05;
 /// How much a Slide strike gives back: the pad–puck pair's restitution at
 /// approach speed `v` (m/s), `STRIKE_BOUNCE.0 · v^STRIKE_BOUNCE.1`, at most
-/// `STRIKE_BOUNCE_MAX`. Fetch's puck leaves a strike at 1.26 times the
-/// gripper's speed at full action, 1.38 at half and 1.58 at a quarter
-/// (MuJoCo's soft contact gives more back the slower it is hit); one
-/// coefficient here gave 1.26, 1.12 and 1.0. This curve gives 1.25, 1.41
-/// and 1.55 (`sim fidelity`, beside `bench/peer/fetch_resets.py --strike`).
-pub const STRIKE_BOUNCE: (f32, f32) = (0.26, -0.85);
+/// `STRIKE_BOUNCE_MAX`. Fetch's puck leaves a strike at 1.32 times the
+/// gripper's speed at full action, 1.41 at half and 1.58 at a quarter, on
+/// average over where in its stride the gripper meets it (MuJoCo's soft
+/// contact gives more back the slower it is hit); one coefficient here gave
+/// 1.26, 1.12 and 1.0. This curve gives 1.32, 1.37 and 1.47 (`sim
+/// fidelity`'s `slide_strike_gaps`, beside `bench/peer/fetch_resets.py
+/// --strike`).
+pub const STRIKE_BOUNCE: (f32, f32) = (0.36, -0.75);
 /// Below 1: rapier bounces a contact of restitution 1 or more even at rest.
+/// Binds below 0.26 m/s, so a quarter-action strike gets it.
 pub const STRIKE_BOUNCE_MAX: f32 = 0.95;
 /// Slide's contacts are made within 2 mm instead of rapier's default 2 cm:
 /// with the default, a strike slower than about 0.3 m/s gave no bounce at

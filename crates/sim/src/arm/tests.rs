@@ -26,7 +26,7 @@ fn scripted_controllers_solve_every_task() {
         (Task::Reach, 0.95),
         (Task::Push, 0.95),
         (Task::PickAndPlace, 0.95),
-        // The scripted strike solves 0.99 of these: hold it near there.
+        // The scripted strike solves 1.00 of these: hold it near there.
         (Task::Slide, 0.95),
     ]
     .into_iter()

@@ -89,6 +89,7 @@ fn main() -> std::process::ExitCode {
                 "resets": tasks,
                 "slide_coast": coast,
                 "slide_strike": fidelity::strike_probe(),
+                "slide_strike_gaps": fidelity::strike_gap_probe(),
             });
             println!("{}", serde_json::to_string_pretty(&out).unwrap_or_default());
             std::process::ExitCode::SUCCESS
