@@ -212,11 +212,15 @@ pub fn strike_from(gap: f64, a: f64, k: usize, dy: f64) -> Strike {
     out
 }
 
+/// The action sizes every strike probe uses (`STRIKE_ACTIONS` in
+/// `fetch_resets.py`).
+pub const STRIKE_ACTIONS: [f64; 3] = [0.25, 0.5, 1.0];
+
 /// The strikes `sim fidelity` reports, the grid of `fetch_resets.py
 /// --strike`: three action sizes held 2 to 12 steps, then a full-speed
 /// strike 6 steps long from three offsets to the side.
 pub fn strike_probe() -> Vec<Strike> {
-    let square = [0.25, 0.5, 1.0]
+    let square = STRIKE_ACTIONS
         .into_iter()
         .flat_map(|a| [2, 3, 4, 5, 6, 8, 10, 12].map(|k| strike(a, k, 0.0)));
     let offset = [0.005, 0.01, 0.02].map(|dy| strike(1.0, 6, dy));
@@ -227,14 +231,15 @@ pub fn strike_probe() -> Vec<Strike> {
 /// MuJoCo as here: the strikes of `strike_gap_probe` start the puck at
 /// these distances (m) ahead of the gripper.
 pub const STRIKE_GAPS: [f64; 7] = [0.07, 0.08, 0.09, 0.1, 0.11, 0.12, 0.13];
+/// Long enough to reach the furthest of `STRIKE_GAPS` at a quarter action.
+pub const STRIKE_GAP_HOLD: usize = 16;
 
-/// The three action sizes, held 16 steps (long enough to reach the
-/// furthest puck at a quarter action), from each of `STRIKE_GAPS`: the
-/// grid of `fetch_resets.py --strike`'s `slide_strike_gaps`.
+/// Each of `STRIKE_ACTIONS`, held `STRIKE_GAP_HOLD` steps, from each of
+/// `STRIKE_GAPS`: the grid of `fetch_resets.py --strike`'s `slide_strike_gaps`.
 pub fn strike_gap_probe() -> Vec<Strike> {
-    [0.25, 0.5, 1.0]
+    STRIKE_ACTIONS
         .into_iter()
-        .flat_map(|a| STRIKE_GAPS.map(|gap| strike_from(gap, a, 16, 0.0)))
+        .flat_map(|a| STRIKE_GAPS.map(|gap| strike_from(gap, a, STRIKE_GAP_HOLD, 0.0)))
         .collect()
 }
 

@@ -68,7 +68,7 @@ pub fn strike_restitution(v: f32) -> f32 {
 /// Sets the Slide pads' restitution with the puck from each contact's
 /// approach speed (`strike_restitution`). Only the pads ask for it, and
 /// only their pairs with a moving body (the puck) bounce: with the table
-/// and the floor they stay dead.
+/// and the floor they are dead.
 struct StrikeBounce;
 
 impl PhysicsHooks for StrikeBounce {
