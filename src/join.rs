@@ -41,17 +41,9 @@ impl Host {
     fn start(&mut self, r: Role) -> Result<()> {
         let restarts = self.procs.get(&r).map_or(0, |p| p.restarts);
         let child = self.spawner.spawn(r, restarts, 0)?;
-        self.procs.insert(
-            r,
-            Proc {
-                child: Some(child),
-                restarts,
-                in_a_row: self.procs.get(&r).map_or(0, |p| p.in_a_row),
-                started: Instant::now(),
-                restart_at: None,
-                done_early: false,
-            },
-        );
+        let in_a_row = self.procs.get(&r).map_or(0, |p| p.in_a_row);
+        self.procs
+            .insert(r, Proc::started(child, restarts, in_a_row));
         Ok(())
     }
 
@@ -69,21 +61,15 @@ impl Host {
                 p.done_early = true;
                 continue;
             }
-            if p.started.elapsed() >= supervisor::HEALTHY {
-                p.in_a_row = 0;
-            }
             let log = self.log_dir.join(format!("{}.log", r.name()));
-            if p.in_a_row >= MAX_RESTARTS {
+            let Some(delay) = p.crashed() else {
                 bail!(
                     "{} keeps failing ({status}); giving up after {MAX_RESTARTS} restarts in a row; see {}",
                     r.name(),
                     log.display()
                 );
-            }
-            p.in_a_row += 1;
+            };
             p.restarts += 1;
-            let delay = supervisor::backoff(p.in_a_row);
-            p.restart_at = Some(Instant::now() + delay);
             eprintln!(
                 "{} exited ({status}); restarting it in {:.2} s (see {})",
                 r.name(),

@@ -99,7 +99,7 @@ pub struct Aggregator {
 }
 
 /// The restart counters a metrics line carries, by process kind.
-const RESTART_KINDS: [&str; 5] = ["actor", "learner", "replay", "evaluator", "link"];
+pub(crate) const RESTART_KINDS: [&str; 5] = ["actor", "learner", "replay", "evaluator", "link"];
 
 impl Aggregator {
     pub fn new(cfg: &RunConfig) -> Self {

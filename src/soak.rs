@@ -171,12 +171,10 @@ pub fn soak(o: &SoakOptions) -> Result<serde_json::Value> {
         "launcher_exit": status.code(),
         "outcome": summary["outcome"],
         "kills": kills,
-        "restarts": {
-            "replay": n("replay_restarts"),
-            "learner": n("learner_restarts"),
-            "actor": n("actor_restarts"),
-            "evaluator": n("evaluator_restarts"),
-        },
+        "restarts": crate::metrics::RESTART_KINDS
+            .iter()
+            .map(|k| (k.to_string(), json!(n(&format!("{k}_restarts")))))
+            .collect::<serde_json::Map<_, _>>(),
         "rejected": n("rejected"),
         "env_steps": n("env_steps"),
         "actor_env_steps": n("actor_env_steps"),

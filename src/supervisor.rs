@@ -24,7 +24,7 @@ pub(crate) const MAX_RESTARTS: u32 = 20;
 const FIRST_DELAY: Duration = Duration::from_millis(250);
 const MAX_DELAY: Duration = Duration::from_secs(30);
 /// A process that lived this long before it died starts a fresh series of delays.
-pub(crate) const HEALTHY: Duration = Duration::from_secs(60);
+const HEALTHY: Duration = Duration::from_secs(60);
 /// How long a process that exits 0 ("done") before the run has ended may
 /// wait for the learner's final word before that exit counts as a crash.
 const DONE_GRACE: Duration = Duration::from_secs(30);
@@ -87,6 +87,36 @@ pub(crate) struct Proc {
     pub restart_at: Option<Instant>,
     /// It exited 0 before the run ended (restarted unless the run ends soon).
     pub done_early: bool,
+}
+
+impl Proc {
+    /// A process just started, with its restart counts so far.
+    pub(crate) fn started(child: Child, restarts: u32, in_a_row: u32) -> Proc {
+        Proc {
+            child: Some(child),
+            restarts,
+            in_a_row,
+            started: Instant::now(),
+            restart_at: None,
+            done_early: false,
+        }
+    }
+
+    /// Books a failed exit: schedules the restart after its back-off and
+    /// returns the delay, or None when it has failed MAX_RESTARTS times in a
+    /// row. A process that lived HEALTHY or longer starts a fresh series.
+    pub(crate) fn crashed(&mut self) -> Option<Duration> {
+        if self.started.elapsed() >= HEALTHY {
+            self.in_a_row = 0;
+        }
+        if self.in_a_row >= MAX_RESTARTS {
+            return None;
+        }
+        self.in_a_row += 1;
+        let delay = backoff(self.in_a_row);
+        self.restart_at = Some(Instant::now() + delay);
+        Some(delay)
+    }
 }
 
 pub(crate) struct Spawner {
@@ -247,7 +277,7 @@ pub(crate) fn stop_all(procs: &mut HashMap<Role, Proc>) {
 }
 
 /// Delay before restart number `n` in a row (1-based).
-pub(crate) fn backoff(n: u32) -> Duration {
+fn backoff(n: u32) -> Duration {
     let d = FIRST_DELAY.saturating_mul(1u32 << n.saturating_sub(1).min(16));
     d.min(MAX_DELAY)
 }
@@ -286,17 +316,7 @@ impl<'a> Supervisor<'a> {
             if let Some((src, id)) = r.source() {
                 self.agg.started(src, id, child.id());
             }
-            self.procs.insert(
-                r,
-                Proc {
-                    child: Some(child),
-                    restarts: 0,
-                    in_a_row: 0,
-                    started: Instant::now(),
-                    restart_at: None,
-                    done_early: false,
-                },
-            );
+            self.procs.insert(r, Proc::started(child, 0, 0));
         }
         Ok(())
     }
@@ -369,10 +389,7 @@ impl<'a> Supervisor<'a> {
                 self.stop_port_holders(r);
             }
             let p = self.procs.get_mut(&r).expect("every role has a slot");
-            if lived >= HEALTHY {
-                p.in_a_row = 0;
-            }
-            if p.in_a_row >= MAX_RESTARTS {
+            let Some(delay) = p.crashed() else {
                 eprintln!(
                     "{} keeps failing ({status}); giving up after {MAX_RESTARTS} restarts in a row; see {}",
                     r.name(),
@@ -380,10 +397,7 @@ impl<'a> Supervisor<'a> {
                 );
                 outcome = Some(Outcome::Failed);
                 continue;
-            }
-            p.in_a_row += 1;
-            let delay = backoff(p.in_a_row);
-            p.restart_at = Some(Instant::now() + delay);
+            };
             eprintln!(
                 "{} exited ({status}) after {:.1} s; restarting it in {:.2} s (restart {}; see {})",
                 r.name(),
@@ -668,4 +682,43 @@ pub(crate) fn supervise(
     let outcome = run?;
     finished?;
     Ok(outcome)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn exited(lived: Duration) -> Proc {
+        Proc {
+            child: None,
+            restarts: 0,
+            in_a_row: 0,
+            started: Instant::now() - lived,
+            restart_at: None,
+            done_early: false,
+        }
+    }
+
+    #[test]
+    fn crashes_in_a_row_back_off_and_give_up_at_the_limit() {
+        let mut p = exited(Duration::ZERO);
+        let mut delays = Vec::new();
+        while let Some(d) = p.crashed() {
+            delays.push(d);
+            assert!(p.restart_at.is_some());
+        }
+        assert_eq!(delays.len(), MAX_RESTARTS as usize);
+        assert_eq!(delays[0], FIRST_DELAY);
+        assert_eq!(delays[1], FIRST_DELAY * 2);
+        assert!(delays.windows(2).all(|w| w[1] >= w[0]));
+        assert_eq!(*delays.last().unwrap(), MAX_DELAY);
+    }
+
+    #[test]
+    fn a_process_that_lived_long_enough_starts_a_fresh_series() {
+        let mut p = exited(HEALTHY);
+        p.in_a_row = MAX_RESTARTS;
+        assert_eq!(p.crashed(), Some(FIRST_DELAY));
+        assert_eq!(p.in_a_row, 1);
+    }
 }
