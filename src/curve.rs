@@ -32,6 +32,30 @@ pub fn describe(cfg: &RunConfig) -> String {
     format!("{task}, {her}")
 }
 
+/// Keys whose value a figure already shows: in `describe`, on the x axis
+/// (the budget), or in the title's seeds.
+const SHOWN: [&str; 6] = [
+    "env.bits",
+    "env.grasped_start",
+    "replay.strategy",
+    "replay.k",
+    "run.total_env_steps",
+    "run.seed",
+];
+
+/// The `--set` overrides (`key=value`) a figure's title must add to
+/// `describe` for the reader to know what ran: those it does not show.
+pub fn unshown(overrides: &[String]) -> Vec<&str> {
+    overrides
+        .iter()
+        .map(String::as_str)
+        .filter(|o| {
+            !o.split_once('=')
+                .is_some_and(|(k, _)| SHOWN.contains(&k.trim()))
+        })
+        .collect()
+}
+
 /// Points are (env steps, test success, train success if known).
 pub fn draw(cfg: &RunConfig, points: &[(f64, f64, Option<f64>)], out: &Path) -> anyhow::Result<()> {
     let mut test = Line::new(
@@ -77,5 +101,17 @@ mod tests {
         );
         let bits = RunConfig::load("bitflip15", &["replay.strategy=none".into()]).unwrap();
         assert_eq!(describe(&bits), "bitflip n = 15, no HER");
+    }
+
+    #[test]
+    fn a_title_adds_the_overrides_it_does_not_show() {
+        let sets: Vec<String> = [
+            "env.bits=30",
+            "run.total_env_steps=300000",
+            "run.epoch_env_steps=15000",
+        ]
+        .map(String::from)
+        .into();
+        assert_eq!(unshown(&sets), ["run.epoch_env_steps=15000"]);
     }
 }

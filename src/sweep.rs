@@ -6,7 +6,7 @@
 //! `results.md` and `curve.png` (mean test success with a band across
 //! seeds, one line per configuration).
 
-use crate::curve::describe;
+use crate::curve::{describe, unshown};
 use crate::metrics::{Evaluation, SOLVED};
 use crate::{LaunchOptions, Outcome};
 use anyhow::{Context, Result, bail};
@@ -571,7 +571,7 @@ fn draw_mean_curves(
         lines.push(seed_curve(label, k, &runs));
     }
     let seeds = seeds_drawn(aggs, seeds);
-    let title = if plan.variants.len() == 1 {
+    let mut title = if plan.variants.len() == 1 {
         format!("{}, seeds {seeds}", describe(cfg))
     } else {
         let by: Vec<&str> = plan.variants[0]
@@ -581,6 +581,10 @@ fn draw_mean_curves(
             .collect();
         format!("{} by {}, seeds {seeds}", cfg.env.kind, by.join(", "))
     };
+    let unshown = unshown(&plan.overrides);
+    if !unshown.is_empty() {
+        title = format!("{title}; {}", unshown.join(" "));
+    }
     let chart = Chart {
         title,
         x_label: "environment steps".into(),
