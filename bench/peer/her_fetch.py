@@ -711,13 +711,18 @@ def evaluate(env_id, policy, episodes, seed):
     """The checkpoint's policy, deterministic, on `episodes` fresh episodes
     (env reset seeds EVALUATE_SEED_BASE + seed * episodes + i), success at the
     episode's last step; also split by the goal's distance from the object at
-    reset in the table plane, 10 cm bins, as `hindsight evaluate` splits ours."""
+    reset in the table plane, 10 cm bins, and, where some goals lie on the
+    table and some in the air (PickAndPlace), by that: as `hindsight
+    evaluate` splits ours."""
     env = gym.make(env_id)
     bins = {}
+    sides = [[0, 0], [0, 0]]  # (episodes, successes): goal on the table, in the air
     total = 0
     for i in range(episodes):
         obs, _ = env.reset(seed=EVALUATE_SEED_BASE + seed * episodes + i)
         d = float(np.linalg.norm(obs['achieved_goal'][:2] - obs['desired_goal'][:2]))
+        # Above the object as it rests at reset, as our goal_in_the_air.
+        side = sides[int(obs['desired_goal'][2] > obs['achieved_goal'][2] + 0.001)]
         info = {}
         done = False
         while not done:
@@ -726,13 +731,20 @@ def evaluate(env_id, policy, episodes, seed):
             done = term or trunc
         ok = int(info.get('is_success', 0.0) > 0.5)
         total += ok
+        side[0] += 1
+        side[1] += ok
         b = int(d * 100 / 10)  # as hindsight evaluate bins: floor(cm / 10)
         n, k = bins.get(b, (0, 0))
         bins[b] = (n + 1, k + ok)
+    split = {}
+    if sides[0][0] and sides[1][0]:
+        split = {'goal_on_the_table': share(sides[0][1], sides[0][0]),
+                 'goal_in_the_air': share(sides[1][1], sides[1][0])}
     return {
         'env': env_id,
         'run_seed': seed,
         'all': share(total, episodes),
+        **split,
         'by_goal_distance': [dict(from_m=round(b * 0.1, 1), to_m=round((b + 1) * 0.1, 1), **share(k, n))
                              for b, (n, k) in sorted(bins.items())],
     }
