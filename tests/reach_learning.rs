@@ -13,7 +13,15 @@ const BUDGET: u64 = 10_000;
 fn ddpg_her_solves_reach_within_10k_steps() {
     let dir = TempDir::new("reach");
     let budget = format!("run.total_env_steps={BUDGET}");
-    let mut child = launch(&dir.0, "reach", &[&budget, "run.epoch_env_steps=1000"]);
+    let mut child = launch(
+        &dir.0,
+        "reach",
+        &[
+            &budget,
+            "run.epoch_env_steps=1000",
+            "learner.keep_policy_every=2500",
+        ],
+    );
     let status = wait_timeout(&mut child, Duration::from_secs(900)).expect("run finished in time");
     assert!(status.success(), "launcher exit: {status}");
     assert_clean(&dir.0);
@@ -67,4 +75,39 @@ fn ddpg_her_solves_reach_within_10k_steps() {
     assert!(s >= 0.9, "checkpoint success {s} on 200 fresh episodes");
     assert!(e["goal_in_the_air"].is_null(), "Reach has no object: {e}");
     assert!(e["by_goal_distance"].is_null(), "Reach has no object: {e}");
+
+    // The policies kept on the way (`learner.keep_policy_every`), each
+    // written as its env steps passed the name's; one read back and scored.
+    for at in [2_500u64, 5_000, 7_500] {
+        let kept = dir
+            .0
+            .join(format!("checkpoints/policy-{at}-steps.safetensors"));
+        let bytes = std::fs::read(&kept).unwrap_or_else(|e| panic!("{}: {e}", kept.display()));
+        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+        let steps: u64 = header["__metadata__"]["env_steps"]
+            .as_str()
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!(
+            (at..at + 1_000).contains(&steps),
+            "{}: kept at {steps}",
+            kept.display()
+        );
+    }
+    let out = std::process::Command::new(bin_dir().join("hindsight"))
+        .args(["evaluate", "--episodes", "50", "--run-dir"])
+        .arg(&dir.0)
+        .arg("--checkpoint")
+        .arg(dir.0.join("checkpoints/policy-7500-steps.safetensors"))
+        .output()
+        .expect("hindsight evaluate runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let e: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
+    assert_eq!(e["all"]["episodes"], 50);
 }

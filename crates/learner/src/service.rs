@@ -50,6 +50,14 @@ fn restorable(
     Ok(Some(st))
 }
 
+/// The first multiple of `every` above `steps`; never when `every` is 0.
+fn next_multiple(steps: u64, every: u64) -> u64 {
+    if every == 0 {
+        return u64::MAX;
+    }
+    (steps / every).saturating_add(1).saturating_mul(every)
+}
+
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
         return 0.0;
@@ -130,6 +138,9 @@ struct Learner<'a> {
     policy_sent: Instant,
     stats_seq: u64,
     finished: bool,
+    /// The env steps at which the next policy is kept on the way
+    /// (`learner.keep_policy_every`); never when that is 0.
+    next_kept_policy: u64,
     /// Last: fields drop in order, and the domain's node must outlive
     /// its ports (leaving the domain counts who is still in it).
     domain: Domain,
@@ -226,8 +237,12 @@ impl<'a> Learner<'a> {
             policy_sent: Instant::now(),
             stats_seq: 0,
             finished: false,
+            next_kept_policy: u64::MAX,
         };
         learner.restore()?;
+        // A restored learner keeps the next one after what it resumed at
+        // (the ones before are already in the run folder).
+        learner.next_kept_policy = next_multiple(learner.env_steps, l.keep_policy_every);
         learner.env_steps_base = learner.env_steps.max(env_steps_seen);
         if learner.env_steps_base > 0 {
             learner.sampled += l.checkpoint_every * l.batch_size as u64;
@@ -412,7 +427,50 @@ impl<'a> Learner<'a> {
             self.version += 1;
             self.send_policy(false)?;
         }
+        if self.env_steps >= self.next_kept_policy {
+            self.keep_policy()?;
+        }
         Ok(())
+    }
+
+    /// Writes the current policy (when finite) as the one kept at the
+    /// latest multiple of `learner.keep_policy_every` it has passed. One
+    /// that cannot be written costs that file, not the run.
+    fn keep_policy(&mut self) -> Result<()> {
+        let every = self.cfg.learner.keep_policy_every;
+        let at = self.env_steps / every * every;
+        self.next_kept_policy = next_multiple(self.env_steps, every);
+        let Some(dir) = self.checkpoints else {
+            return Ok(());
+        };
+        if !self.guard.policy_ok(self.algo.as_mut())? {
+            return Ok(());
+        }
+        let path = dir.join(protocol::run_folder::kept_policy(at));
+        match self.write_policy(&path) {
+            Ok(()) => tracing::info!(path = %path.display(), "policy kept"),
+            Err(e) => tracing::warn!("policy not kept: {e:#}"),
+        }
+        Ok(())
+    }
+
+    /// The current policy as a checkpoint file (`hindsight render` and
+    /// `hindsight evaluate` read it).
+    fn write_policy(&mut self, path: &Path) -> Result<()> {
+        let sizes = self.algo.policy_sizes().to_vec();
+        let (head, updates) = (self.algo.head(), self.algo.updates());
+        crate::checkpoint::Checkpoint {
+            head,
+            sizes: &sizes,
+            layout_hash: self.layout,
+            version: self.version,
+            env_steps: self.env_steps,
+            updates,
+            norm: &self.norm,
+            obs_dim: self.dims.obs,
+            weights: self.algo.policy_weights(),
+        }
+        .save(path)
     }
 
     /// Keeps the training state, when it is finite: in memory as the good
@@ -504,24 +562,27 @@ impl<'a> Learner<'a> {
         self.save_state()?;
         if let Some(dir) = self.checkpoints {
             let path = dir.join(protocol::run_folder::FINAL_POLICY);
-            let sizes = self.algo.policy_sizes().to_vec();
-            let (head, updates) = (self.algo.head(), self.algo.updates());
-            crate::checkpoint::Checkpoint {
-                head,
-                sizes: &sizes,
-                layout_hash: self.layout,
-                version: self.version,
-                env_steps: self.env_steps,
-                updates,
-                norm: &self.norm,
-                obs_dim: self.dims.obs,
-                weights: self.algo.policy_weights(),
-            }
-            .save(&path)?;
+            self.write_policy(&path)?;
             tracing::info!(path = %path.display(), "checkpoint written");
         }
         // Give subscribers a moment to take the final snapshot before the publisher goes.
         self.domain.sleep(Duration::from_millis(500));
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::next_multiple;
+
+    #[test]
+    fn policies_are_kept_at_each_multiple_after_where_a_learner_starts() {
+        assert_eq!(next_multiple(0, 100_000), 100_000);
+        assert_eq!(next_multiple(99_999, 100_000), 100_000);
+        // Exactly at one: that one was kept by the learner that got there.
+        assert_eq!(next_multiple(100_000, 100_000), 200_000);
+        assert_eq!(next_multiple(250_000, 100_000), 300_000);
+        assert_eq!(next_multiple(5, 0), u64::MAX);
+        assert_eq!(next_multiple(u64::MAX - 1, 1_000), u64::MAX);
     }
 }

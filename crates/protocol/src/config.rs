@@ -212,6 +212,11 @@ pub struct LearnerSection {
     /// targets, optimiser), from which a restarted learner goes on; 0: never.
     #[serde(default = "default_checkpoint_every")]
     pub checkpoint_every: u64,
+    /// Env steps between two policies kept in the run folder on the way
+    /// (`checkpoints/policy-N-steps.safetensors`, for `hindsight evaluate
+    /// --checkpoint`); 0: only the final one.
+    #[serde(default)]
+    pub keep_policy_every: u64,
 }
 
 impl LearnerSection {
@@ -235,6 +240,7 @@ impl LearnerSection {
             backend: default_backend(),
             threads: 1,
             checkpoint_every: default_checkpoint_every(),
+            keep_policy_every: 0,
         }
     }
 }
@@ -524,6 +530,13 @@ impl RunConfig {
             0,
             1_000_000_000,
         )?;
+        // Off, or few enough files over a long run.
+        if l.keep_policy_every != 0 && l.keep_policy_every < 1_000 {
+            bail!(
+                "learner.keep_policy_every must be 0 (off) or at least 1000 env steps, got {}",
+                l.keep_policy_every
+            );
+        }
         real(
             "actor.random_eps",
             self.actor.random_eps,

@@ -193,7 +193,7 @@ proptest! {
 }
 
 /// Every numeric setting the configuration range-checks.
-const NUMERIC_KEYS: [&str; 31] = [
+const NUMERIC_KEYS: [&str; 32] = [
     "run.total_env_steps",
     "run.epoch_env_steps",
     "run.actors",
@@ -219,6 +219,7 @@ const NUMERIC_KEYS: [&str; 31] = [
     "learner.target_update_every",
     "learner.publish_every",
     "learner.checkpoint_every",
+    "learner.keep_policy_every",
     "learner.prefetch",
     "learner.threads",
     "learner.norm_clip",

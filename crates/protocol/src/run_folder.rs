@@ -23,6 +23,11 @@ pub const PIDS: &str = "pids";
 pub const LEARNER_STATE: &str = "learner-state.safetensors";
 /// In [`CHECKPOINTS`]: the policy the learner ended the run with.
 pub const FINAL_POLICY: &str = "policy-final.safetensors";
+/// In [`CHECKPOINTS`]: a policy kept on the way (`learner.keep_policy_every`),
+/// named by the env steps it was kept at.
+pub fn kept_policy(env_steps: u64) -> String {
+    format!("policy-{env_steps}-steps.safetensors")
+}
 /// In [`CHECKPOINTS`]: the replay's store.
 pub const REPLAY_SNAPSHOT: &str = "replay.safetensors";
 
@@ -70,6 +75,9 @@ impl RunFolder<'_> {
     }
     pub fn final_policy(self) -> PathBuf {
         self.checkpoints().join(FINAL_POLICY)
+    }
+    pub fn kept_policy(self, env_steps: u64) -> PathBuf {
+        self.checkpoints().join(kept_policy(env_steps))
     }
     pub fn replay_snapshot(self) -> PathBuf {
         self.checkpoints().join(REPLAY_SNAPSHOT)
