@@ -49,26 +49,13 @@ fn ddpg_her_solves_reach_within_10k_steps() {
     let q = last["mean_q"].as_f64().unwrap();
     assert!((-50.0..=0.0).contains(&q), "mean Q {q}");
 
-    let ckpt = std::fs::read(dir.0.join("checkpoints/policy-final.safetensors"))
-        .expect("final checkpoint written");
-    let n = u64::from_le_bytes(ckpt[..8].try_into().unwrap()) as usize;
-    let header: serde_json::Value = serde_json::from_slice(&ckpt[8..8 + n]).unwrap();
-    assert_eq!(header["__metadata__"]["kind"], "ddpg-actor");
-    assert_eq!(header["__metadata__"]["sizes"], "[13, 256, 256, 256, 4]");
+    let meta = metadata(&dir.0.join("checkpoints/policy-final.safetensors"));
+    assert_eq!(meta["kind"], "ddpg-actor");
+    assert_eq!(meta["sizes"], "[13, 256, 256, 256, 4]");
 
     // The checkpoint read back and scored on fresh episodes after the run
     // solves Reach as the evaluator saw it do.
-    let out = std::process::Command::new(bin_dir().join("hindsight"))
-        .args(["evaluate", "--episodes", "200", "--run-dir"])
-        .arg(&dir.0)
-        .output()
-        .expect("hindsight evaluate runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let e: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
+    let e = evaluate(&dir.0, 200, None);
     assert_eq!(e["task"], "reach");
     assert_eq!(e["all"]["episodes"], 200);
     let s = e["all"]["success"].as_f64().unwrap();
@@ -82,10 +69,7 @@ fn ddpg_her_solves_reach_within_10k_steps() {
         let kept = dir
             .0
             .join(format!("checkpoints/policy-{at}-steps.safetensors"));
-        let bytes = std::fs::read(&kept).unwrap_or_else(|e| panic!("{}: {e}", kept.display()));
-        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-        let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
-        let steps: u64 = header["__metadata__"]["env_steps"]
+        let steps: u64 = metadata(&kept)["env_steps"]
             .as_str()
             .unwrap()
             .parse()
@@ -96,18 +80,36 @@ fn ddpg_her_solves_reach_within_10k_steps() {
             kept.display()
         );
     }
-    let out = std::process::Command::new(bin_dir().join("hindsight"))
-        .args(["evaluate", "--episodes", "50", "--run-dir"])
-        .arg(&dir.0)
-        .arg("--checkpoint")
-        .arg(dir.0.join("checkpoints/policy-7500-steps.safetensors"))
-        .output()
-        .expect("hindsight evaluate runs");
+    let kept = dir.0.join("checkpoints/policy-7500-steps.safetensors");
+    let e = evaluate(&dir.0, 50, Some(&kept));
+    assert_eq!(e["all"]["episodes"], 50);
+}
+
+/// A safetensors file's `__metadata__`.
+fn metadata(path: &std::path::Path) -> serde_json::Value {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    header["__metadata__"].clone()
+}
+
+/// `hindsight evaluate` on the run's final policy, or on `checkpoint`.
+fn evaluate(
+    run_dir: &std::path::Path,
+    episodes: usize,
+    checkpoint: Option<&std::path::Path>,
+) -> serde_json::Value {
+    let mut cmd = std::process::Command::new(bin_dir().join("hindsight"));
+    cmd.args(["evaluate", "--episodes", &episodes.to_string(), "--run-dir"])
+        .arg(run_dir);
+    if let Some(c) = checkpoint {
+        cmd.arg("--checkpoint").arg(c);
+    }
+    let out = cmd.output().expect("hindsight evaluate runs");
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let e: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
-    assert_eq!(e["all"]["episodes"], 50);
+    serde_json::from_slice(&out.stdout).expect("JSON report")
 }
