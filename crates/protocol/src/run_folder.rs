@@ -76,9 +76,6 @@ impl RunFolder<'_> {
     pub fn final_policy(self) -> PathBuf {
         self.checkpoints().join(FINAL_POLICY)
     }
-    pub fn kept_policy(self, env_steps: u64) -> PathBuf {
-        self.checkpoints().join(kept_policy(env_steps))
-    }
     pub fn replay_snapshot(self) -> PathBuf {
         self.checkpoints().join(REPLAY_SNAPSHOT)
     }
