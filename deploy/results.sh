@@ -6,7 +6,7 @@
 # command that made it (also when the sweep was interrupted: then only the
 # runs it finished, and rerunning the same line goes on from there). Each
 # finished arm run's final checkpoint is also scored on 1,000 fresh test
-# episodes (evaluate.json).
+# episodes (evaluate.json), and so is each policy it kept on the way.
 #   deploy/results.sh reach             # one row
 #   deploy/results.sh reach bitflip15   # several, one after another
 # With HINDSIGHT_BIN_DIR set, the binaries there run the sweep and nothing is
@@ -30,6 +30,9 @@ declare -A ROWS=(
     [push]="--preset push --seeds 1,2 --axis replay.strategy=future,none"
     [push-1m]="--preset push --seeds 2,1 --set run.total_env_steps=1000000"
     [slide]="--preset slide --seeds 1,2"
+    # Slide's first 400,000 steps, a policy kept every 50,000, with an inbox
+    # that holds new episodes back from replay for a few cycles, not ten.
+    [slide-inbox-2]="--preset slide --seeds 1 --set run.total_env_steps=400000 --set learner.keep_policy_every=50000 --set replay.inbox_episodes=2"
     [pick_and_place]="--preset pick_and_place --seeds 1,2"
     # The HER paper's aid: half the training episodes start with the cube held.
     [pick_and_place-grasped]="--preset pick_and_place --seeds 1,2 --set env.grasped_start=0.5"
@@ -40,15 +43,27 @@ declare -A ROWS=(
 )
 
 # A finished arm run's final checkpoint, scored on fresh test episodes
-# after the run (`hindsight evaluate`), kept beside its summary.
+# after the run (`hindsight evaluate`), kept beside its summary; so is each
+# policy it kept on the way (`learner.keep_policy_every`):
+# checkpoints/policy-N-steps.safetensors -> evaluate-at-N-steps.json.
 evaluate() { # run folder
-    local run=$1
-    if [ ! -f "$run/checkpoints/policy-final.safetensors" ] || [ -f "$run/evaluate.json" ] ||
+    local run=$1 kept steps
+    if [ ! -f "$run/checkpoints/policy-final.safetensors" ] ||
         grep -q '^kind = "bitflip"' "$run/config.toml"; then
         return 0
     fi
-    "$run_hs" evaluate --run-dir "$run" --episodes "$EVALUATE_EPISODES" > "$run/evaluate.json.part" &&
-        mv "$run/evaluate.json.part" "$run/evaluate.json"
+    score "$run" "$run/checkpoints/policy-final.safetensors" "$run/evaluate.json"
+    for kept in "$run"/checkpoints/policy-*-steps.safetensors; do
+        [ -f "$kept" ] || continue
+        steps=${kept##*/policy-}
+        steps=${steps%-steps.safetensors}
+        score "$run" "$kept" "$run/evaluate-at-$steps-steps.json"
+    done
+}
+score() { # run folder, checkpoint, output (kept when it exists)
+    [ -f "$3" ] && return 0
+    "$run_hs" evaluate --run-dir "$1" --checkpoint "$2" --episodes "$EVALUATE_EPISODES" > "$3.part" &&
+        mv "$3.part" "$3"
 }
 EVALUATE_EPISODES=1000
 
@@ -64,7 +79,7 @@ publish() { # name command...
     mkdir -p "$dst"
     # Finished runs only: an interrupted one's files stay in runs/ until
     # a rerun of the row finishes it.
-    (cd "$src" && find . -name config.toml -o -name metrics.jsonl -o -name summary.json -o -name evaluate.json -o -path './aggregate/*' -type f) |
+    (cd "$src" && find . -name config.toml -o -name metrics.jsonl -o -name summary.json -o -name 'evaluate*.json' -o -path './aggregate/*' -type f) |
         while read -r f; do
             run=$(dirname "$f")
             if [ "${f#./aggregate/}" = "$f" ] && ! grep -q '"outcome": "finished"' "$src/$run/summary.json" 2>/dev/null; then
@@ -76,6 +91,9 @@ publish() { # name command...
     echo "$*" > "$dst/COMMAND"
     if [ -n "$(find "$dst" -name evaluate.json)" ]; then
         echo "then, for each finished run RUN: $hs evaluate --run-dir RUN --episodes $EVALUATE_EPISODES > RUN/evaluate.json" >> "$dst/COMMAND"
+        if [ -n "$(find "$dst" -name 'evaluate-at-*-steps.json')" ]; then
+            echo "and for each policy it kept, RUN/checkpoints/policy-N-steps.safetensors: $hs evaluate --run-dir RUN --checkpoint RUN/checkpoints/policy-N-steps.safetensors --episodes $EVALUATE_EPISODES > RUN/evaluate-at-N-steps.json" >> "$dst/COMMAND"
+        fi
     fi
     echo "published $dst"
 }
