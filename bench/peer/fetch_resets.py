@@ -221,6 +221,41 @@ def grasp_probe(env, seeds=10):
     return out
 
 
+# The grasp basin: where, off the cube's centre, a scripted grasp still
+# lifts it (`fidelity::GRASP_OFFSETS`, `fidelity::GRASP_HEIGHTS`).
+GRASP_OFFSETS = (-0.03, -0.02, -0.01, 0.0, 0.01, 0.02, 0.03)
+GRASP_HEIGHTS = (0.0, 0.01, 0.02, 0.03)
+GRASP_LIFTED = 0.1  # m the cube must rise to count as grasped
+
+
+def grasp_from(env, dx, dy, dz):
+    """From reset 0, the grasp of `grasp_probe` with the grip point at the
+    cube's centre plus (dx, dy, dz): over it with the fingers open, down,
+    close for 6 steps, then up 0.21 m for 12. How far the cube rose."""
+    obs, _ = env.reset(seed=0)
+
+    def go(target, grip_action, steps):
+        nonlocal obs
+        for _ in range(steps):
+            grip = obs["observation"][:3]
+            move = np.clip((np.asarray(target) - grip) / 0.033, -1, 1)
+            obs, *_ = env.step(np.append(move, grip_action).astype(np.float32))
+
+    cube = obs["observation"][3:6].copy()
+    at = cube + [dx, dy, dz]
+    go(at + [0, 0, 0.08], 1.0, 15)
+    go(at, 1.0, 10)
+    go(at, -1.0, 6)
+    start_z = obs["observation"][5]
+    go([at[0], at[1], cube[2] + 0.21], -1.0, 12)
+    return {"dx": dx, "dy": dy, "dz": dz, "lifted_m": float(obs["observation"][5] - start_z)}
+
+
+def grasp_basin(env):
+    runs = [grasp_from(env, dx, dy, dz) for dz in GRASP_HEIGHTS for dx in GRASP_OFFSETS for dy in GRASP_OFFSETS]
+    return {"runs": runs, "grasped": sum(r["lifted_m"] >= GRASP_LIFTED for r in runs) / len(runs)}
+
+
 STRIKE_ACTIONS = (0.25, 0.5, 1.0)
 STRIKE_HOLDS = (2, 3, 4, 5, 6, 8, 10, 12)
 STRIKE_SIDE_OFFSETS = (0.005, 0.01, 0.02)
@@ -427,7 +462,7 @@ def measure_task(name, n_resets):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--resets", type=int, default=2000, help="seeded resets per task (seeds 0..N-1)")
-    parser.add_argument("--grasp", action="store_true", help="only the FetchPickAndPlace grasp probe")
+    parser.add_argument("--grasp", action="store_true", help="only the FetchPickAndPlace grasp probes")
     parser.add_argument("--strike", action="store_true", help="only the FetchSlide strike probe")
     args = parser.parse_args()
     gym.register_envs(gymnasium_robotics)
@@ -438,7 +473,7 @@ def main():
         return
     if args.grasp:
         env = gym.make("FetchPickAndPlace-v4")
-        json.dump({"grasp_probe": grasp_probe(env)}, sys.stdout, indent=1)
+        json.dump({"grasp_probe": grasp_probe(env), "grasp_basin": grasp_basin(env)}, sys.stdout, indent=1)
         sys.stdout.write("\n")
         return
     report = {

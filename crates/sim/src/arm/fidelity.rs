@@ -243,6 +243,81 @@ pub fn strike_gap_probe() -> Vec<Strike> {
         .collect()
 }
 
+/// Offsets (m) of the grasp basin's grip point from the cube's centre along
+/// each table axis, and its heights above the centre (`GRASP_OFFSETS` and
+/// `GRASP_HEIGHTS` in `fetch_resets.py`).
+pub const GRASP_OFFSETS: [f64; 7] = [-0.03, -0.02, -0.01, 0.0, 0.01, 0.02, 0.03];
+pub const GRASP_HEIGHTS: [f64; 4] = [0.0, 0.01, 0.02, 0.03];
+/// How far (m) the cube must rise for a grasp to count.
+pub const GRASP_LIFTED: f64 = 0.1;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Grasp {
+    pub dx: f64,
+    pub dy: f64,
+    pub dz: f64,
+    pub lifted_m: f64,
+}
+
+/// From reset 0 of PickAndPlace, a scripted grasp with the grip point at
+/// the cube's centre plus (dx, dy, dz): over it with the fingers open,
+/// down, close for 6 steps, then up 0.21 m for 12; how far the cube rose.
+/// The steps of `fetch_resets.py`'s `grasp_from`.
+pub fn grasp_from(dx: f64, dy: f64, dz: f64) -> Grasp {
+    let mut env = Fetch::new(Task::PickAndPlace);
+    env.reset(0);
+    let cube = env.object_pos();
+    let at = [
+        cube[0] + dx as f32,
+        cube[1] + dy as f32,
+        cube[2] + dz as f32,
+    ];
+    let go = |env: &mut Fetch, target: [f32; 3], open: f32, steps: usize| {
+        for _ in 0..steps {
+            let g = env.grip();
+            let a: [f32; 3] =
+                std::array::from_fn(|i| ((target[i] - g[i]) / super::GRIP_STEP).clamp(-1.0, 1.0));
+            env.step(&[a[0], a[1], a[2], open]);
+        }
+    };
+    go(&mut env, [at[0], at[1], at[2] + 0.08], 1.0, 15);
+    go(&mut env, at, 1.0, 10);
+    go(&mut env, at, -1.0, 6);
+    let start_z = env.object_pos()[2];
+    go(&mut env, [at[0], at[1], cube[2] + 0.21], -1.0, 12);
+    Grasp {
+        dx,
+        dy,
+        dz,
+        lifted_m: (env.object_pos()[2] - start_z) as f64,
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct GraspBasin {
+    pub runs: Vec<Grasp>,
+    /// Share of the runs that lifted the cube `GRASP_LIFTED` or more.
+    pub grasped: f64,
+}
+
+/// Where, off the cube's centre, a scripted grasp still lifts it: every
+/// height of `GRASP_HEIGHTS` by every offset of `GRASP_OFFSETS` in x and y.
+pub fn grasp_basin() -> GraspBasin {
+    let runs: Vec<Grasp> = GRASP_HEIGHTS
+        .into_iter()
+        .flat_map(|dz| {
+            GRASP_OFFSETS.into_iter().flat_map(move |dx| {
+                GRASP_OFFSETS
+                    .into_iter()
+                    .map(move |dy| grasp_from(dx, dy, dz))
+            })
+        })
+        .collect();
+    let grasped =
+        runs.iter().filter(|g| g.lifted_m >= GRASP_LIFTED).count() as f64 / runs.len() as f64;
+    GraspBasin { runs, grasped }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -32,7 +32,7 @@ enum Cmd {
         #[arg(long, default_value_t = 5.0)]
         seconds: f64,
     },
-    /// Reset distributions per task and the Slide puck's coast and strike, as JSON: the
+    /// Reset distributions per task, the Slide puck's coast and strike and the grasp basin, as JSON: the
     /// figures docs/FETCH.md sets beside MuJoCo Fetch's (bench/peer/fetch_resets.py).
     Fidelity {
         #[arg(long, default_value_t = 2000)]
@@ -90,6 +90,7 @@ fn main() -> std::process::ExitCode {
                 "slide_coast": coast,
                 "slide_strike": fidelity::strike_probe(),
                 "slide_strike_gaps": fidelity::strike_gap_probe(),
+                "grasp_basin": fidelity::grasp_basin(),
             });
             println!("{}", serde_json::to_string_pretty(&out).unwrap_or_default());
             std::process::ExitCode::SUCCESS
