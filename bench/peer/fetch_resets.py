@@ -185,6 +185,16 @@ def action_probe(env):
     return probe
 
 
+def go(env, obs, target, grip_action, steps):
+    """Steps the gripper towards `target` (as far as a step goes, 0.033 m
+    per unit of action) with the fingers' action `grip_action`."""
+    for _ in range(steps):
+        grip = obs["observation"][:3]
+        move = np.clip((np.asarray(target) - grip) / 0.033, -1, 1)
+        obs, *_ = env.step(np.append(move, grip_action).astype(np.float32))
+    return obs
+
+
 def grasp_probe(env, seeds=10):
     """FetchPickAndPlace: a scripted grasp (over the cube with the fingers
     open, down, close, lift 0.2 m) from resets 0..seeds-1. Reports each
@@ -193,22 +203,14 @@ def grasp_probe(env, seeds=10):
     out = []
     for seed in range(seeds):
         obs, _ = env.reset(seed=seed)
-
-        def go(target, grip_action, steps):
-            nonlocal obs
-            for _ in range(steps):
-                grip = obs["observation"][:3]
-                move = np.clip((np.asarray(target) - grip) / 0.033, -1, 1)
-                obs, *_ = env.step(np.append(move, grip_action).astype(np.float32))
-
         cube = obs["observation"][3:6].copy()
-        go(cube + [0, 0, 0.08], 1.0, 15)
-        go(cube, 1.0, 10)
-        go(cube, -1.0, 6)
+        obs = go(env, obs, cube + [0, 0, 0.08], 1.0, 15)
+        obs = go(env, obs, cube, 1.0, 10)
+        obs = go(env, obs, cube, -1.0, 6)
         start_z = obs["observation"][5]
         held = []
         for _ in range(12):
-            go(cube + [0, 0, 0.21], -1.0, 1)
+            obs = go(env, obs, cube + [0, 0, 0.21], -1.0, 1)
             held.append(obs["observation"][9:11].tolist())
         out.append(
             {
@@ -233,21 +235,13 @@ def grasp_from(env, dx, dy, dz):
     cube's centre plus (dx, dy, dz): over it with the fingers open, down,
     close for 6 steps, then up 0.21 m for 12. How far the cube rose."""
     obs, _ = env.reset(seed=0)
-
-    def go(target, grip_action, steps):
-        nonlocal obs
-        for _ in range(steps):
-            grip = obs["observation"][:3]
-            move = np.clip((np.asarray(target) - grip) / 0.033, -1, 1)
-            obs, *_ = env.step(np.append(move, grip_action).astype(np.float32))
-
     cube = obs["observation"][3:6].copy()
     at = cube + [dx, dy, dz]
-    go(at + [0, 0, 0.08], 1.0, 15)
-    go(at, 1.0, 10)
-    go(at, -1.0, 6)
+    obs = go(env, obs, at + [0, 0, 0.08], 1.0, 15)
+    obs = go(env, obs, at, 1.0, 10)
+    obs = go(env, obs, at, -1.0, 6)
     start_z = obs["observation"][5]
-    go([at[0], at[1], cube[2] + 0.21], -1.0, 12)
+    obs = go(env, obs, [at[0], at[1], cube[2] + 0.21], -1.0, 12)
     return {"dx": dx, "dy": dy, "dz": dz, "lifted_m": float(obs["observation"][5] - start_z)}
 
 
