@@ -596,4 +596,17 @@ mod tests {
         // Towards the arm's base it stops 0.3 m back (the arm works in front of itself).
         assert!((back - 0.3).abs() < 0.01, "{back}");
     }
+
+    /// A cube on the fingers' centre plane is taken from anywhere along the
+    /// pads and up to 3 cm above its centre, as Fetch's fingers take it
+    /// (`grasp_basin` in `fetch_grasp.json`).
+    #[test]
+    fn grasps_on_the_centre_plane_lift_the_cube() {
+        let basin = grasp_basin();
+        let centred: Vec<&Grasp> = basin.runs.iter().filter(|g| g.dy == 0.0).collect();
+        assert_eq!(centred.len(), GRASP_HEIGHTS.len() * GRASP_OFFSETS.len());
+        for g in centred {
+            assert!(g.lifted_m >= GRASP_LIFTED, "{g:?}");
+        }
+    }
 }
