@@ -3,6 +3,7 @@
 //! gripper, since the two arms stand in different frames), how far a puck
 //! coasts on the Slide table from a given speed, and how a strike sends it.
 
+use super::scripted::walk;
 use super::{Fetch, TABLE_TOP, Task};
 use crate::GoalEnv;
 use serde::Serialize;
@@ -272,19 +273,11 @@ pub fn grasp_from(dx: f64, dy: f64, dz: f64) -> Grasp {
         cube[1] + dy as f32,
         cube[2] + dz as f32,
     ];
-    let go = |env: &mut Fetch, target: [f32; 3], open: f32, steps: usize| {
-        for _ in 0..steps {
-            let g = env.grip();
-            let a: [f32; 3] =
-                std::array::from_fn(|i| ((target[i] - g[i]) / super::GRIP_STEP).clamp(-1.0, 1.0));
-            env.step(&[a[0], a[1], a[2], open]);
-        }
-    };
-    go(&mut env, [at[0], at[1], at[2] + 0.08], 1.0, 15);
-    go(&mut env, at, 1.0, 10);
-    go(&mut env, at, -1.0, 6);
+    walk(&mut env, [at[0], at[1], at[2] + 0.08], 1.0, 15);
+    walk(&mut env, at, 1.0, 10);
+    walk(&mut env, at, -1.0, 6);
     let start_z = env.object_pos()[2];
-    go(&mut env, [at[0], at[1], cube[2] + 0.21], -1.0, 12);
+    walk(&mut env, [at[0], at[1], cube[2] + 0.21], -1.0, 12);
     Grasp {
         dx,
         dy,

@@ -2,12 +2,22 @@
 //! prove each task solvable and its success measure right, and they drive
 //! the physics tests and the picture command.
 
-use super::{CUBE_HALF, GRIP_STEP, PAD_HALF, PUCK_RADIUS, TABLE_TOP, Task};
-use crate::Obs;
+use super::{CUBE_HALF, Fetch, GRIP_STEP, PAD_HALF, PUCK_RADIUS, TABLE_TOP, Task};
+use crate::{GoalEnv, Obs};
 
 /// Step towards `target`, as far as one action (`GRIP_STEP`) allows.
 fn towards(from: [f32; 3], to: [f32; 3], gain: f32) -> [f32; 3] {
     std::array::from_fn(|i| ((to[i] - from[i]) / GRIP_STEP * gain).clamp(-1.0, 1.0))
+}
+
+/// Moves the gripper towards `target` for `steps` steps, the fingers'
+/// action `fingers` throughout: the moves of the scripted grasps and
+/// strikes that probe the physics.
+pub(super) fn walk(env: &mut Fetch, target: [f32; 3], fingers: f32, steps: usize) {
+    for _ in 0..steps {
+        let [x, y, z] = towards(env.grip(), target, 1.0);
+        env.step(&[x, y, z, fingers]);
+    }
 }
 
 fn xy_dist(a: [f32; 3], b: [f32; 3]) -> f32 {

@@ -1,6 +1,6 @@
 //! Physics tests: what keeps the learning honest.
 
-use super::scripted::Scripted;
+use super::scripted::{Scripted, walk};
 use super::*;
 
 fn run_scripted(task: Task, seed: u64) -> (bool, Fetch) {
@@ -83,17 +83,9 @@ fn scripted_grasp(seed: u64) -> (f32, f32, f32) {
     let mut env = Fetch::new(Task::PickAndPlace);
     env.reset(seed);
     let cube = env.object_pos();
-    let go = |env: &mut Fetch, target: [f32; 3], open: f32, steps: usize| {
-        for _ in 0..steps {
-            let g = env.grip();
-            let a: [f32; 3] =
-                std::array::from_fn(|i| ((target[i] - g[i]) / GRIP_STEP).clamp(-1.0, 1.0));
-            env.step(&[a[0], a[1], a[2], open]);
-        }
-    };
-    go(&mut env, [cube[0], cube[1], cube[2] + 0.08], 1.0, 8);
-    go(&mut env, cube, 1.0, 6);
-    go(&mut env, cube, -1.0, 4);
+    walk(&mut env, [cube[0], cube[1], cube[2] + 0.08], 1.0, 8);
+    walk(&mut env, cube, 1.0, 6);
+    walk(&mut env, cube, -1.0, 4);
     let start_z = env.object_pos()[2];
     let (mut worst, mut narrowest) = (0.0f32, f32::MAX);
     let lift = [cube[0], cube[1], cube[2] + 0.21];
@@ -104,7 +96,7 @@ fn scripted_grasp(seed: u64) -> (f32, f32, f32) {
     ];
     for (target, steps) in [(lift, 12), (carry, 12)] {
         for _ in 0..steps {
-            go(&mut env, target, -1.0, 1);
+            walk(&mut env, target, -1.0, 1);
             worst = worst.max(offset_from_fingers(&env));
             let [a, b] = env.finger_openings();
             narrowest = narrowest.min(a + b);
@@ -209,12 +201,7 @@ fn a_scripted_strike_slides_the_puck() {
     let start = env.object_pos();
     // Behind the puck (in -x), down, then one strike forward.
     let behind = [start[0] - 0.06, start[1], TABLE_TOP + 0.03];
-    for _ in 0..12 {
-        let g = env.grip();
-        let a: [f32; 3] =
-            std::array::from_fn(|i| ((behind[i] - g[i]) / GRIP_STEP).clamp(-1.0, 1.0));
-        env.step(&[a[0], a[1], a[2], -1.0]);
-    }
+    walk(&mut env, behind, -1.0, 12);
     // A full action: 0.83 m/s, as fast as Fetch's gripper goes.
     for _ in 0..2 {
         env.step(&[1.0, 0.0, 0.0, -1.0]);
