@@ -591,14 +591,21 @@ mod tests {
     }
 
     /// A cube on the fingers' centre plane is taken from anywhere along the
-    /// pads and up to 3 cm above its centre, as Fetch's fingers take it
-    /// (`grasp_basin` in `fetch_grasp.json`).
+    /// pads, and one up to 2 cm off it either way from within 2 cm along
+    /// them, from up to 3 cm above its centre, as Fetch's fingers take it
+    /// (`grasp_basin` in `fetch_grasp.json`). With rapier's default 2 cm
+    /// contact prediction a pad passing 2 – 5 mm beside the cube's edge
+    /// caught on it, and most grasps 2 cm off the centre plane failed.
     #[test]
-    fn grasps_on_the_centre_plane_lift_the_cube() {
+    fn grasps_near_the_centre_lift_the_cube() {
         let basin = grasp_basin();
-        let centred: Vec<&Grasp> = basin.runs.iter().filter(|g| g.dy == 0.0).collect();
-        assert_eq!(centred.len(), GRASP_HEIGHTS.len() * GRASP_OFFSETS.len());
-        for g in centred {
+        let near: Vec<&Grasp> = basin
+            .runs
+            .iter()
+            .filter(|g| g.dy == 0.0 || (g.dx.abs() <= 0.02 && g.dy.abs() <= 0.02))
+            .collect();
+        assert_eq!(near.len(), GRASP_HEIGHTS.len() * (7 + 5 * 4));
+        for g in near {
             assert!(g.lifted_m >= GRASP_LIFTED, "{g:?}");
         }
     }

@@ -55,10 +55,14 @@ pub const STRIKE_BOUNCE: (f32, f32) = (0.36, -0.75);
 /// Below 1: rapier bounces a contact of restitution 1 or more even at rest.
 /// Binds below 0.26 m/s, so a quarter-action strike gets it.
 pub const STRIKE_BOUNCE_MAX: f32 = 0.95;
-/// Slide's contacts are made within 2 mm instead of rapier's default 2 cm:
-/// with the default, a strike slower than about 0.3 m/s gave no bounce at
-/// any restitution (0.9 still sent the puck off at the gripper's speed).
-pub const SLIDE_PREDICTION_DISTANCE: f32 = 0.002;
+/// Slide's and PickAndPlace's contacts are made within 2 mm instead of
+/// rapier's default 2 cm. With the default, a Slide strike slower than
+/// about 0.3 m/s gave no bounce at any restitution (0.9 still sent the puck
+/// off at the gripper's speed), and a pad coming down 2 – 5 mm beside the
+/// cube caught on its edge and stopped the hand, so that grasps 2 cm off
+/// the fingers' centre plane failed where Fetch's succeed (`sim
+/// fidelity`'s `grasp_basin`).
+pub const PREDICTION_DISTANCE: f32 = 0.002;
 
 /// The restitution of a strike at approach speed `v` (m/s).
 pub fn strike_restitution(v: f32) -> f32 {
@@ -344,8 +348,8 @@ impl Fetch {
             w.integration_parameters.contact_softness.natural_frequency = 200.0;
         }
         let slide = self.task == Task::Slide;
-        if slide {
-            w.integration_parameters.normalized_prediction_distance = SLIDE_PREDICTION_DISTANCE;
+        if slide || self.task.gripper_free() {
+            w.integration_parameters.normalized_prediction_distance = PREDICTION_DISTANCE;
         }
         let (centre, half) = self.task.table();
         let table =
