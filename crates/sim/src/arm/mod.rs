@@ -348,7 +348,7 @@ impl Fetch {
             w.integration_parameters.contact_softness.natural_frequency = 200.0;
         }
         let slide = self.task == Task::Slide;
-        if slide || self.task.gripper_free() {
+        if matches!(self.task, Task::Slide | Task::PickAndPlace) {
             w.integration_parameters.normalized_prediction_distance = PREDICTION_DISTANCE;
         }
         let (centre, half) = self.task.table();
