@@ -1,0 +1,157 @@
+"""How often a PickAndPlace run's own training episodes gripped and lifted the cube.
+
+HER can relabel a goal in the air only from an episode whose cube left the
+table, so a run learns to lift no faster than its exploration lifts. This
+reads every training episode a run stored, oldest first, from either side:
+
+  ours:      a replay snapshot, RUN/checkpoints/replay.safetensors (the store
+             holds 1,000,000 transitions, so a run of the preset's budget keeps
+             every episode it played)
+  reference: a her_fetch.py checkpoint, runs/her-fetch/NAME-seed-S.pkl (its
+             buffer, likewise, fills in order and keeps every episode)
+
+Both sides observe as Fetch does (grip_pos 0:3, object_pos 3:6,
+object_rel_pos 6:9, the two fingers' openings 9:11, ...) with a 5 cm cube.
+Per window of env steps (50 per episode on both sides) it prints the share
+of training episodes in which:
+
+  gripped   at some observation the cube's centre lay within 2 cm of the
+            grip point on every axis with both pads on its faces (each
+            finger open 1.8 - 3.2 cm, the two together within 6 mm of the
+            cube's width)
+  held      gripped for at least 3 observations in a row
+  rose      the cube rose at least --rise above its start height (a tipped
+            cube rises 1 cm, so this counts lifts and hard shoves)
+  carried   it stayed that high for at least --held observations in a row
+  fell_off  it ended more than 5 cm below its start (off the table)
+
+and, over all windows, how the grips ended (the next observation not
+gripped): the fingers opened, or not (the cube moved out of the 2 cm box
+with the fingers on it, slipping or shifted in the grip); and the gripper
+action (the fourth entry, added to each finger's opening) taken while
+gripped. JSON on stdout.
+
+    .venv-peer/bin/python bench/peer/lifts.py runs/results/pick_and_place/base/seed-1/checkpoints/replay.safetensors
+    .venv-peer/bin/python bench/peer/lifts.py runs/her-fetch/pick_and_place-seed-2.pkl
+
+Needs the scratch venv of bench/peer/README.md, with safetensors for ours
+(`.venv-peer/bin/pip install safetensors`); torch unpickles the reference's.
+"""
+
+import argparse
+import json
+import pickle
+import sys
+
+import numpy as np
+
+STEPS_PER_EPISODE = 50
+CUBE_WIDTH = 0.05
+NEAR = 0.02  # m, the cube's centre from the grip point, per axis
+FINGER = (0.018, 0.032)  # m, each finger's opening with its pad on a face
+WIDTH_TOL = 0.006  # m, the two openings' sum from the cube's width
+HELD_GRIP = 3
+FELL_M = 0.05  # below its start: a cube resting on the table never sinks this far
+
+
+def episodes_ours(path):
+    """(observations [E, T+1, 25], actions [E, T, 4]) from a hindsight replay snapshot."""
+    from safetensors.numpy import load_file
+
+    d = load_file(path)
+    steps = d['steps'].astype(np.int64)
+    if len(steps) == 0 or (steps != steps[0]).any():
+        sys.exit(f'lifts: {path}: expected episodes of one length, got {sorted(set(steps.tolist()))}')
+    e, t = len(steps), int(steps[0])
+    return d['obs'].reshape(e, t + 1, -1), d['actions'].reshape(e, t, -1)
+
+
+def episodes_reference(path):
+    """Likewise from a her_fetch.py checkpoint's buffer (T-1 = 49 stored transitions)."""
+    with open(path, 'rb') as f:
+        state = pickle.load(f)
+    n, b = state['buffer']['current_size'], state['buffer']['buffers']
+    return np.asarray(b['o'][:n], np.float32), np.asarray(b['u'][:n], np.float32)
+
+
+def longest_run(flags):
+    """Per row, the longest stretch of consecutive True."""
+    best = np.zeros(len(flags), np.int64)
+    cur = np.zeros(len(flags), np.int64)
+    for t in range(flags.shape[1]):
+        cur = np.where(flags[:, t], cur + 1, 0)
+        best = np.maximum(best, cur)
+    return best
+
+
+def share(flags):
+    return round(float(flags.mean()), 4) if len(flags) else None
+
+
+def measure(obs, actions, window_steps, rise, held):
+    rel, fingers = obs[:, :, 6:9], obs[:, :, 9:11]
+    gripped = ((np.abs(rel) < NEAR).all(-1)
+               & ((fingers > FINGER[0]) & (fingers < FINGER[1])).all(-1)
+               & (np.abs(fingers.sum(-1) - CUBE_WIDTH) < WIDTH_TOL))
+    z = obs[:, :, 5] - obs[:, :1, 5]
+    up = z >= rise
+    rows = {
+        'gripped': gripped.any(1),
+        'held': longest_run(gripped) >= HELD_GRIP,
+        'rose': up.any(1),
+        'carried': longest_run(up) >= held,
+        'fell_off': z[:, -1] < -FELL_M,
+    }
+    per = window_steps // STEPS_PER_EPISODE
+    windows = []
+    for start in range(0, len(obs), per):
+        s = slice(start, start + per)
+        n = len(obs[s])
+        w = {'from_env_steps': start * STEPS_PER_EPISODE,
+             'to_env_steps': (start + n) * STEPS_PER_EPISODE,
+             'episodes': n}
+        w.update({k: share(v[s]) for k, v in rows.items()})
+        windows.append(w)
+    # A grip ends at an observation gripped whose next one is not.
+    t_act = actions.shape[1]
+    ends = gripped[:, :t_act] & ~gripped[:, 1:t_act + 1]
+    after = fingers[:, 1:t_act + 1].sum(-1)
+    opened = ends & (after > CUBE_WIDTH + WIDTH_TOL)
+    grip_action = actions[:, :, 3][gripped[:, :t_act]]
+    return windows, {
+        'grips_ended': int(ends.sum()),
+        'by_the_fingers_opening': share(opened[ends]),
+        'otherwise': share(~opened[ends]),
+        'gripper_action_while_gripped': {
+            'observations': int(len(grip_action)),
+            'mean': round(float(grip_action.mean()), 3) if len(grip_action) else None,
+            'share_opening': share(grip_action > 0),
+        },
+    }
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    p.add_argument('file', help='a replay.safetensors (ours) or a her_fetch.py checkpoint .pkl')
+    p.add_argument('--window-env-steps', type=int, default=100_000)
+    p.add_argument('--rise', type=float, default=0.02, help='metres above the start height')
+    p.add_argument('--held', type=int, default=10, help='consecutive observations that high')
+    a = p.parse_args()
+    if a.window_env_steps < STEPS_PER_EPISODE or a.rise <= 0 or a.held < 1:
+        sys.exit('lifts: --window-env-steps >= 50, --rise > 0 and --held >= 1')
+    if a.file.endswith('.safetensors'):
+        side, (obs, actions) = 'ours', episodes_ours(a.file)
+    elif a.file.endswith('.pkl'):
+        side, (obs, actions) = 'reference', episodes_reference(a.file)
+    else:
+        sys.exit(f'lifts: {a.file}: neither .safetensors (ours) nor .pkl (reference)')
+    if obs.shape[-1] != 25 or actions.shape[-1] != 4:
+        sys.exit(f'lifts: {a.file}: not PickAndPlace (observations {obs.shape}, actions {actions.shape})')
+    windows, grips = measure(obs, actions, a.window_env_steps, a.rise, a.held)
+    json.dump({'side': side, 'episodes': len(obs), 'rise_m': a.rise, 'held_observations': a.held,
+               'windows': windows, 'grips': grips}, sys.stdout, indent=1)
+    print()
+
+
+if __name__ == '__main__':
+    main()
