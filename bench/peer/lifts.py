@@ -16,9 +16,11 @@ Per window of env steps (50 per episode on both sides) it prints the share
 of training episodes in which:
 
   gripped   at some observation the cube's centre lay within 2 cm of the
-            grip point on every axis with both pads on its faces (each
-            finger open 1.8 - 3.2 cm, the two together within 6 mm of the
-            cube's width)
+            grip point across and along the pads and 6 cm up or down (the
+            pads' height: Fetch's reach from 1.85 cm below the grip point
+            to 5.85 cm above it, ours 2.2 cm either way), with both pads
+            on its faces (each finger open 1.8 - 3.2 cm, the two together
+            within 6 mm of the cube's width)
   held      gripped for at least 3 observations in a row
   rose      the cube rose at least --rise above its start height (a tipped
             cube rises 1 cm, so this counts lifts and hard shoves)
@@ -26,7 +28,7 @@ of training episodes in which:
   fell_off  it ended more than 5 cm below its start (off the table)
 
 and, over all windows, how the grips ended (the next observation not
-gripped): the fingers opened, or not (the cube moved out of the 2 cm box
+gripped): the fingers opened, or not (the cube moved out of that box
 with the fingers on it, slipping or shifted in the grip); and the gripper
 action (the fourth entry, added to each finger's opening) taken while
 gripped. JSON on stdout.
@@ -47,7 +49,7 @@ import numpy as np
 
 STEPS_PER_EPISODE = 50
 CUBE_WIDTH = 0.05
-NEAR = 0.02  # m, the cube's centre from the grip point, per axis
+NEAR = (0.02, 0.02, 0.06)  # m, the cube's centre from the grip point: x, y, z
 FINGER = (0.018, 0.032)  # m, each finger's opening with its pad on a face
 WIDTH_TOL = 0.006  # m, the two openings' sum from the cube's width
 HELD_GRIP = 3
@@ -90,7 +92,7 @@ def share(flags):
 
 def measure(obs, actions, window_steps, rise, held):
     rel, fingers = obs[:, :, 6:9], obs[:, :, 9:11]
-    gripped = ((np.abs(rel) < NEAR).all(-1)
+    gripped = ((np.abs(rel) < np.array(NEAR)).all(-1)
                & ((fingers > FINGER[0]) & (fingers < FINGER[1])).all(-1)
                & (np.abs(fingers.sum(-1) - CUBE_WIDTH) < WIDTH_TOL))
     z = obs[:, :, 5] - obs[:, :1, 5]
