@@ -19,8 +19,9 @@ of training episodes in which:
             grip point across and along the pads and 6 cm up or down (the
             pads' height: Fetch's reach from 1.85 cm below the grip point
             to 5.85 cm above it, ours 2.2 cm either way), with both pads
-            on its faces (each finger open 1.8 - 3.2 cm, the two together
-            within 6 mm of the cube's width)
+            on its faces (the two fingers' openings together within 6 mm
+            of the cube's width; not each finger's, as the pair, pressing
+            alike from both sides, shifts sideways in the hand)
   held      gripped for at least 3 observations in a row
   rose      the cube rose at least --rise above its start height (a tipped
             cube rises 1 cm, so this counts lifts and hard shoves)
@@ -50,7 +51,6 @@ import numpy as np
 STEPS_PER_EPISODE = 50
 CUBE_WIDTH = 0.05
 NEAR = (0.02, 0.02, 0.06)  # m, the cube's centre from the grip point: x, y, z
-FINGER = (0.018, 0.032)  # m, each finger's opening with its pad on a face
 WIDTH_TOL = 0.006  # m, the two openings' sum from the cube's width
 HELD_GRIP = 3
 FELL_M = 0.05  # below its start: a cube resting on the table never sinks this far
@@ -93,7 +93,6 @@ def share(flags):
 def measure(obs, actions, window_steps, rise, held):
     rel, fingers = obs[:, :, 6:9], obs[:, :, 9:11]
     gripped = ((np.abs(rel) < np.array(NEAR)).all(-1)
-               & ((fingers > FINGER[0]) & (fingers < FINGER[1])).all(-1)
                & (np.abs(fingers.sum(-1) - CUBE_WIDTH) < WIDTH_TOL))
     z = obs[:, :, 5] - obs[:, :1, 5]
     up = z >= rise
