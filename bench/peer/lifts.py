@@ -32,7 +32,10 @@ and, over all windows, how the grips ended (the next observation not
 gripped): the fingers opened, or not (the cube moved out of that box
 with the fingers on it, slipping or shifted in the grip); and the gripper
 action (the fourth entry, added to each finger's opening) taken while
-gripped. JSON on stdout.
+gripped; and, of the steps that began gripped with the fingers closing
+(action below 0) and raised the hand 1 cm or more, the share in which the
+cube came along (rose at least half as far): whether a grip holds when it
+is used. JSON on stdout.
 
     .venv-peer/bin/python bench/peer/lifts.py runs/results/pick_and_place/base/seed-1/checkpoints/replay.safetensors
     .venv-peer/bin/python bench/peer/lifts.py runs/her-fetch/pick_and_place-seed-2.pkl
@@ -53,6 +56,7 @@ CUBE_WIDTH = 0.05
 NEAR = (0.02, 0.02, 0.06)  # m, the cube's centre from the grip point: x, y, z
 WIDTH_TOL = 0.006  # m, the two openings' sum from the cube's width
 HELD_GRIP = 3
+LIFT_STEP = 0.01  # m the hand rises in a step that tries a lift
 FELL_M = 0.05  # below its start: a cube resting on the table never sinks this far
 
 
@@ -119,6 +123,9 @@ def measure(obs, actions, window_steps, rise, held):
     after = fingers[:, 1:t_act + 1].sum(-1)
     opened = ends & (after > CUBE_WIDTH + WIDTH_TOL)
     grip_action = actions[:, :, 3][gripped[:, :t_act]]
+    hand_up = obs[:, 1:t_act + 1, 2] - obs[:, :t_act, 2]
+    cube_up = obs[:, 1:t_act + 1, 5] - obs[:, :t_act, 5]
+    lifting = gripped[:, :t_act] & (actions[:, :, 3] < 0) & (hand_up >= LIFT_STEP)
     return windows, {
         'grips_ended': int(ends.sum()),
         'by_the_fingers_opening': share(opened[ends]),
@@ -127,6 +134,10 @@ def measure(obs, actions, window_steps, rise, held):
             'observations': int(len(grip_action)),
             'mean': round(float(grip_action.mean()), 3) if len(grip_action) else None,
             'share_opening': share(grip_action > 0),
+        },
+        'lifting_steps': {
+            'steps': int(lifting.sum()),
+            'cube_came_along': share(cube_up[lifting] >= 0.5 * hand_up[lifting]),
         },
     }
 
