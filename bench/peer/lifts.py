@@ -15,6 +15,10 @@ object_rel_pos 6:9, the two fingers' openings 9:11, ...) with a 5 cm cube.
 Per window of env steps (50 per episode on both sides) it prints the share
 of training episodes in which:
 
+  reached   at some observation the grip point came within 5 cm of the
+            cube's centre
+  moved     the cube ended 2 cm or more from where it started, in the
+            table plane
   gripped   at some observation the cube's centre lay within 2 cm of the
             grip point across and along the pads and 6 cm up or down (the
             pads' height: Fetch's reach from 1.85 cm below the grip point
@@ -56,6 +60,8 @@ CUBE_WIDTH = 0.05
 NEAR = (0.02, 0.02, 0.06)  # m, the cube's centre from the grip point: x, y, z
 WIDTH_TOL = 0.006  # m, the two openings' sum from the cube's width
 HELD_GRIP = 3
+REACHED = 0.05  # m, the grip point from the cube's centre
+MOVED = 0.02  # m the cube ends from its start, in the table plane
 LIFT_STEP = 0.01  # m the hand rises in a step that tries a lift
 FELL_M = 0.05  # below its start: a cube resting on the table never sinks this far
 
@@ -100,7 +106,10 @@ def measure(obs, actions, window_steps, rise, held):
                & (np.abs(fingers.sum(-1) - CUBE_WIDTH) < WIDTH_TOL))
     z = obs[:, :, 5] - obs[:, :1, 5]
     up = z >= rise
+    xy = obs[:, :, 3:5]
     rows = {
+        'reached': (np.linalg.norm(rel, axis=-1) < REACHED).any(1),
+        'moved': np.linalg.norm(xy[:, -1] - xy[:, 0], axis=-1) >= MOVED,
         'gripped': gripped.any(1),
         'held': longest_run(gripped) >= HELD_GRIP,
         'rose': up.any(1),
