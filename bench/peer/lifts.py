@@ -32,6 +32,10 @@ of training episodes in which:
   carried   it stayed that high for at least --held observations in a row
   fell_off  it ended more than 5 cm below its start (off the table)
 
+and the share of all the window's observations in which the fingers stood
+open wider than the cube (their two openings summed above 5 cm: room to
+close on it), open_wide;
+
 and, over all windows, how the grips ended (the next observation not
 gripped): the fingers opened, or not (the cube moved out of that box
 with the fingers on it, slipping or shifted in the grip); and the gripper
@@ -125,6 +129,7 @@ def measure(obs, actions, window_steps, rise, held):
              'to_env_steps': (start + n) * STEPS_PER_EPISODE,
              'episodes': n}
         w.update({k: share(v[s]) for k, v in rows.items()})
+        w['open_wide'] = share(fingers[s].sum(-1) > CUBE_WIDTH)
         windows.append(w)
     # A grip ends at an observation gripped whose next one is not.
     t_act = actions.shape[1]
