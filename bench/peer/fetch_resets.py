@@ -185,6 +185,23 @@ def action_probe(env):
     return probe
 
 
+FINGER_PROBE_ACTIONS = (1.0, -1.0, 0.1, -0.1)  # each held FINGER_PROBE_STEPS steps, in turn
+FINGER_PROBE_STEPS = 5
+
+
+def finger_response(env):
+    """FetchPickAndPlace from reset(seed=0): the two fingers' openings summed
+    after each step of the gripper actions FINGER_PROBE_ACTIONS (the same as
+    `sim fidelity`'s finger_response)."""
+    env.reset(seed=0)
+    actions = [a for a in FINGER_PROBE_ACTIONS for _ in range(FINGER_PROBE_STEPS)]
+    sums = []
+    for a in actions:
+        obs, *_ = env.step(np.array([0, 0, 0, a], dtype=np.float32))
+        sums.append(round(float(obs["observation"][9] + obs["observation"][10]), 4))
+    return {"actions": actions, "opening_sum": sums}
+
+
 def go(env, obs, target, grip_action, steps):
     """Steps the gripper towards `target` (as far as a step goes, 0.033 m
     per unit of action) with the fingers' action `grip_action`."""
@@ -456,7 +473,7 @@ def measure_task(name, n_resets):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--resets", type=int, default=2000, help="seeded resets per task (seeds 0..N-1)")
-    parser.add_argument("--grasp", action="store_true", help="only the FetchPickAndPlace grasp probes")
+    parser.add_argument("--grasp", action="store_true", help="only the FetchPickAndPlace grasp probes and the fingers' response")
     parser.add_argument("--strike", action="store_true", help="only the FetchSlide strike probe")
     args = parser.parse_args()
     gym.register_envs(gymnasium_robotics)
@@ -467,7 +484,7 @@ def main():
         return
     if args.grasp:
         env = gym.make("FetchPickAndPlace-v4")
-        json.dump({"grasp_probe": grasp_probe(env), "grasp_basin": grasp_basin(env)}, sys.stdout, indent=1)
+        json.dump({"grasp_probe": grasp_probe(env), "grasp_basin": grasp_basin(env), "finger_response": finger_response(env)}, sys.stdout, indent=1)
         sys.stdout.write("\n")
         return
     report = {

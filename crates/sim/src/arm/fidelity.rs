@@ -311,6 +311,40 @@ pub fn grasp_basin() -> GraspBasin {
     GraspBasin { runs, grasped }
 }
 
+/// The gripper entries of `finger_response`: held for `FINGER_PROBE_STEPS`
+/// each, in turn, from reset 0 of PickAndPlace (fingers closed, no cube
+/// between them). The same as `fetch_resets.py`'s `finger_response`.
+pub const FINGER_PROBE_ACTIONS: [f32; 4] = [1.0, -1.0, 0.1, -0.1];
+pub const FINGER_PROBE_STEPS: usize = 5;
+
+/// How the fingers answer the gripper action, step by step.
+#[derive(Debug, Clone, Serialize)]
+pub struct FingerResponse {
+    pub actions: Vec<f32>,
+    /// The two fingers' openings summed, after each step.
+    pub opening_sum: Vec<f64>,
+}
+
+pub fn finger_response() -> FingerResponse {
+    let mut env = Fetch::new(Task::PickAndPlace);
+    env.reset(0);
+    let actions: Vec<f32> = FINGER_PROBE_ACTIONS
+        .iter()
+        .flat_map(|&g| [g; FINGER_PROBE_STEPS])
+        .collect();
+    let opening_sum = actions
+        .iter()
+        .map(|&g| {
+            env.step(&[0.0, 0.0, 0.0, g]);
+            env.finger_openings().iter().map(|&o| o as f64).sum()
+        })
+        .collect();
+    FingerResponse {
+        actions,
+        opening_sum,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -446,6 +480,32 @@ mod tests {
                 prev = obs;
             }
         }
+    }
+
+    /// Fetch's two fingers summed after each step of `finger_response`
+    /// (`fetch_resets.py`'s, FetchPickAndPlace-v4): open in one or two
+    /// steps, shut in two or three, a tenth of the action as fast.
+    #[test]
+    fn the_fingers_open_and_close_as_fast_as_fetchs() {
+        let fetch = [
+            0.0814, 0.1031, 0.1003, 0.1001, 0.1001, 0.0797, 0.0366, -0.0027, 0.0007, 0.0031, 0.045,
+            0.1071, 0.1006, 0.1001, 0.1001, 0.0797, 0.0366, -0.0027, 0.0007, 0.0031,
+        ];
+        let r = finger_response();
+        for (k, (&ours, theirs)) in r.opening_sum.iter().zip(fetch).enumerate() {
+            assert!(
+                (ours - theirs).abs() < 0.02,
+                "step {k} (action {}): {ours:.4} against Fetch's {theirs}",
+                r.actions[k]
+            );
+        }
+        // One closing step from open leaves room for the cube, two do not.
+        let cube = 2.0 * CUBE_HALF as f64;
+        assert!(
+            r.opening_sum[5] > cube && r.opening_sum[6] < cube,
+            "{:?}",
+            r.opening_sum
+        );
     }
 
     #[test]

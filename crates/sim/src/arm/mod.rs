@@ -10,10 +10,12 @@
 //! their pads are part of the hand.
 
 pub mod fidelity;
+pub mod fingers;
 pub mod kinematics;
 pub mod scripted;
 
 use crate::{EnvSpec, GoalEnv, Obs, StepInfo};
+use fingers::FingerModel;
 use kinematics::{Q, fk, ik};
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng, rngs::SmallRng};
@@ -245,6 +247,10 @@ pub struct Fetch {
     prev_grip: Vector3<f32>,
     /// Share of resets that start with the cube held (training aid, 0 by default).
     grasped_start: f64,
+    /// Where Fetch's fingers would be; the free fingers' motors follow it.
+    finger_model: FingerModel,
+    /// The (position, speed) targets the finger motors were last given.
+    finger_motors: ([f32; 2], [f32; 2]),
 }
 
 /// Link `i` as a capsule: from joint i towards joint i+1, radius. The last
@@ -298,6 +304,8 @@ impl Fetch {
             object: None,
             q: Q::from(kinematics::REST),
             grip: Vector3::from(task.grip_start()),
+            finger_model: FingerModel::default(),
+            finger_motors: ([0.0; 2], [0.0; 2]),
             goal: [0.0; 3],
             obs: Obs::default(),
             t: 0,
@@ -411,6 +419,9 @@ impl Fetch {
         // held cube's faces, squeezing, when it starts in the gripper.
         let held = object == Some(Place::Held);
         let open = if held { CUBE_HALF } else { 0.0 };
+        self.finger_model = FingerModel::at([open; 2]);
+        // As the joints below are built: at 0, still.
+        self.finger_motors = ([0.0; 2], [0.0; 2]);
         for (k, side) in [1.0f32, -1.0].into_iter().enumerate() {
             let axis = Vec3::new(0.0, side, 0.0);
             let col = ColliderBuilder::cuboid(PAD_HALF[0], PAD_HALF[1], PAD_HALF[2])
@@ -485,7 +496,8 @@ impl Fetch {
         if held {
             // One control period at the start pose: the squeeze takes hold
             // before the first observation.
-            self.advance(self.grip, [0.0; 2]);
+            let ctrl = self.finger_model.command(self.finger_openings(), -1.0);
+            self.advance(self.grip, ctrl);
         }
         self.prev_grip = self.grip;
     }
@@ -722,24 +734,45 @@ impl Fetch {
         );
     }
 
-    /// Moves the kinematic arm to new joint angles over the substeps and steps physics.
-    fn advance(&mut self, target: Vector3<f32>, open: [f32; 2]) {
+    /// Moves the kinematic arm to new joint angles over the substeps and
+    /// steps physics; the free fingers' motors follow the finger model
+    /// towards `finger_ctrl` (Fetch's finger targets) substep by substep.
+    fn advance(&mut self, target: Vector3<f32>, finger_ctrl: [f32; 2]) {
         let from = fk(&self.q);
         let t = Vector3::new(target.x as f64, target.y as f64, target.z as f64);
         ik(&mut self.q, &t, 8);
         let to = fk(&self.q);
-        for (&h, &o) in self.finger_joints.iter().zip(&open) {
-            if let Some(j) = self.world.impulse_joints.get_mut(h, true) {
-                j.data.set_motor_position(JointAxis::LinX, o, 4000.0, 120.0);
-            }
-        }
         for i in FIRST_COLLIDING_LINK..7 {
             let pose = |f: &kinematics::Frames| link_pose(v3(&f.points[i]), v3(&f.points[i + 1]));
             self.glide(self.links[i], pose(&from), pose(&to));
         }
         let tool = |f: &kinematics::Frames| Pose::from_parts(v3(&f.points[7]), quat(&f.tool));
         self.glide(self.mocap, tool(&from), tool(&to));
+        let free = self.task.gripper_free();
         for _ in 0..SUBSTEPS {
+            if free {
+                self.finger_model
+                    .advance(finger_ctrl, CONTROL_DT / SUBSTEPS as f32);
+            }
+            let m = self.finger_model;
+            // Only when they change (not while the model rests at a stop):
+            // a modified joint is assembled anew, with allocations.
+            if free && (m.pos, m.vel) != self.finger_motors {
+                self.finger_motors = (m.pos, m.vel);
+                let fingers = self.finger_joints;
+                // Through the palm's joints: `get_mut` would queue island
+                // events, a few allocations every substep.
+                self.world
+                    .impulse_joints
+                    .map_attached_joints_mut(self.palm, |_, _, h, j| {
+                        if let Some(k) = fingers.iter().position(|&f| f == h) {
+                            // Its speed too: damping against a still target
+                            // would trail a moving one by centimetres.
+                            j.data
+                                .set_motor(JointAxis::LinX, m.pos[k], m.vel[k], 4000.0, 120.0);
+                        }
+                    });
+            }
             self.world.step_with_events(&StrikeBounce, &());
         }
         self.prev_grip = self.grip;
@@ -780,18 +813,19 @@ impl GoalEnv for Fetch {
         // As Fetch: the target is the gripper's position now plus what
         // Fetch's gripper moves per unit of action (GRIP_STEP), and a
         // finger's target its opening now plus the fourth entry (clipped to
-        // its range). No box: only what the table (the pads stay above it)
+        // Fetch's control range), which the fingers approach as Fetch's do
+        // (`fingers`). No box: only what the table (the pads stay above it)
         // and the arm's reach impose.
         let mut target = self.grip + Vector3::new(a[0], a[1], a[2]) * GRIP_STEP;
         target.z = target.z.max(GRIP_MIN_Z);
         let target = reach(target);
-        let open = if self.task.gripper_free() {
-            self.finger_openings()
-                .map(|o| (o + a[3]).clamp(0.0, MAX_OPEN))
+        let ctrl = if self.task.gripper_free() {
+            let openings = self.finger_openings();
+            self.finger_model.command(openings, a[3])
         } else {
             [0.0; 2]
         };
-        self.advance(target, open);
+        self.advance(target, ctrl);
         self.t += 1;
         self.write_obs();
         let reward = self.compute_reward(&self.obs.achieved_goal, &self.obs.desired_goal);

@@ -158,7 +158,7 @@ fn random_actions_never_tunnel_or_pass_through_the_table() {
                 let over_table = (o[0] - centre[0]).abs() < half[0] - 0.04
                     && (o[1] - centre[1]).abs() < half[1] - 0.04;
                 let b = if over_table { b } else { 0.0 };
-                if b < -0.002 || c < 0.0 {
+                if b < -0.005 || c < 0.0 {
                     eprintln!(
                         "{task:?} seed {seed}: object bottom {b:.4}, arm clearance {c:.4}, object {:?}, grip {:?}",
                         env.object_pos(),
@@ -186,7 +186,11 @@ fn random_actions_never_tunnel_or_pass_through_the_table() {
         "{steps} random steps: object at most {:.4} m below the table top, arm {clearance:.4} m above it",
         -lowest.min(0.0)
     );
-    assert!(lowest > -0.002, "object went {} m into the table", -lowest);
+    // A knocked cube landing sinks a few millimetres into the soft contact
+    // for a moment (over 100,000 random PickAndPlace steps: 3.5 mm at most,
+    // 7 mm with the fingers that closed in one step); tunnelling would be
+    // its whole height.
+    assert!(lowest > -0.005, "object went {} m into the table", -lowest);
     assert!(
         clearance > 0.0,
         "the arm went {} m into the table",

@@ -32,7 +32,7 @@ enum Cmd {
         #[arg(long, default_value_t = 5.0)]
         seconds: f64,
     },
-    /// Reset distributions per task, the Slide puck's coast and strike and the grasp basin, as JSON: the
+    /// Reset distributions per task, the Slide puck's coast and strike, the grasp basin and the fingers' response, as JSON: the
     /// figures docs/FETCH.md sets beside MuJoCo Fetch's (bench/peer/fetch_resets.py).
     Fidelity {
         #[arg(long, default_value_t = 2000)]
@@ -91,6 +91,7 @@ fn main() -> std::process::ExitCode {
                 "slide_strike": fidelity::strike_probe(),
                 "slide_strike_gaps": fidelity::strike_gap_probe(),
                 "grasp_basin": fidelity::grasp_basin(),
+                "finger_response": fidelity::finger_response(),
             });
             println!("{}", serde_json::to_string_pretty(&out).unwrap_or_default());
             std::process::ExitCode::SUCCESS
