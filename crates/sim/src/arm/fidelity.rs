@@ -482,16 +482,12 @@ mod tests {
         }
     }
 
-    /// Fetch's two fingers summed after each step of `finger_response`
-    /// (`fetch_resets.py`'s, FetchPickAndPlace-v4): open in one or two
-    /// steps, shut in two or three, a tenth of the action as fast.
+    /// Against Fetch's (`FETCH_FINGER_RESPONSE`): open in one or two steps,
+    /// shut in two or three, a tenth of the action as fast.
     #[test]
     fn the_fingers_open_and_close_as_fast_as_fetchs() {
-        let fetch = [
-            0.0814, 0.1031, 0.1003, 0.1001, 0.1001, 0.0797, 0.0366, -0.0027, 0.0007, 0.0031, 0.045,
-            0.1071, 0.1006, 0.1001, 0.1001, 0.0797, 0.0366, -0.0027, 0.0007, 0.0031,
-        ];
         let r = finger_response();
+        let fetch = crate::arm::fingers::FETCH_FINGER_RESPONSE;
         for (k, (&ours, theirs)) in r.opening_sum.iter().zip(fetch).enumerate() {
             assert!(
                 (ours - theirs).abs() < 0.02,

@@ -13,7 +13,7 @@
 //! and its motor capped at 20 N; its target is moved along this model's
 //! trajectory substep by substep.
 
-use super::MAX_OPEN;
+use super::{FINGER_MAX_FORCE, FINGER_STIFFNESS, MAX_OPEN};
 
 const KP: f32 = 30_000.0;
 const DAMPING: f32 = 1_000.0;
@@ -23,8 +23,17 @@ const CTRL_MAX: f32 = 0.2;
 /// MuJoCo's timestep in Fetch: the model is integrated no coarser.
 const MAX_DT: f32 = 0.002;
 /// How far below a blocked finger the model is held: the gap at which our
-/// finger motor (stiffness 4,000 N/m) squeezes with its full 20 N.
-pub const SQUEEZE_LEAD: f32 = 0.005;
+/// finger motor squeezes with its full force (5 mm).
+pub const SQUEEZE_LEAD: f32 = FINGER_MAX_FORCE / FINGER_STIFFNESS;
+
+/// Fetch's two fingers summed after each step of `sim fidelity`'s
+/// `finger_response` actions (`fetch_resets.py`'s, FetchPickAndPlace-v4,
+/// reset 0; `finger_response` in `fetch_grasp.json`).
+#[cfg(test)]
+pub const FETCH_FINGER_RESPONSE: [f64; 20] = [
+    0.0814, 0.1031, 0.1003, 0.1001, 0.1001, 0.0797, 0.0366, -0.0027, 0.0007, 0.0031, 0.045, 0.1071,
+    0.1006, 0.1001, 0.1001, 0.0797, 0.0366, -0.0027, 0.0007, 0.0031,
+];
 
 /// The two model fingers: openings (inner face from the centre plane) and
 /// their speeds.
@@ -93,22 +102,22 @@ mod tests {
             .collect()
     }
 
-    /// Fetch's two fingers summed after each step (`fetch_resets.py`'s
-    /// `finger_response`, FetchPickAndPlace-v4, reset 0): open fully, shut,
-    /// a tenth of the action each way.
+    /// Fetch's own response (`FETCH_FINGER_RESPONSE`): open fully, shut, a
+    /// tenth of the action each way.
     #[test]
     fn the_model_opens_and_closes_as_fetchs_fingers() {
-        let actions: Vec<f32> = [1.0, -1.0, 0.1, -0.1]
+        use crate::arm::fidelity::{FINGER_PROBE_ACTIONS, FINGER_PROBE_STEPS};
+        let actions: Vec<f32> = FINGER_PROBE_ACTIONS
             .iter()
-            .flat_map(|&g| [g; 5])
+            .flat_map(|&g| [g; FINGER_PROBE_STEPS])
             .collect();
-        let fetch = [
-            0.0814, 0.1031, 0.1003, 0.1001, 0.1001, 0.0797, 0.0366, -0.0027, 0.0007, 0.0031, 0.045,
-            0.1071, 0.1006, 0.1001, 0.1001, 0.0797, 0.0366, -0.0027, 0.0007, 0.0031,
-        ];
-        for (k, (ours, theirs)) in run(&actions).into_iter().zip(fetch).enumerate() {
+        for (k, (ours, theirs)) in run(&actions)
+            .into_iter()
+            .zip(FETCH_FINGER_RESPONSE)
+            .enumerate()
+        {
             assert!(
-                (ours - theirs).abs() < 0.008,
+                (ours as f64 - theirs).abs() < 0.008,
                 "step {k}: {ours} against {theirs}"
             );
         }

@@ -92,6 +92,10 @@ impl PhysicsHooks for StrikeBounce {
         }
     }
 }
+/// The free fingers' motors: N/m, N·s/m, and the most force (N), their squeeze.
+const FINGER_STIFFNESS: f32 = 4000.0;
+const FINGER_DAMPING: f32 = 120.0;
+const FINGER_MAX_FORCE: f32 = 20.0;
 /// The hand's pull towards its target: N/m, N·s/m, and the most force (N).
 const HAND_STIFFNESS: f32 = 6000.0;
 const HAND_DAMPING: f32 = 150.0;
@@ -249,8 +253,6 @@ pub struct Fetch {
     grasped_start: f64,
     /// Where Fetch's fingers would be; the free fingers' motors follow it.
     finger_model: FingerModel,
-    /// The (position, speed) targets the finger motors were last given.
-    finger_motors: ([f32; 2], [f32; 2]),
 }
 
 /// Link `i` as a capsule: from joint i towards joint i+1, radius. The last
@@ -305,7 +307,6 @@ impl Fetch {
             q: Q::from(kinematics::REST),
             grip: Vector3::from(task.grip_start()),
             finger_model: FingerModel::default(),
-            finger_motors: ([0.0; 2], [0.0; 2]),
             goal: [0.0; 3],
             obs: Obs::default(),
             t: 0,
@@ -420,8 +421,6 @@ impl Fetch {
         let held = object == Some(Place::Held);
         let open = if held { CUBE_HALF } else { 0.0 };
         self.finger_model = FingerModel::at([open; 2]);
-        // As the joints below are built: at 0, still.
-        self.finger_motors = ([0.0; 2], [0.0; 2]);
         for (k, side) in [1.0f32, -1.0].into_iter().enumerate() {
             let axis = Vec3::new(0.0, side, 0.0);
             let col = ColliderBuilder::cuboid(PAD_HALF[0], PAD_HALF[1], PAD_HALF[2])
@@ -458,9 +457,9 @@ impl Fetch {
                 .local_anchor1(Vec3::ZERO)
                 .local_anchor2(Vec3::ZERO)
                 .limits([0.0, MAX_OPEN])
-                .motor_position(0.0, 4000.0, 120.0)
+                .motor_position(0.0, FINGER_STIFFNESS, FINGER_DAMPING)
                 .motor_model(MotorModel::ForceBased)
-                .motor_max_force(20.0)
+                .motor_max_force(FINGER_MAX_FORCE)
                 .contacts_enabled(false);
             self.finger_joints[k] = w.insert_impulse_joint(self.palm, h, joint);
             self.fingers[k] = h;
@@ -734,6 +733,37 @@ impl Fetch {
         );
     }
 
+    /// Gives the finger motors the model's position and speed (its speed
+    /// too: damping against a still target would trail a moving one by
+    /// centimetres). Only when they change, not while the model rests at a
+    /// stop: a modified joint is assembled anew, with allocations.
+    fn set_finger_motors(&mut self) {
+        let (m, fingers) = (self.finger_model, self.finger_joints);
+        let joints = &mut self.world.impulse_joints;
+        let same = fingers.iter().enumerate().all(|(k, &h)| {
+            joints
+                .get(h)
+                .and_then(|j| j.data.motor(JointAxis::LinX))
+                .is_some_and(|mo| mo.target_pos == m.pos[k] && mo.target_vel == m.vel[k])
+        });
+        if same {
+            return;
+        }
+        // Through the palm's joints: `get_mut` would queue island events, a
+        // few allocations every substep.
+        joints.map_attached_joints_mut(self.palm, |_, _, h, j| {
+            if let Some(k) = fingers.iter().position(|&f| f == h) {
+                j.data.set_motor(
+                    JointAxis::LinX,
+                    m.pos[k],
+                    m.vel[k],
+                    FINGER_STIFFNESS,
+                    FINGER_DAMPING,
+                );
+            }
+        });
+    }
+
     /// Moves the kinematic arm to new joint angles over the substeps and
     /// steps physics; the free fingers' motors follow the finger model
     /// towards `finger_ctrl` (Fetch's finger targets) substep by substep.
@@ -753,25 +783,7 @@ impl Fetch {
             if free {
                 self.finger_model
                     .advance(finger_ctrl, CONTROL_DT / SUBSTEPS as f32);
-            }
-            let m = self.finger_model;
-            // Only when they change (not while the model rests at a stop):
-            // a modified joint is assembled anew, with allocations.
-            if free && (m.pos, m.vel) != self.finger_motors {
-                self.finger_motors = (m.pos, m.vel);
-                let fingers = self.finger_joints;
-                // Through the palm's joints: `get_mut` would queue island
-                // events, a few allocations every substep.
-                self.world
-                    .impulse_joints
-                    .map_attached_joints_mut(self.palm, |_, _, h, j| {
-                        if let Some(k) = fingers.iter().position(|&f| f == h) {
-                            // Its speed too: damping against a still target
-                            // would trail a moving one by centimetres.
-                            j.data
-                                .set_motor(JointAxis::LinX, m.pos[k], m.vel[k], 4000.0, 120.0);
-                        }
-                    });
+                self.set_finger_motors();
             }
             self.world.step_with_events(&StrikeBounce, &());
         }
