@@ -517,9 +517,19 @@ fn killing_the_launcher_takes_its_processes_and_the_next_launch_cleans_up() {
         !transport::domain_shm_files(&domain).is_empty(),
         "a SIGKILLed run cannot clean up after itself"
     );
-    // What the next launch does first.
+    // What the next launch does first. Every launch does it for every dead
+    // run on the machine, so one started by a test running beside this one
+    // may get there first (or be halfway through): then the files go anyway.
     let removed = transport::remove_stale_domains();
-    assert!(removed.contains(&domain), "{removed:?}");
+    let t = Instant::now();
+    while !removed.contains(&domain) && !transport::domain_shm_files(&domain).is_empty() {
+        assert!(
+            t.elapsed() < Duration::from_secs(5),
+            "the dead run's files stayed: {:?}, removed only {removed:?}",
+            transport::domain_shm_files(&domain)
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
     assert_clean(&dir.0);
 }
 
