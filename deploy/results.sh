@@ -33,7 +33,7 @@ declare -A ROWS=(
     # Slide's first 400,000 steps, a policy kept every 50,000, with an inbox
     # that holds new episodes back from replay for a few cycles, not ten.
     [slide-inbox-2]="--preset slide --seeds 1 --set run.total_env_steps=400000 --set learner.keep_policy_every=50000 --set replay.inbox_episodes=2"
-    [pick_and_place]="--preset pick_and_place --seeds 1,2"
+    [pick_and_place]="--preset pick_and_place --seeds 1,2,3"
     # The HER paper's aid: half the training episodes start with the cube held.
     [pick_and_place-grasped]="--preset pick_and_place --seeds 1,2 --set env.grasped_start=0.5"
     [bitflip15]="--preset bitflip15 --seeds 1,2,3 --axis replay.strategy=future,none"
