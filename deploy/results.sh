@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Makes the README's results: each row is one `hindsight sweep` into
 # runs/results/NAME (resumable: rerun the same line and finished runs are
-# skipped), then its raw data (each seed's config.toml, metrics.jsonl and
-# summary.json, and the aggregate) is copied to docs/results/NAME with the
-# command that made it (also when the sweep was interrupted: then only the
-# runs it finished, and rerunning the same line goes on from there). Each
-# finished arm run's final checkpoint is also scored on 1,000 fresh test
-# episodes (evaluate.json), and so is each policy it kept on the way.
+# skipped), then its raw data (each seed's config.toml, metrics.jsonl,
+# summary.json and launches.jsonl, and the aggregate) is copied to
+# docs/results/NAME with the command that made it (also when the sweep was
+# interrupted: then only the runs it finished, and rerunning the same line
+# goes on from there). Each finished arm run's final checkpoint is also
+# scored on 1,000 fresh test episodes (evaluate.json), and so is each
+# policy it kept on the way.
 #   deploy/results.sh reach             # one row
 #   deploy/results.sh reach bitflip15   # several, one after another
 # With HINDSIGHT_BIN_DIR set, the binaries there run the sweep and nothing is
@@ -34,12 +35,20 @@ declare -A ROWS=(
     # that holds new episodes back from replay for a few cycles, not ten.
     [slide-inbox-2]="--preset slide --seeds 1 --set run.total_env_steps=400000 --set learner.keep_policy_every=50000 --set replay.inbox_episodes=2"
     [pick_and_place]="--preset pick_and_place --seeds 1,2,3"
+    # The preset past its budget: 3,000,000 env steps, where one worker
+    # without held starts learns to lift (seed 3: see NOTES).
+    [pick_and_place-3m]="--preset pick_and_place --seeds 3,1 --set run.total_env_steps=3000000"
     # The HER paper's aid: half the training episodes start with the cube held.
     [pick_and_place-grasped]="--preset pick_and_place --seeds 1,2 --set env.grasped_start=0.5"
     [bitflip15]="--preset bitflip15 --seeds 1,2,3 --axis replay.strategy=future,none"
     [bitflip30]="--preset bitflip15 --seeds 1,2,3 --set env.bits=30 --set run.total_env_steps=300000 --set run.epoch_env_steps=15000"
     [bitflip50]="--preset bitflip15 --seeds 1,2,3 --set env.bits=50 --set run.total_env_steps=1500000 --set run.epoch_env_steps=50000"
     [bitflip50-4m]="--preset bitflip15 --seeds 1,2,3 --set env.bits=50 --set run.total_env_steps=4000000 --set run.epoch_env_steps=100000"
+)
+# What a row's COMMAND must say beside its command: runs that came into its
+# folder another way.
+declare -A NOTES=(
+    [pick_and_place-3m]="seed 3 is seed 3 of deploy/results.sh pick_and_place resumed with \`hindsight launch --resume RUN --set run.total_env_steps=N\` to 2,000,000 (docs/results/pick_and_place-2m-seed-3) and then 3,000,000 env steps, and put in runs/results/pick_and_place-3m/base/seed-3 for the sweep to skip; its launches.jsonl records the three sittings"
 )
 
 # A finished arm run's final checkpoint, scored on fresh test episodes
@@ -79,7 +88,7 @@ publish() { # name command...
     mkdir -p "$dst"
     # Finished runs only: an interrupted one's files stay in runs/ until
     # a rerun of the row finishes it.
-    (cd "$src" && find . -name config.toml -o -name metrics.jsonl -o -name summary.json -o -name 'evaluate*.json' -o -path './aggregate/*' -type f) |
+    (cd "$src" && find . -name config.toml -o -name metrics.jsonl -o -name summary.json -o -name launches.jsonl -o -name 'evaluate*.json' -o -path './aggregate/*' -type f) |
         while read -r f; do
             run=$(dirname "$f")
             if [ "${f#./aggregate/}" = "$f" ] && ! grep -q '"outcome": "finished"' "$src/$run/summary.json" 2>/dev/null; then
@@ -89,6 +98,9 @@ publish() { # name command...
             cp "$src/$f" "$dst/$f"
         done
     echo "$*" > "$dst/COMMAND"
+    if [ -n "${NOTES[$name]:-}" ]; then
+        echo "${NOTES[$name]}" >> "$dst/COMMAND"
+    fi
     if [ -n "$(find "$dst" -name evaluate.json)" ]; then
         echo "then, for each finished run RUN: $hs evaluate --run-dir RUN --episodes $EVALUATE_EPISODES > RUN/evaluate.json" >> "$dst/COMMAND"
         if [ -n "$(find "$dst" -name 'evaluate-at-*-steps.json')" ]; then
