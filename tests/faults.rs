@@ -256,7 +256,16 @@ fn inject_garbage(cfg: &protocol::RunConfig, run_dir: &std::path::Path) -> Intru
 #[test]
 fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
     let dir = TempDir::new("faults");
-    let mut child = launch(&dir.0, "bitflip15", &["run.total_env_steps=200000"]);
+    // Env steps come as fast as the learner trains, and a fast host spends
+    // 200,000 of them in about 10 s, less than this test's own steps take
+    // before the learner kill (its floods run for seconds): the budget must
+    // outlast them with room, or the run ends first. Replay holds all of it,
+    // so that an eviction could only mean lost data.
+    let mut child = launch(
+        &dir.0,
+        "bitflip15",
+        &["run.total_env_steps=1000000", "replay.capacity=1100000"],
+    );
     assert!(
         wait_for_lines(&dir.0, 2, Duration::from_secs(300)),
         "run made no progress"
@@ -285,6 +294,11 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
     };
     let saved = learner::checkpoint::LearnerState::load(&state).unwrap();
     assert_eq!(saved.run_id, cfg.run.run_id);
+    let learner_log = std::fs::read_to_string(dir.0.join("logs").join("learner.log")).unwrap();
+    assert!(
+        !learner_log.contains("budget spent"),
+        "the run's budget ran out before the learner kill: raise it"
+    );
     kill_and_await_restart(&dir.0, "learner");
 
     let status = wait_timeout(&mut child, Duration::from_secs(900)).expect("run finished in time");
@@ -379,7 +393,7 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
         "forged and implausible batches counted: {summary}"
     );
     assert!(
-        last["env_steps"].as_u64().unwrap() >= 200_000,
+        last["env_steps"].as_u64().unwrap() >= 1_000_000,
         "the run went on to its budget: {last}"
     );
     // The store only grew: nothing of what replay held was lost.
