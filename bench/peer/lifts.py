@@ -43,7 +43,8 @@ action (the fourth entry, added to each finger's opening) taken while
 gripped; and, of the steps that began gripped with the fingers closing
 (action below 0) and raised the hand 1 cm or more, the share in which the
 cube came along (rose at least half as far): whether a grip holds when it
-is used. JSON on stdout.
+is used; and the same share by where the pads held the cube (its centre's
+height from the grip point at the step's start). JSON on stdout.
 
     .venv-peer/bin/python bench/peer/lifts.py runs/results/pick_and_place/base/seed-1/checkpoints/replay.safetensors
     .venv-peer/bin/python bench/peer/lifts.py runs/her-fetch/pick_and_place-seed-2.pkl
@@ -68,6 +69,11 @@ REACHED = 0.05  # m, the grip point from the cube's centre
 MOVED = 0.02  # m the cube ends from its start, in the table plane
 LIFT_STEP = 0.01  # m the hand rises in a step that tries a lift
 FELL_M = 0.05  # below its start: a cube resting on the table never sinks this far
+# The cube's centre from the grip point, along z (m): bins of the lifting
+# steps by where the pads held it. At our lowest grip point the cube's
+# centre sits 1 mm below it and the palm's underside on the cube's top, so
+# the bin from -3 mm up holds ours' grips with the palm on the cube.
+GRIP_HEIGHT_BINS = (-0.06, -0.04, -0.03, -0.02, -0.01, -0.003, 0.06)
 
 
 def episodes_ours(path):
@@ -140,6 +146,13 @@ def measure(obs, actions, window_steps, rise, held):
     hand_up = obs[:, 1:t_act + 1, 2] - obs[:, :t_act, 2]
     cube_up = obs[:, 1:t_act + 1, 5] - obs[:, :t_act, 5]
     lifting = gripped[:, :t_act] & (actions[:, :, 3] < 0) & (hand_up >= LIFT_STEP)
+    came = cube_up >= 0.5 * hand_up
+    rel_z = rel[:, :t_act, 2]
+    by_height = []
+    for lo, hi in zip(GRIP_HEIGHT_BINS[:-1], GRIP_HEIGHT_BINS[1:]):
+        m = lifting & (rel_z >= lo) & (rel_z < hi)
+        by_height.append({'cube_centre_from_grip_z_m': [lo, hi], 'steps': int(m.sum()),
+                          'cube_came_along': share(came[m])})
     return windows, {
         'grips_ended': int(ends.sum()),
         'by_the_fingers_opening': share(opened[ends]),
@@ -151,7 +164,8 @@ def measure(obs, actions, window_steps, rise, held):
         },
         'lifting_steps': {
             'steps': int(lifting.sum()),
-            'cube_came_along': share(cube_up[lifting] >= 0.5 * hand_up[lifting]),
+            'cube_came_along': share(came[lifting]),
+            'by_grip_height': by_height,
         },
     }
 
