@@ -38,6 +38,8 @@ declare -A ROWS=(
     # The preset past its budget: 3,000,000 env steps, where one worker
     # without held starts learns to lift (seed 3: see NOTES).
     [pick_and_place-3m]="--preset pick_and_place --seeds 3,1 --set run.total_env_steps=3000000"
+    # Both seeds of the row above, one million env steps further (see NOTES).
+    [pick_and_place-4m]="--preset pick_and_place --seeds 3,1 --set run.total_env_steps=4000000"
     # The HER paper's aid: half the training episodes start with the cube held.
     [pick_and_place-grasped]="--preset pick_and_place --seeds 1,2 --set env.grasped_start=0.5"
     [bitflip15]="--preset bitflip15 --seeds 1,2,3 --axis replay.strategy=future,none"
@@ -49,6 +51,7 @@ declare -A ROWS=(
 # folder another way.
 declare -A NOTES=(
     [pick_and_place-3m]="seed 3 is seed 3 of deploy/results.sh pick_and_place resumed with \`hindsight launch --resume RUN --set run.total_env_steps=N\` to 2,000,000 (docs/results/pick_and_place-2m-seed-3) and then 3,000,000 env steps, and put in runs/results/pick_and_place-3m/base/seed-3 for the sweep to skip; its launches.jsonl records the three sittings"
+    [pick_and_place-4m]="both seeds are copies of the runs of deploy/results.sh pick_and_place-3m resumed with \`hindsight launch --resume RUN --set run.total_env_steps=4000000\` and put in runs/results/pick_and_place-4m/base/seed-N for the sweep to skip; each run's launches.jsonl records its sittings"
 )
 
 # A finished arm run's final checkpoint, scored on fresh test episodes
