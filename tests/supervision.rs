@@ -75,7 +75,9 @@ fn sigterm_stops_a_run_like_ctrl_c_and_writes_its_summary() {
 fn an_actor_stopped_by_sigterm_is_restarted_not_taken_as_done() {
     let _one = serial();
     let dir = TempDir::new("actor-sigterm");
-    let mut child = launch(&dir.0, "bitflip15", &["run.total_env_steps=60000"]);
+    // Room for the restart: a fast host spends 60,000 env steps in about
+    // 3 s, close to what a stop and a restart after its back-off take.
+    let mut child = launch(&dir.0, "bitflip15", &["run.total_env_steps=200000"]);
     assert!(wait_for_lines(&dir.0, 1, Duration::from_secs(300)));
     let victim = pid_of(&dir.0, "actor-0");
     signal(victim, libc::SIGTERM);
