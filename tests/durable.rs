@@ -114,7 +114,8 @@ fn hindsight(args: &[&str]) -> std::process::Command {
 #[test]
 fn a_run_whose_launcher_was_killed_goes_on_with_resume() {
     let dir = TempDir::new("resume");
-    let budget = 120_000u64;
+    // Room for the kill: a fast host spends 120,000 env steps in about 6 s.
+    let budget = 300_000u64;
     let total = format!("run.total_env_steps={budget}");
     let every = format!("replay.snapshot_every_s={SNAPSHOT_EVERY_S}");
     let mut child = launch(&dir.0, "bitflip15", &[total.as_str(), every.as_str()]);
