@@ -393,7 +393,7 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
         "forged and implausible batches counted: {summary}"
     );
     assert!(
-        last["env_steps"].as_u64().unwrap() >= 1_000_000,
+        last["env_steps"].as_u64().unwrap() >= cfg.run.total_env_steps,
         "the run went on to its budget: {last}"
     );
     // The store only grew: nothing of what replay held was lost.
