@@ -10,6 +10,9 @@
 # policy it kept on the way.
 #   deploy/results.sh reach             # one row
 #   deploy/results.sh reach bitflip15   # several, one after another
+#   deploy/results.sh --reaggregate     # every committed row's aggregate/
+#                                       # rewritten from its raw data with
+#                                       # the tools as they are now
 # With HINDSIGHT_BIN_DIR set, the binaries there run the sweep and nothing is
 # built: a copy of target/release keeps a sweep of hours safe from rebuilds.
 set -euo pipefail
@@ -79,14 +82,58 @@ score() { # run folder, checkpoint, output (kept when it exists)
 }
 EVALUATE_EPISODES=1000
 
-publish() { # name command...
-    local name=$1 src=runs/results/$1 dst=docs/results/$1 s
+# Scores every finished run of a sweep folder, then rewrites its aggregate
+# so the table holds each seed's final policy on fresh episodes.
+evaluate_all() { # sweep folder, sweep arguments...
+    local src=$1 s
     shift
     for s in "$src"/*/*/summary.json; do
         if grep -q '"outcome": "finished"' "$s" 2>/dev/null; then
             evaluate "$(dirname "$s")"
         fi
     done
+    # shellcheck disable=SC2068
+    "$run_hs" $@ --aggregate-only > /dev/null
+}
+
+# A committed row's aggregate from its raw data: the COMMAND's first line
+# run with --aggregate-only on the row's folder (rows whose first line is
+# not a sweep, such as diagnostics, are left as they are); and every
+# `hindsight compare` line of a COMMAND run again, in order, so each
+# figure and table is the last its COMMAND made.
+reaggregate() { # name
+    local dst=docs/results/$1 line
+    [ -f "$dst/COMMAND" ] || return 0
+    line=$(head -1 "$dst/COMMAND")
+    case "$line" in
+        "$hs sweep "* | "$hs bits-figure "*)
+            line=${line#"$hs" }
+            line=$(echo "$line" | sed -E "s#--dir [^ ]+#--dir $dst#; s# --quiet##")
+            echo "== $1: hindsight $line --aggregate-only"
+            # shellcheck disable=SC2086
+            "$run_hs" $line --aggregate-only --quiet > /dev/null
+            ;;
+    esac
+    grep "^$hs compare " "$dst/COMMAND" | while read -r line; do
+        echo "== $1: hindsight ${line#"$hs" }" | cut -c1-160
+        # Our own committed command lines, with their quoted labels.
+        eval "\"\$run_hs\" ${line#"$hs" }" > /dev/null
+    done
+}
+
+if [ "${1:-}" = --reaggregate ]; then
+    shift
+    names=("$@")
+    if [ ${#names[@]} -eq 0 ]; then
+        for d in docs/results/*/; do names+=("$(basename "$d")"); done
+    fi
+    for name in "${names[@]}"; do reaggregate "$name"; done
+    exit 0
+fi
+
+publish() { # name command...
+    local name=$1 src=runs/results/$1 dst=docs/results/$1
+    shift
     rm -rf "$dst"
     mkdir -p "$dst"
     # Finished runs only: an interrupted one's files stay in runs/ until
@@ -127,6 +174,10 @@ for name in "$@"; do
     # Published as the command above; run from wherever the binaries are.
     # shellcheck disable=SC2086
     "$run_hs" ${cmd#"$hs" } "${bin[@]}" || status=$?
+    if [ "$name" != bits-figure ]; then
+        # shellcheck disable=SC2086
+        evaluate_all "runs/results/$name" sweep ${ROWS[$name]} --dir "runs/results/$name" --quiet
+    fi
     # An interrupted sweep still publishes the runs it finished.
     publish "$name" "$cmd"
     [ "$status" -eq 0 ] || exit "$status"

@@ -108,6 +108,9 @@ enum Cmd {
         /// Start no run: rewrite aggregate/ from the runs already finished.
         #[arg(long)]
         aggregate_only: bool,
+        /// The figure draws each seed's 5-epoch moving mean of test success.
+        #[arg(long)]
+        smooth: bool,
         #[arg(long, default_value = "runs")]
         runs: PathBuf,
         #[command(flatten)]
@@ -128,6 +131,9 @@ enum Cmd {
         /// The figure (PNG); the table is written beside it as .md.
         #[arg(long)]
         out: PathBuf,
+        /// The figure draws each seed's 5-epoch moving mean of test success.
+        #[arg(long)]
+        smooth: bool,
     },
     /// A run while random processes of it are killed with SIGKILL: reports
     /// restarts, rejects, lost episodes and peak memory per process kind.
@@ -171,6 +177,9 @@ enum Cmd {
         set: Vec<String>,
         #[arg(long, default_value = "runs/bits-figure")]
         dir: PathBuf,
+        /// Start no run: redraw the figure from the runs already finished.
+        #[arg(long)]
+        aggregate_only: bool,
         #[command(flatten)]
         runner: Runner,
     },
@@ -207,6 +216,21 @@ enum Cmd {
         #[arg(long, default_value = "episode.png")]
         out: PathBuf,
     },
+    /// Play a trained arm policy on fresh test episodes and write them as an
+    /// animated GIF: the arm, the object and the goal in 3-D perspective,
+    /// a frame per step, with the step and whether the goal is reached.
+    Animate {
+        /// A run folder: its config.toml and checkpoints/policy-final.safetensors.
+        #[arg(long)]
+        run_dir: PathBuf,
+        /// Another checkpoint of that run instead of the final one.
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+        #[arg(long, default_value_t = 3)]
+        episodes: usize,
+        #[arg(long, default_value = "episodes.gif")]
+        out: PathBuf,
+    },
     /// Score a trained arm policy on many fresh test episodes (JSON on
     /// stdout); for PickAndPlace, also split by goals on the table and in
     /// the air; for every object task, by the goal's distance from the object.
@@ -227,6 +251,10 @@ enum Cmd {
         #[arg(long = "set")]
         set: Vec<String>,
     },
+    /// TensorBoard event files for runs that have none (committed results,
+    /// runs from before the launcher wrote them): one `tensorboard/` folder
+    /// beside each `metrics.jsonl` under DIR. A launch writes its own as it goes.
+    Tensorboard { dir: PathBuf },
 }
 
 /// Parses the command line and runs the subcommand it names.
@@ -293,6 +321,7 @@ pub fn main() -> ExitCode {
             axis,
             dir,
             aggregate_only,
+            smooth,
             runs,
             runner,
         } => outcome(sweep_cmd(
@@ -301,7 +330,7 @@ pub fn main() -> ExitCode {
             set,
             &axis,
             dir,
-            aggregate_only,
+            (aggregate_only, smooth),
             &runs,
             runner,
         )),
@@ -310,6 +339,7 @@ pub fn main() -> ExitCode {
             title,
             budget,
             out,
+            smooth,
         } => {
             let series = match series
                 .iter()
@@ -324,6 +354,7 @@ pub fn main() -> ExitCode {
                 title,
                 budget,
                 out,
+                smooth,
             };
             outcome(compare::compare(&o).map(|t| {
                 print!("{t}");
@@ -363,6 +394,7 @@ pub fn main() -> ExitCode {
             preset,
             set,
             dir,
+            aggregate_only,
             runner,
         } => {
             let o = sweep::SweepOptions {
@@ -371,7 +403,8 @@ pub fn main() -> ExitCode {
                 dir,
                 bin_dir: runner.bin_dir,
                 quiet: runner.quiet,
-                aggregate_only: false,
+                smooth: false,
+                aggregate_only,
             };
             let r = sweep::sweep(&o).and_then(|out| {
                 sweep::draw_bits_figure(&o, &bits, steps_per_bit)?;
@@ -420,6 +453,25 @@ pub fn main() -> ExitCode {
             });
             report(r)
         }
+        Cmd::Animate {
+            run_dir,
+            checkpoint,
+            episodes,
+            out,
+        } => {
+            let ck = checkpoint.unwrap_or_else(|| RunFolder(&run_dir).final_policy());
+            let r =
+                actor::render::animate_policy(&RunFolder(&run_dir).config(), &ck, episodes, &out)
+                    .map(|won| {
+                        let n = won.iter().filter(|w| **w).count();
+                        println!(
+                            "{}: {} episodes, {n} ended at the goal",
+                            out.display(),
+                            won.len()
+                        );
+                    });
+            report(r)
+        }
         Cmd::Evaluate {
             run_dir,
             checkpoint,
@@ -430,6 +482,16 @@ pub fn main() -> ExitCode {
                 .map(|e| println!("{}", serde_json::to_string_pretty(&e).unwrap_or_default()));
             report(r)
         }
+        Cmd::Tensorboard { dir } => report(crate::tensorboard::from_metrics(&dir).map(|files| {
+            for f in &files {
+                println!("{}", f.display());
+            }
+            println!(
+                "{} event files; view them with: tensorboard --logdir {}",
+                files.len(),
+                dir.display()
+            );
+        })),
         Cmd::Check { preset, set } => match protocol::RunConfig::load(&preset, &set) {
             Ok(cfg) => {
                 print!("{}", cfg.to_toml());
@@ -450,7 +512,7 @@ fn sweep_cmd(
     overrides: Vec<String>,
     axis: &[String],
     dir: Option<PathBuf>,
-    aggregate_only: bool,
+    (aggregate_only, smooth): (bool, bool),
     runs: &std::path::Path,
     runner: Runner,
 ) -> anyhow::Result<Outcome> {
@@ -468,6 +530,7 @@ fn sweep_cmd(
         seeds,
         bin_dir: runner.bin_dir,
         quiet: runner.quiet,
+        smooth,
         aggregate_only,
     };
     sweep::sweep(&o)

@@ -3,12 +3,16 @@
 //! reference implementation wrote with the same keys), with a table of
 //! their headline figures beside it.
 
-use crate::metrics::{Evaluation, FINAL_EPOCHS, SOLVED, final_test_success, first_solved};
-use crate::sweep::{ci95, mean, median, read_evaluations, seed_curve};
+use crate::metrics::Evaluation;
+use crate::stats::{mean, one_per_epoch};
+use crate::sweep::{
+    Aggregate, EVALUATE, FinalPolicy, RunResult, read_evaluations, seed_lines, seed_lines_caption,
+    table_header, table_legend,
+};
 use anyhow::{Context, Result, bail};
 use plot::Chart;
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 pub struct Series {
     pub label: String,
@@ -41,10 +45,34 @@ pub struct CompareOptions {
     pub budget: u64,
     /// The figure; the table goes beside it with the extension `.md`.
     pub out: PathBuf,
+    /// Draw each seed's 5-epoch moving mean.
+    pub smooth: bool,
 }
 
-fn fmt(v: Option<f64>, f: impl Fn(f64) -> String) -> String {
-    v.map(f).unwrap_or_else(|| "never".into())
+/// The seed a file holds, from a `seed-N` in its path (a run folder's, or a
+/// reference script's `push-seed-2.jsonl`), else its place in the series.
+fn seed_of(path: &Path, index: usize) -> u64 {
+    let text = path.to_string_lossy();
+    text.rmatch_indices("seed-")
+        .find_map(|(i, _)| {
+            let digits: String = text[i + 5..]
+                .chars()
+                .take_while(char::is_ascii_digit)
+                .collect();
+            digits.parse().ok()
+        })
+        .unwrap_or(index as u64 + 1)
+}
+
+/// The final policy's 1,000-episode score beside a series file: a run
+/// folder's `evaluate.json`, or `NAME.evaluate.json` beside `NAME.jsonl`.
+fn final_policy_of(path: &Path) -> Result<Option<FinalPolicy>> {
+    let beside = if path.file_name().is_some_and(|n| n == "metrics.jsonl") {
+        path.with_file_name(EVALUATE)
+    } else {
+        path.with_extension("evaluate.json")
+    };
+    FinalPolicy::read(&beside)
 }
 
 /// How many parts of the budget the pace table splits it into.
@@ -91,92 +119,70 @@ pub fn compare(o: &CompareOptions) -> Result<String> {
         " --- |".repeat(PARTS as usize)
     );
     let mut table = format!(
-        "# {}\n\nFinal test success = mean of a seed's last {FINAL_EPOCHS} epochs; mean ± 95 % interval across seeds. \"To ≥ {SOLVED}\": the first epoch at or above it, median over seeds that got there.\n\n\
-         | series | seeds | epochs | final test success | min – max | seeds ≥ {SOLVED} | env steps to ≥ {SOLVED} | wall clock to it | files |\n\
-         | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
-        o.title
+        "# {}\n\n{}\n\n{}",
+        o.title,
+        table_legend(),
+        table_header("series")
     );
-    for (k, s) in o.series.iter().enumerate() {
-        let runs: Vec<Vec<Evaluation>> = s
-            .files
-            .iter()
-            .map(|f| read_evaluations(f))
-            .collect::<Result<_>>()?;
-        if runs.iter().any(Vec::is_empty) {
-            bail!("series {:?}: a file holds no evaluations", s.label);
+    let mut files_list = String::from("\nFiles, per series, seed by seed:\n\n");
+    let labels: Vec<&str> = o.series.iter().map(|s| s.label.as_str()).collect();
+    let colours = plot::method_colour_of(&labels);
+    let mut most_seeds = 0;
+    for (s, colour) in o.series.iter().zip(colours) {
+        let mut runs = Vec::new();
+        for (i, f) in s.files.iter().enumerate() {
+            let evals = one_per_epoch(&read_evaluations(f)?);
+            if evals.is_empty() {
+                bail!("series {:?}: {} holds no evaluations", s.label, f.display());
+            }
+            runs.push(RunResult::new(seed_of(f, i), &evals, final_policy_of(f)?));
         }
-        let finals: Vec<f64> = runs.iter().filter_map(|r| final_test_success(r)).collect();
-        let solved: Vec<Evaluation> = runs.iter().filter_map(|r| first_solved(r)).collect();
-        let epochs: Vec<String> = runs.iter().map(|r| r.len().to_string()).collect();
-        let (lo, hi) = finals
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
-                (a.min(v), b.max(v))
-            });
-        let ci = ci95(&finals)
-            .map(|c| format!(" ± {c:.2}"))
-            .unwrap_or_default();
+        most_seeds = most_seeds.max(runs.len());
+        let curves: Vec<Vec<Evaluation>> = runs.iter().map(|r| r.evaluations.clone()).collect();
+        let agg = Aggregate {
+            label: s.label.clone(),
+            runs,
+        };
+        let _ = writeln!(table, "{}", agg.md_row());
         let files: Vec<String> = s
             .files
             .iter()
             .map(|f| format!("`{}`", f.display()))
             .collect();
-        let _ = writeln!(
-            table,
-            "| {} | {} | {} | {:.2}{ci} | {lo:.2} – {hi:.2} | {} of {} | {} | {} | {} |",
-            s.label,
-            runs.len(),
-            epochs.join(", "),
-            mean(&finals),
-            solved.len(),
-            runs.len(),
-            fmt(
-                median(
-                    &mut solved
-                        .iter()
-                        .map(|e| e.env_steps as f64)
-                        .collect::<Vec<_>>()
-                ),
-                |v| format!("{v:.0}")
-            ),
-            fmt(
-                median(&mut solved.iter().map(|e| e.wall_s).collect::<Vec<_>>()),
-                |v| format!("{v:.0} s")
-            ),
-            files.join(", ")
-        );
+        let _ = writeln!(files_list, "- {}: {}", s.label, files.join(", "));
         let _ = writeln!(
             pace_table,
             "| {} |{}",
             s.label,
-            pace(&runs, o.budget)
+            pace(&curves, o.budget)
                 .iter()
                 .map(|v| v.map(|v| format!(" {v:.2} |")).unwrap_or(" — |".into()))
                 .collect::<String>()
         );
-        let slices: Vec<&[Evaluation]> = runs.iter().map(Vec::as_slice).collect();
-        lines.push(seed_curve(
+        let slices: Vec<&[Evaluation]> = curves.iter().map(Vec::as_slice).collect();
+        lines.extend(seed_lines(
             format!(
                 "{} ({} seed{})",
                 s.label,
-                runs.len(),
-                if runs.len() == 1 { "" } else { "s" }
+                slices.len(),
+                if slices.len() == 1 { "" } else { "s" }
             ),
-            k,
+            colour,
             &slices,
+            o.smooth,
         ));
     }
     let chart = Chart {
         title: o.title.clone(),
         x_label: "environment steps".into(),
-        y_label: "test success (mean; band: lowest to highest seed)".into(),
+        y_label: seed_lines_caption(o.smooth, most_seeds),
         x_range: (0.0, o.budget as f64),
         y_range: (0.0, 1.0),
         lines,
         size: (760, 440),
-        legend: None,
     };
     plot::draw_chart(&chart, &o.out)?;
+    table.push_str(&files_list);
     table.push_str(&pace_table);
     let md = o.out.with_extension("md");
     std::fs::write(&md, &table).with_context(|| format!("cannot write {}", md.display()))?;
@@ -198,6 +204,23 @@ mod tests {
         for bad in ["no-files=", "=a.jsonl", "just a label"] {
             assert!(parse_series(bad).is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn a_file_names_its_seed_or_takes_its_place() {
+        let p = |s: &str| PathBuf::from(s);
+        assert_eq!(
+            seed_of(&p("docs/results/push/base/seed-12/metrics.jsonl"), 0),
+            12
+        );
+        assert_eq!(seed_of(&p("fetch-her-baselines/push-seed-2.jsonl"), 0), 2);
+        assert_eq!(seed_of(&p("slide-seed-1-at-390000-steps.jsonl"), 4), 1);
+        assert_eq!(seed_of(&p("curve.jsonl"), 2), 3);
+        assert_eq!(
+            final_policy_of(&p("a/push-seed-2.jsonl")).unwrap(),
+            None,
+            "no file, no figure"
+        );
     }
 
     #[test]

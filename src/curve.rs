@@ -1,8 +1,8 @@
-//! The run's learning curve as a PNG: test success (blue, a dot per epoch)
-//! and train success (orange) against environment steps, from 0 to the
+//! The run's learning curve as a PNG: test success (bold, a dot per epoch)
+//! and train success (pale) against environment steps, from 0 to the
 //! budget, titled with the task, HER strategy and seed.
 
-use plot::{Chart, Line, PALETTE};
+use plot::{Chart, Line};
 use protocol::RunConfig;
 use protocol::config::{EnvKind, HerStrategy};
 use std::path::Path;
@@ -60,19 +60,21 @@ pub fn unshown(overrides: &[String]) -> Vec<&str> {
 pub fn draw(cfg: &RunConfig, points: &[(f64, f64, Option<f64>)], out: &Path) -> anyhow::Result<()> {
     let mut test = Line::new(
         "test success",
-        PALETTE[0],
+        plot::OURS,
         points.iter().map(|p| (p.0, p.1)).collect(),
     );
     test.dots = true;
+    // Ours in every figure is one colour: train success is its pale twin.
     let mut train = Line::new(
-        "train success",
-        PALETTE[1],
+        "train success (exploring)",
+        plot::OURS,
         points
             .iter()
             .filter_map(|p| p.2.map(|t| (p.0, t)))
             .collect(),
     );
     train.width = 1;
+    train.opacity = 0.5;
     let chart = Chart {
         title: format!("{}, seed {}", describe(cfg), cfg.run.seed),
         x_label: "environment steps".into(),
@@ -81,7 +83,6 @@ pub fn draw(cfg: &RunConfig, points: &[(f64, f64, Option<f64>)], out: &Path) -> 
         y_range: (0.0, 1.0),
         lines: vec![test, train],
         size: (720, 420),
-        legend: None,
     };
     plot::draw_chart(&chart, out)
 }

@@ -9,8 +9,10 @@ pub mod curve;
 pub mod join;
 pub mod metrics;
 pub mod soak;
+pub mod stats;
 mod supervisor;
 pub mod sweep;
+pub mod tensorboard;
 
 use anyhow::{Context, Result, bail};
 use protocol::RunConfig;

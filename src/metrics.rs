@@ -8,6 +8,8 @@ use serde_json::json;
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::time::Instant;
 
+use crate::stats::{FINAL_EPOCHS, final_test_success, one_per_epoch, solved_at};
+
 pub struct Line {
     pub json: String,
     pub progress: String,
@@ -20,11 +22,6 @@ pub struct Line {
 /// are folded into one sum, so totals never go back and the table stays small.
 const MAX_INCARNATIONS: usize = 32;
 
-/// Epochs whose test success is averaged into a run's headline figure.
-pub const FINAL_EPOCHS: usize = 5;
-/// The test success a run counts as solving its task.
-pub const SOLVED: f64 = 0.9;
-
 /// One evaluation, as the headline figures need it.
 #[derive(Debug, Clone, Copy, serde::Serialize)]
 pub struct Evaluation {
@@ -33,18 +30,6 @@ pub struct Evaluation {
     pub updates: u64,
     pub wall_s: f64,
     pub test_success: f64,
-}
-
-/// Mean test success of the last `FINAL_EPOCHS` evaluations (fewer if the
-/// run had fewer): the figure a run is reported by.
-pub fn final_test_success(evals: &[Evaluation]) -> Option<f64> {
-    let last = &evals[evals.len().saturating_sub(FINAL_EPOCHS)..];
-    (!last.is_empty()).then(|| last.iter().map(|e| e.test_success).sum::<f64>() / last.len() as f64)
-}
-
-/// The first evaluation at or above `SOLVED`.
-pub fn first_solved(evals: &[Evaluation]) -> Option<Evaluation> {
-    evals.iter().find(|e| e.test_success >= SOLVED).copied()
 }
 
 #[derive(Default, Clone, Copy)]
@@ -166,15 +151,18 @@ impl Aggregator {
     /// line, and epochs already reported are not reported again.
     pub fn resume(&mut self, lines: &[serde_json::Value]) {
         let num = |l: &serde_json::Value, k: &str| l[k].as_f64().unwrap_or(0.0);
-        for l in lines {
-            self.evals.push(Evaluation {
+        let evals: Vec<Evaluation> = lines
+            .iter()
+            .map(|l| Evaluation {
                 epoch: num(l, "epoch") as u64,
                 env_steps: num(l, "env_steps") as u64,
                 updates: num(l, "updates") as u64,
                 wall_s: num(l, "wall_s"),
                 test_success: num(l, "test_success"),
-            });
-        }
+            })
+            .collect();
+        // Files from before every epoch was written once may hold one twice.
+        self.evals = one_per_epoch(&evals);
         let Some(last) = lines.last() else { return };
         for kind in RESTART_KINDS {
             self.restarts
@@ -389,14 +377,19 @@ impl Aggregator {
             return None;
         }
         // Only an evaluator's report is decoded as one.
-        let eval = (src == Source::Evaluator).then(|| EvalStats::decode(&m.values));
-        if let Some(eval) = &eval
-            && !eval.is_final
-            && self.evals.last().is_some_and(|e| eval.epoch <= e.epoch)
+        let mut eval = (src == Source::Evaluator).then(|| EvalStats::decode(&m.values));
+        let last_epoch = self.evals.last().map(|e| e.epoch);
+        if let Some(eval) = &mut eval
+            && last_epoch.is_some_and(|last| eval.epoch <= last)
         {
             // A restarted evaluator (or a resumed run's) evaluates the
-            // policy it finds at once, maybe an epoch already reported.
-            return None;
+            // policy it finds at once, maybe an epoch already reported: the
+            // metrics never hold an epoch twice. The final policy's report
+            // still ends the run, as the epoch after the last one written.
+            if !eval.is_final {
+                return None;
+            }
+            eval.epoch = last_epoch.unwrap_or(0) + 1;
         }
         if src == Source::Replay
             && let Some(prev) = self.newest.get(&(m.source, m.source_id))
@@ -653,7 +646,7 @@ impl Aggregator {
             "final_test_success": final_test_success(&self.evals),
             "final_epochs": self.evals.len().min(FINAL_EPOCHS),
             "best_test_success": self.best(),
-            "first_solved": first_solved(&self.evals),
+            "solved_at": solved_at(&self.evals),
         }))
     }
 
@@ -666,11 +659,19 @@ impl Aggregator {
 
     pub fn summary(&self) -> String {
         format!(
-            "{} epochs, final test success {:.2} (mean of the last {}), best {:.2}, restarts: {}, {:.1} s",
+            "{} epochs, final test success {:.2} (mean of the last {}), {}, restarts: {}, {:.1} s",
             self.evals.len(),
             final_test_success(&self.evals).unwrap_or(0.0),
             self.evals.len().min(FINAL_EPOCHS),
-            self.best(),
+            match solved_at(&self.evals) {
+                Some(e) => format!(
+                    "solved at {} env steps ({}-epoch mean ≥ {})",
+                    e.env_steps,
+                    crate::stats::SMOOTHING,
+                    crate::stats::SOLVED
+                ),
+                None => "not solved".into(),
+            },
             if self.restarts.is_empty() {
                 "none".to_string()
             } else {
@@ -704,20 +705,6 @@ fn sum_values(v: &serde_json::Value) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn evals(successes: &[f64]) -> Vec<Evaluation> {
-        successes
-            .iter()
-            .enumerate()
-            .map(|(i, &s)| Evaluation {
-                epoch: i as u64 + 1,
-                env_steps: 1000 * (i as u64 + 1),
-                updates: 400 * (i as u64 + 1),
-                wall_s: i as f64,
-                test_success: s,
-            })
-            .collect()
-    }
 
     #[test]
     fn only_started_processes_count_and_the_table_stays_bounded() {
@@ -828,20 +815,49 @@ mod tests {
     }
 
     #[test]
-    fn the_headline_is_the_mean_of_the_last_five_epochs_not_the_best() {
-        let e = evals(&[0.1, 0.95, 0.3, 0.5, 0.7, 0.9, 1.0, 0.6]);
-        let f = final_test_success(&e).unwrap();
-        assert!(
-            (f - (0.5 + 0.7 + 0.9 + 1.0 + 0.6) / 5.0).abs() < 1e-12,
-            "{f}"
-        );
-        assert_eq!(first_solved(&e).unwrap().env_steps, 2000);
-        // Shorter runs average what they have.
-        assert_eq!(
-            final_test_success(&evals(&[0.2, 0.4])),
-            Some(0.30000000000000004)
-        );
-        assert_eq!(final_test_success(&[]), None);
-        assert!(first_solved(&evals(&[0.2, 0.89])).is_none());
+    fn an_epoch_is_written_once_and_the_final_report_still_ends_the_run() {
+        let mut cfg = RunConfig::load("bitflip15", &[]).unwrap();
+        cfg.run.run_id = 7;
+        let mut agg = Aggregator::new(&cfg);
+        agg.started(Source::Evaluator, 0, std::process::id());
+        let mut seq = 0;
+        let mut report = |agg: &mut Aggregator, epoch: u64, rate: f64, is_final: bool| {
+            seq += 1;
+            let e = EvalStats {
+                epoch,
+                env_steps: epoch * 3000,
+                success_rate: protocol::Fraction(rate),
+                is_final,
+                ..Default::default()
+            };
+            agg.take(&e.message(7, 0, seq)).map(|l| {
+                let j: serde_json::Value = serde_json::from_str(&l.json).unwrap();
+                (j["epoch"].as_u64().unwrap(), j["final"].as_bool().unwrap())
+            })
+        };
+        assert_eq!(report(&mut agg, 1, 0.2, false), Some((1, false)));
+        assert_eq!(report(&mut agg, 2, 0.4, false), Some((2, false)));
+        // A restarted evaluator's first report, of an epoch already written.
+        assert_eq!(report(&mut agg, 2, 0.6, false), None);
+        // The final policy at that epoch: the next epoch, marked final.
+        assert_eq!(report(&mut agg, 2, 0.8, true), Some((3, true)));
+        assert!(agg.final_seen());
+        let epochs: Vec<u64> = agg.evals.iter().map(|e| e.epoch).collect();
+        assert_eq!(epochs, [1, 2, 3]);
+
+        // A resumed run's earlier lines, one epoch written twice as files
+        // from before this rule hold it: the last report stands.
+        let mut resumed = Aggregator::new(&cfg);
+        resumed.resume(&[
+            json!({"epoch": 1, "test_success": 0.5}),
+            json!({"epoch": 2, "test_success": 0.7}),
+            json!({"epoch": 2, "test_success": 0.9, "final": true}),
+        ]);
+        let got: Vec<(u64, f64)> = resumed
+            .evals
+            .iter()
+            .map(|e| (e.epoch, e.test_success))
+            .collect();
+        assert_eq!(got, [(1, 0.5), (2, 0.9)]);
     }
 }

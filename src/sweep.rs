@@ -7,10 +7,13 @@
 //! seeds, one line per configuration).
 
 use crate::curve::{describe, unshown};
-use crate::metrics::{Evaluation, SOLVED};
+use crate::metrics::Evaluation;
+use crate::stats::{
+    FINAL_EPOCHS, OverSeeds, SMOOTHING, SOLVED, median_if_all, one_per_epoch, range, thousands,
+};
 use crate::{LaunchOptions, Outcome};
 use anyhow::{Context, Result, bail};
-use plot::{Chart, Line, PALETTE};
+use plot::{Chart, Line};
 use protocol::RunConfig;
 use protocol::run_folder::RunFolder;
 use serde::{Deserialize, Serialize};
@@ -41,6 +44,8 @@ pub struct SweepOptions {
     pub dir: PathBuf,
     pub bin_dir: Option<PathBuf>,
     pub quiet: bool,
+    /// Figures draw each seed's 5-epoch moving mean, and say so.
+    pub smooth: bool,
     /// Start no run: rewrite the aggregate from the runs already finished.
     pub aggregate_only: bool,
 }
@@ -141,12 +146,73 @@ impl Plan {
 pub struct RunResult {
     pub seed: u64,
     pub final_test_success: f64,
-    pub first_solved: Option<Evaluation>,
+    /// The first epoch closing `SMOOTHING` epochs whose mean reached `SOLVED`.
+    pub solved_at: Option<Evaluation>,
     pub evaluations: Vec<Evaluation>,
+    /// The final policy scored on many fresh test episodes after the run
+    /// (`hindsight evaluate`, `evaluate.json` beside the metrics), if it was.
+    pub final_policy: Option<FinalPolicy>,
+}
+
+/// An `evaluate.json`'s overall figure: successes among fresh test episodes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FinalPolicy {
+    pub episodes: u64,
+    pub success: f64,
+    /// Wilson score interval, 95 %.
+    pub interval: (f64, f64),
+}
+
+impl FinalPolicy {
+    /// Reads `path` if it is there; one that is there but not an
+    /// evaluation is an error, not a silent gap in a table.
+    pub fn read(path: &Path) -> Result<Option<FinalPolicy>> {
+        let Ok(text) = std::fs::read_to_string(path) else {
+            return Ok(None);
+        };
+        let v: serde_json::Value = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not JSON", path.display()))?;
+        let all = &v["all"];
+        let (Some(episodes), Some(successes)) =
+            (all["episodes"].as_u64(), all["successes"].as_u64())
+        else {
+            bail!(
+                "{} holds no episodes and successes under \"all\"",
+                path.display()
+            );
+        };
+        if successes > episodes || episodes == 0 {
+            bail!(
+                "{}: {successes} successes of {episodes} episodes",
+                path.display()
+            );
+        }
+        let s = actor::evaluate::Share::of(successes as usize, episodes as usize);
+        Ok(Some(FinalPolicy {
+            episodes,
+            success: s.success,
+            interval: (s.interval_95[0], s.interval_95[1]),
+        }))
+    }
+}
+
+impl RunResult {
+    /// A run's figures from its evaluations (one per epoch is kept).
+    pub fn new(seed: u64, evaluations: &[Evaluation], final_policy: Option<FinalPolicy>) -> Self {
+        let evaluations = one_per_epoch(evaluations);
+        RunResult {
+            seed,
+            final_test_success: crate::stats::final_test_success(&evaluations).unwrap_or(0.0),
+            solved_at: crate::stats::solved_at(&evaluations),
+            evaluations,
+            final_policy,
+        }
+    }
 }
 
 /// The evaluations in a `metrics.jsonl` (or any file of JSON lines with its
-/// `epoch`, `env_steps`, `updates`, `wall_s`, `test_success` keys).
+/// `epoch`, `env_steps`, `updates`, `wall_s`, `test_success` keys), in
+/// file order; `one_per_epoch` makes them a run's.
 pub fn read_evaluations(path: &Path) -> Result<Vec<Evaluation>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
@@ -158,12 +224,22 @@ pub fn read_evaluations(path: &Path) -> Result<Vec<Evaluation>> {
     {
         let m: serde_json::Value = serde_json::from_str(line)
             .with_context(|| format!("line {} of {} is not JSON", i + 1, path.display()))?;
+        let test_success = m["test_success"]
+            .as_f64()
+            .filter(|t| (0.0..=1.0).contains(t));
+        let (Some(epoch), Some(test_success)) = (m["epoch"].as_u64(), test_success) else {
+            bail!(
+                "line {} of {} has no epoch or no test_success in [0, 1]",
+                i + 1,
+                path.display()
+            );
+        };
         evaluations.push(Evaluation {
-            epoch: m["epoch"].as_u64().unwrap_or(0),
+            epoch,
             env_steps: m["env_steps"].as_u64().unwrap_or(0),
             updates: m["updates"].as_u64().unwrap_or(0),
             wall_s: m["wall_s"].as_f64().unwrap_or(0.0),
-            test_success: m["test_success"].as_f64().unwrap_or(0.0),
+            test_success,
         });
     }
     Ok(evaluations)
@@ -180,13 +256,13 @@ pub fn read_run(run_dir: &Path, seed: u64) -> Result<Option<RunResult>> {
         return Ok(None);
     }
     let evaluations = read_evaluations(&RunFolder(run_dir).metrics())?;
-    Ok(Some(RunResult {
-        seed,
-        final_test_success: crate::metrics::final_test_success(&evaluations).unwrap_or(0.0),
-        first_solved: crate::metrics::first_solved(&evaluations),
-        evaluations,
-    }))
+    let final_policy = FinalPolicy::read(&run_dir.join(EVALUATE))?;
+    Ok(Some(RunResult::new(seed, &evaluations, final_policy)))
 }
+
+/// The final policy's score on many fresh test episodes, beside its run
+/// (`deploy/results.sh` writes it with `hindsight evaluate`).
+pub const EVALUATE: &str = "evaluate.json";
 
 /// Whether a run folder holds a run that was stopped (interrupted, or its
 /// launcher or machine went down) after saving its learner's state: such a
@@ -227,11 +303,13 @@ pub fn sweep(o: &SweepOptions) -> Result<Outcome> {
             );
         }
     }
-    std::fs::write(&manifest, serde_json::to_string_pretty(&o.plan)? + "\n")?;
     if o.aggregate_only {
+        // Writes the aggregate alone: a folder of published results
+        // (docs/results/NAME) gets no manifest.
         print!("{}", aggregate(o)?);
         return Ok(Outcome::Finished);
     }
+    std::fs::write(&manifest, serde_json::to_string_pretty(&o.plan)? + "\n")?;
 
     let total = o.seeds.len() * o.plan.variants.len();
     let mut done = 0;
@@ -306,51 +384,143 @@ impl Aggregate {
         self.runs.iter().map(|r| r.final_test_success).collect()
     }
 
-    /// Median over seeds of a first-≥-0.9 figure; a seed that never got
-    /// there counts as later than any that did (so "never" when most did not).
-    fn median_to_solved(&self, f: impl Fn(&Evaluation) -> f64) -> Option<f64> {
-        let mut v: Vec<f64> = self
-            .runs
+    /// Each seed's value of a solved-at figure (None: never solved).
+    fn to_solve(&self, f: impl Fn(&Evaluation) -> f64) -> Vec<Option<f64>> {
+        self.runs
             .iter()
-            .map(|r| r.first_solved.as_ref().map(&f).unwrap_or(f64::INFINITY))
-            .collect();
-        median(&mut v).filter(|m| m.is_finite())
+            .map(|r| r.solved_at.as_ref().map(&f))
+            .collect()
+    }
+
+    fn solving(&self) -> usize {
+        self.runs.iter().filter(|r| r.solved_at.is_some()).count()
+    }
+
+    /// "1: 0.996, 2: 1.000": every seed's final figure.
+    fn per_seed_finals(&self) -> String {
+        per_seed(&self.runs, |r| Some(format!("{:.3}", r.final_test_success)))
+    }
+
+    /// The median over seeds when every seed solved, else each seed's.
+    fn solve_cell(&self, f: impl Fn(&Evaluation) -> f64, show: impl Fn(f64) -> String) -> String {
+        let v = self.to_solve(&f);
+        match median_if_all(&v) {
+            Some(m) if v.len() > 1 => format!("median {}", show(m)),
+            Some(m) => show(m),
+            None if self.solving() == 0 => "never".into(),
+            None => per_seed(&self.runs, |r| {
+                Some(r.solved_at.as_ref().map_or("never".into(), |e| show(f(e))))
+            }),
+        }
+    }
+
+    fn final_policy_cell(&self) -> String {
+        if self.runs.iter().all(|r| r.final_policy.is_none()) {
+            return "—".into();
+        }
+        per_seed(&self.runs, |r| {
+            Some(r.final_policy.map_or("—".into(), |p| {
+                format!(
+                    "{:.3} [{:.3}, {:.3}]",
+                    p.success, p.interval.0, p.interval.1
+                )
+            }))
+        })
+    }
+
+    fn csv_row(&self) -> String {
+        let finals = self.finals();
+        let over = OverSeeds::of(&finals);
+        let (lo, hi) = range(&finals).unzip();
+        let num =
+            |v: Option<f64>, digits: usize| v.map(|x| format!("{x:.digits$}")).unwrap_or_default();
+        let ci = |v: &Option<(f64, (f64, f64))>| {
+            [
+                num(v.map(|c| c.0), 4),
+                num(v.map(|c| c.1.0), 4),
+                num(v.map(|c| c.1.1), 4),
+            ]
+            .join(",")
+        };
+        let seeds = |f: &dyn Fn(&RunResult) -> String| {
+            self.runs
+                .iter()
+                .map(|r| format!("{}:{}", r.seed, f(r)))
+                .collect::<Vec<_>>()
+                .join(";")
+        };
+        let steps = self.to_solve(|e| e.env_steps as f64);
+        format!(
+            "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            self.label,
+            self.runs.len(),
+            seeds(&|r| format!("{:.4}", r.final_test_success)),
+            num(lo, 4),
+            num(hi, 4),
+            ci(&over.mean),
+            ci(&over.iqm),
+            self.solving(),
+            seeds(&|r| r
+                .solved_at
+                .map(|e| e.env_steps.to_string())
+                .unwrap_or_default()),
+            num(median_if_all(&steps), 0),
+            num(median_if_all(&self.to_solve(|e| e.updates as f64)), 0),
+            num(median_if_all(&self.to_solve(|e| e.wall_s)), 1),
+            seeds(&|r| r
+                .final_policy
+                .map(|p| format!("{:.4}", p.success))
+                .unwrap_or_default()),
+            seeds(&|r| r
+                .final_policy
+                .map(|p| format!("{:.4}-{:.4}", p.interval.0, p.interval.1))
+                .unwrap_or_default()),
+        )
+    }
+
+    /// One table row: | label | seeds | per seed | across seeds | solving |
+    /// env steps to solve | updates | wall clock | final policy |.
+    pub fn md_row(&self) -> String {
+        if self.runs.is_empty() {
+            return format!("| {} | 0 | — | — | — | — | — | — | — |", self.label);
+        }
+        format!(
+            "| {} | {} | {} | {} | {} of {} | {} | {} | {} | {} |",
+            self.label,
+            self.runs.len(),
+            self.per_seed_finals(),
+            OverSeeds::of(&self.finals()).aggregate(3),
+            self.solving(),
+            self.runs.len(),
+            self.solve_cell(|e| e.env_steps as f64, thousands),
+            self.solve_cell(|e| e.updates as f64, thousands),
+            self.solve_cell(|e| e.wall_s, |s| format!("{} s", thousands(s))),
+            self.final_policy_cell(),
+        )
     }
 }
 
-pub fn mean(v: &[f64]) -> f64 {
-    v.iter().sum::<f64>() / v.len().max(1) as f64
+/// "1: a, 2: b": one value per seed, `f`'s None shown as "—".
+fn per_seed(runs: &[RunResult], f: impl Fn(&RunResult) -> Option<String>) -> String {
+    runs.iter()
+        .map(|r| format!("{}: {}", r.seed, f(r).unwrap_or_else(|| "—".into())))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
-pub fn median(v: &mut [f64]) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    Some(if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    })
+/// What a table's figures mean, said once above every table.
+pub fn table_legend() -> String {
+    format!(
+        "Final test success: the mean test success of a seed's last {FINAL_EPOCHS} epochs (fresh test episodes each epoch), every seed's shown. Across seeds: with {min} seeds or more, the mean and the interquartile mean (IQM), each with a 95 % percentile bootstrap interval over seeds; with fewer, the range only. Solved: the first epoch at which the {SMOOTHING}-epoch moving mean of test success is ≥ {SOLVED}; env steps, updates and wall clock to it are a median over seeds only when every seed solved, else each seed's. Final policy: the run's last policy on fresh test episodes after the run (`hindsight evaluate`), with its 95 % Wilson interval.",
+        min = crate::stats::MIN_SEEDS_FOR_INTERVAL,
+    )
 }
 
-/// Half-width of the 95 % confidence interval of the mean (Student's t),
-/// `None` for fewer than two values.
-pub fn ci95(v: &[f64]) -> Option<f64> {
-    const T975: [f64; 30] = [
-        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
-        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
-        2.052, 2.048, 2.045, 2.042,
-    ];
-    let n = v.len();
-    if n < 2 {
-        return None;
-    }
-    let m = mean(v);
-    let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64;
-    let t = T975.get(n - 2).copied().unwrap_or(1.96);
-    Some(t * (var / n as f64).sqrt())
+/// The header of a table of `Aggregate::md_row`s, its first column named `first`.
+pub fn table_header(first: &str) -> String {
+    format!(
+        "| {first} | seeds | final test success per seed | across seeds | seeds solving | env steps to solve | updates to solve | wall clock to solve | final policy per seed (95 % interval) |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n"
+    )
 }
 
 /// Reads every finished run of the sweep's seeds, per configuration.
@@ -371,104 +541,19 @@ pub fn collect(o: &SweepOptions) -> Result<Vec<Aggregate>> {
     Ok(out)
 }
 
-fn fmt_opt(v: Option<f64>, f: impl Fn(f64) -> String) -> String {
-    v.map(f).unwrap_or_else(|| "never".into())
-}
-
-/// Lowest and highest of `v` (infinities when empty).
-fn range(v: &[f64]) -> (f64, f64) {
-    v.iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &x| {
-            (l.min(x), h.max(x))
-        })
-}
-
-/// One configuration's figures across its finished seeds.
-struct Figures {
-    finals: Vec<f64>,
-    solved: usize,
-    steps: Option<f64>,
-    updates: Option<f64>,
-    wall: Option<f64>,
-}
-
-impl Aggregate {
-    fn figures(&self) -> Figures {
-        Figures {
-            finals: self.finals(),
-            solved: self
-                .runs
-                .iter()
-                .filter(|r| r.first_solved.is_some())
-                .count(),
-            steps: self.median_to_solved(|e| e.env_steps as f64),
-            updates: self.median_to_solved(|e| e.updates as f64),
-            wall: self.median_to_solved(|e| e.wall_s),
-        }
-    }
-
-    fn csv_row(&self) -> String {
-        let f = self.figures();
-        let (lo, hi) = range(&f.finals);
-        let some = !f.finals.is_empty();
-        let num =
-            |v: Option<f64>, digits: usize| v.map(|x| format!("{x:.digits$}")).unwrap_or_default();
-        let per_seed: Vec<String> = self
-            .runs
-            .iter()
-            .map(|r| format!("{}:{:.3}", r.seed, r.final_test_success))
-            .collect();
-        format!(
-            "\"{}\",{},{},{},{},{},{},{},{},{},{}",
-            self.label,
-            self.runs.len(),
-            num(some.then(|| mean(&f.finals)), 4),
-            num(ci95(&f.finals), 4),
-            num(some.then_some(lo), 4),
-            num(some.then_some(hi), 4),
-            f.solved,
-            num(f.steps, 0),
-            num(f.updates, 0),
-            num(f.wall, 4),
-            per_seed.join(";")
-        )
-    }
-
-    fn md_row(&self) -> String {
-        if self.runs.is_empty() {
-            return format!("| {} | 0 | — | — | — | — | — | — |", self.label);
-        }
-        let f = self.figures();
-        let (lo, hi) = range(&f.finals);
-        format!(
-            "| {} | {} | {:.3}{} | {lo:.2} – {hi:.2} | {} of {} | {} | {} | {} |",
-            self.label,
-            self.runs.len(),
-            mean(&f.finals),
-            ci95(&f.finals)
-                .map(|c| format!(" ± {c:.3}"))
-                .unwrap_or_default(),
-            f.solved,
-            self.runs.len(),
-            fmt_opt(f.steps, |x| format!("{x:.0}")),
-            fmt_opt(f.updates, |x| format!("{x:.0}")),
-            fmt_opt(f.wall, |x| format!("{x:.1} s")),
-        )
-    }
-}
-
-const CSV_HEADER: &str = "configuration,seeds,final_test_success_mean,final_test_success_ci95,final_test_success_min,final_test_success_max,seeds_solved,median_env_steps_to_solved,median_updates_to_solved,median_wall_s_to_solved,final_test_success_per_seed";
+const CSV_HEADER: &str = "configuration,seeds,final_test_success_per_seed,final_test_success_min,final_test_success_max,final_test_success_mean,final_test_success_mean_ci95_low,final_test_success_mean_ci95_high,final_test_success_iqm,final_test_success_iqm_ci95_low,final_test_success_iqm_ci95_high,seeds_solving,env_steps_to_solve_per_seed,median_env_steps_to_solve,median_updates_to_solve,median_wall_s_to_solve,final_policy_success_per_seed,final_policy_wilson95_per_seed";
 
 fn markdown(plan: &Plan, seeds: &[String], aggs: &[Aggregate]) -> String {
     let mut md = format!(
-        "# Sweep: preset `{}`{}\n\nFinal test success = mean test success of a run's last {} epochs; mean and 95 % confidence interval (Student's t) across seeds. \"To ≥ {SOLVED}\": the first epoch whose test success reached {SOLVED}, median over seeds (a seed that never got there counts as later than all that did).\n\n| configuration | seeds | final test success | min – max | seeds ≥ {SOLVED} | env steps to ≥ {SOLVED} | updates to it | wall clock to it |\n| --- | --- | --- | --- | --- | --- | --- | --- |\n",
+        "# Sweep: preset `{}`{}\n\n{}\n\n{}",
         plan.preset,
         if plan.overrides.is_empty() {
             String::new()
         } else {
             format!(" with `{}`", plan.overrides.join(" "))
         },
-        crate::metrics::FINAL_EPOCHS,
+        table_legend(),
+        table_header("configuration"),
     );
     for a in aggs {
         let _ = writeln!(md, "{}", a.md_row());
@@ -501,36 +586,86 @@ pub fn aggregate(o: &SweepOptions) -> Result<String> {
     draw_mean_curves(
         &aggs,
         &cfg,
-        &o.plan,
+        o,
         &seeds,
         &dir.join(protocol::run_folder::CURVE),
     )?;
     Ok(md)
 }
 
-/// Mean test success per epoch across seeds, a band from the lowest to the
-/// highest seed, one line per configuration.
-/// One line of mean test success per epoch across seeds, with a band from
-/// the lowest to the highest seed.
-pub fn seed_curve(label: String, colour_index: usize, runs: &[&[Evaluation]]) -> Line {
+/// One method's lines on a figure: each seed's test success as a thin
+/// pale line (no legend entry), the mean over seeds per epoch bold, and,
+/// from `MIN_SEEDS_FOR_INTERVAL` seeds on, the 95 % bootstrap interval of
+/// that mean as a band. `smooth`: every seed's curve is its
+/// `SMOOTHING`-epoch moving mean first.
+pub fn seed_lines(
+    label: String,
+    colour: plot::Rgb,
+    runs: &[&[Evaluation]],
+    smooth: bool,
+) -> Vec<Line> {
+    let curve = |evals: &[Evaluation]| -> Vec<(u64, f64, f64)> {
+        let ys: Vec<f64> = if smooth {
+            crate::stats::moving_mean(evals)
+        } else {
+            evals.iter().map(|e| e.test_success).collect()
+        };
+        evals
+            .iter()
+            .zip(ys)
+            .map(|(e, y)| (e.epoch, e.env_steps as f64, y))
+            .collect()
+    };
+    let mut lines = Vec::new();
     let mut by_epoch: BTreeMap<u64, Vec<(f64, f64)>> = BTreeMap::new();
     for evals in runs {
-        for e in evals.iter() {
-            by_epoch
-                .entry(e.epoch)
-                .or_default()
-                .push((e.env_steps as f64, e.test_success));
+        let c = curve(evals);
+        if runs.len() > 1 {
+            let mut thin = Line::new("", colour, c.iter().map(|p| (p.1, p.2)).collect());
+            thin.width = 1;
+            thin.opacity = 0.35;
+            lines.push(thin);
+        }
+        for (epoch, x, y) in c {
+            by_epoch.entry(epoch).or_default().push((x, y));
         }
     }
-    let mut line = Line::new(label, PALETTE[colour_index % PALETTE.len()], Vec::new());
+    let mut bold = Line::new(label, colour, Vec::new());
+    bold.width = if runs.len() > 1 { 3 } else { 2 };
+    let banded = runs.len() >= crate::stats::MIN_SEEDS_FOR_INTERVAL;
     for v in by_epoch.values() {
-        let x = mean(&v.iter().map(|p| p.0).collect::<Vec<_>>());
+        // An epoch only some seeds reached (a run still going, a shorter
+        // budget) would make the mean jump: the bold line ends with the first.
+        if v.len() < runs.len() {
+            break;
+        }
+        let x = crate::stats::mean(&v.iter().map(|p| p.0).collect::<Vec<_>>());
         let ys: Vec<f64> = v.iter().map(|p| p.1).collect();
-        line.points.push((x, mean(&ys)));
-        let (lo, hi) = range(&ys);
-        line.band.push((x, lo, hi));
+        bold.points.push((x, crate::stats::mean(&ys)));
+        if banded {
+            let (lo, hi) = crate::stats::stratified_bootstrap(&[&ys], crate::stats::mean);
+            bold.band.push((x, lo, hi));
+        }
     }
-    line
+    lines.push(bold);
+    lines
+}
+
+/// What a figure of `seed_lines` shows, for its y axis.
+pub fn seed_lines_caption(smooth: bool, most_seeds: usize) -> String {
+    format!(
+        "test success{}; thin: a seed, bold: mean{}",
+        if smooth {
+            format!(" ({SMOOTHING}-epoch moving mean)")
+        } else {
+            String::new()
+        },
+        if most_seeds >= crate::stats::MIN_SEEDS_FOR_INTERVAL {
+            ", band: its 95 % interval"
+        } else {
+            ""
+        }
+    )
 }
 
 /// The seeds a figure draws: those asked for, or, while some have not
@@ -552,23 +687,92 @@ fn seeds_drawn(aggs: &[Aggregate], asked: &[String]) -> String {
     }
 }
 
+/// The overrides of a configuration that set its panel: all but the
+/// strategy, which is what a panel compares.
+fn panel_key(v: &Variant) -> Vec<String> {
+    v.overrides
+        .iter()
+        .filter(|o| !o.starts_with("replay.strategy="))
+        .cloned()
+        .collect()
+}
+
+/// Mean test success per configuration, each seed thin under it: one
+/// panel, or with axes other than the strategy a panel per setting of them
+/// (bit flipping: a panel per n), each spanning its own budget.
 fn draw_mean_curves(
     aggs: &[Aggregate],
     cfg: &RunConfig,
-    plan: &Plan,
+    o: &SweepOptions,
     seeds: &[String],
     out: &Path,
 ) -> Result<()> {
-    let mut lines = Vec::new();
-    // Configurations with no finished run yet draw nothing (and get no legend entry).
-    for (k, a) in aggs.iter().enumerate().filter(|(_, a)| !a.runs.is_empty()) {
-        let label = if plan.variants.len() == 1 {
-            describe(cfg)
-        } else {
-            a.label.clone()
+    let plan = &o.plan;
+    let mut keys: Vec<Vec<String>> = Vec::new();
+    for v in &plan.variants {
+        let k = panel_key(v);
+        if !keys.contains(&k) {
+            keys.push(k);
+        }
+    }
+    let most_seeds = aggs.iter().map(|a| a.runs.len()).max().unwrap_or(0);
+    let mut charts = Vec::new();
+    for key in &keys {
+        let members: Vec<(&Variant, &Aggregate)> = plan
+            .variants
+            .iter()
+            .zip(aggs)
+            .filter(|(v, _)| &panel_key(v) == key)
+            .collect();
+        let label_of = |v: &Variant| {
+            if plan.variants.len() == 1 {
+                describe(cfg)
+            } else {
+                let own: Vec<&str> = v
+                    .overrides
+                    .iter()
+                    .filter(|o| !key.contains(o))
+                    .map(String::as_str)
+                    .collect();
+                if own.is_empty() {
+                    v.name().to_string()
+                } else {
+                    own.join(" ")
+                }
+            }
         };
-        let runs: Vec<&[Evaluation]> = a.runs.iter().map(|r| r.evaluations.as_slice()).collect();
-        lines.push(seed_curve(label, k, &runs));
+        let labels: Vec<String> = members.iter().map(|(v, _)| label_of(v)).collect();
+        let colours =
+            plot::method_colour_of(&labels.iter().map(String::as_str).collect::<Vec<_>>());
+        let mut lines = Vec::new();
+        // Configurations with no finished run yet draw nothing (and get no legend entry).
+        for (((_, a), label), colour) in members.iter().zip(labels).zip(colours) {
+            if a.runs.is_empty() {
+                continue;
+            }
+            let runs: Vec<&[Evaluation]> =
+                a.runs.iter().map(|r| r.evaluations.as_slice()).collect();
+            lines.extend(seed_lines(label, colour, &runs, o.smooth));
+        }
+        let panel_cfg = RunConfig::load(&plan.preset, &plan.overrides(members[0].0, o.seeds[0]))?;
+        let shown: Vec<&str> = key
+            .iter()
+            .filter(|k| !k.starts_with("run."))
+            .map(String::as_str)
+            .collect();
+        charts.push(Chart {
+            title: shown.join(" "),
+            x_label: "environment steps".into(),
+            y_label: seed_lines_caption(o.smooth, most_seeds),
+            x_range: (0.0, panel_cfg.run.total_env_steps as f64),
+            y_range: (0.0, 1.0),
+            lines,
+            size: if keys.len() == 1 {
+                (760, 440)
+            } else {
+                (420, 300)
+            },
+        });
     }
     let seeds = seeds_drawn(aggs, seeds);
     let mut title = if plan.variants.len() == 1 {
@@ -578,6 +782,7 @@ fn draw_mean_curves(
             .overrides
             .iter()
             .filter_map(|o| o.split_once('=').map(|(k, _)| k))
+            .filter(|k| !k.starts_with("run."))
             .collect();
         format!("{} by {}, seeds {seeds}", cfg.env.kind, by.join(", "))
     };
@@ -585,17 +790,13 @@ fn draw_mean_curves(
     if !unshown.is_empty() {
         title = format!("{title}; {}", unshown.join(" "));
     }
-    let chart = Chart {
-        title,
-        x_label: "environment steps".into(),
-        y_label: "test success (mean; band: lowest to highest seed)".into(),
-        x_range: (0.0, cfg.run.total_env_steps as f64),
-        y_range: (0.0, 1.0),
-        lines,
-        size: (760, 440),
-        legend: None,
-    };
-    plot::draw_chart(&chart, out)
+    if charts.len() == 1 {
+        let mut chart = charts.pop().expect("one chart");
+        chart.title = title;
+        plot::draw_chart(&chart, out)
+    } else {
+        plot::draw_panels(&title, &charts, 4, out)
+    }
 }
 
 /// The HER paper's Fig. 1 as a sweep: bit flipping with and without HER
@@ -625,40 +826,61 @@ pub fn bits_plan(preset: &str, overrides: &[String], bits: &[usize], steps_per_b
 }
 
 /// Final test success against the number of bits, one line per strategy
-/// (mean over seeds, band from the lowest to the highest seed), into
-/// `aggregate/bits.png` and `aggregate/bits.csv`.
+/// (each seed's a pale dot, the mean bold; from enough seeds a bootstrap
+/// band), into `aggregate/bits.png` and `aggregate/bits.csv`.
 pub fn draw_bits_figure(o: &SweepOptions, bits: &[usize], steps_per_bit: u64) -> Result<()> {
     let aggs = collect(o)?;
     let dir = o.dir.join("aggregate");
     std::fs::create_dir_all(&dir)?;
     let mut csv = String::from(
-        "strategy,bits,budget_env_steps,seeds,final_test_success_mean,final_test_success_min,final_test_success_max\n",
+        "strategy,bits,budget_env_steps,seeds,final_test_success_per_seed,final_test_success_min,final_test_success_max,final_test_success_mean,final_test_success_mean_ci95_low,final_test_success_mean_ci95_high\n",
     );
     let mut lines = Vec::new();
+    let labels = ["DQN + HER (future)", "DQN"];
+    let colours = plot::method_colour_of(&labels);
+    let mut most_seeds = 0;
     for (k, strategy) in ["future", "none"].iter().enumerate() {
-        let label = if *strategy == "none" {
-            "DQN"
-        } else {
-            "DQN + HER (future)"
-        };
-        let mut line = Line::new(label, PALETTE[k], Vec::new());
+        let mut line = Line::new(labels[k], colours[k], Vec::new());
         line.dots = true;
+        let mut seeds = Line::new("", colours[k], Vec::new());
+        seeds.dots = true;
+        seeds.width = 0;
+        seeds.opacity = 0.35;
         for (&n, a) in bits.iter().zip(&aggs[k * bits.len()..(k + 1) * bits.len()]) {
             let finals = a.finals();
-            if finals.is_empty() {
+            let Some((lo, hi)) = range(&finals) else {
                 continue;
+            };
+            most_seeds = most_seeds.max(finals.len());
+            let over = OverSeeds::of(&finals);
+            let m = crate::stats::mean(&finals);
+            line.points.push((n as f64, m));
+            seeds.points.extend(finals.iter().map(|&f| (n as f64, f)));
+            if let Some((_, (l, h))) = over.mean {
+                line.band.push((n as f64, l, h));
             }
-            let (lo, hi) = range(&finals);
-            line.points.push((n as f64, mean(&finals)));
-            line.band.push((n as f64, lo, hi));
+            let ci = over
+                .mean
+                .map(|(_, (l, h))| format!("{l:.4},{h:.4}"))
+                .unwrap_or_else(|| ",".into());
+            let per_seed: Vec<String> = a
+                .runs
+                .iter()
+                .map(|r| format!("{}:{:.4}", r.seed, r.final_test_success))
+                .collect();
             let _ = writeln!(
                 csv,
-                "{strategy},{n},{},{},{:.4},{lo:.4},{hi:.4}",
+                "{strategy},{n},{},{},{},{lo:.4},{hi:.4},{m:.4},{ci}",
                 steps_per_bit * n as u64,
                 finals.len(),
-                mean(&finals)
+                per_seed.join(";"),
             );
         }
+        // A band only where every n has one, or the polygon folds.
+        if line.band.len() != line.points.len() {
+            line.band.clear();
+        }
+        lines.push(seeds);
         lines.push(line);
     }
     std::fs::write(dir.join("bits.csv"), csv)?;
@@ -670,13 +892,18 @@ pub fn draw_bits_figure(o: &SweepOptions, bits: &[usize], steps_per_bit: u64) ->
             seeds.join(", ")
         ),
         x_label: "number of bits n".into(),
-        y_label: "final test success (mean; band: lowest to highest seed)".into(),
+        y_label: format!(
+            "final test success; pale: a seed, bold: mean{}",
+            if most_seeds >= crate::stats::MIN_SEEDS_FOR_INTERVAL {
+                ", band: its 95 % interval"
+            } else {
+                ""
+            }
+        ),
         x_range: (0.0, *bits.iter().max().unwrap_or(&50) as f64 + 2.0),
         y_range: (0.0, 1.0),
         lines,
         size: (760, 440),
-        // Success falls to the right: the middle is free.
-        legend: Some(plot::plotters::prelude::SeriesLabelPosition::MiddleMiddle),
     };
     plot::draw_chart(&chart, &dir.join("bits.png"))
 }
@@ -707,31 +934,12 @@ mod tests {
             label: "base".into(),
             runs: seeds
                 .iter()
-                .map(|&seed| RunResult {
-                    seed,
-                    final_test_success: 0.5,
-                    first_solved: None,
-                    evaluations: Vec::new(),
-                })
+                .map(|&seed| RunResult::new(seed, &[], None))
                 .collect(),
         };
         let asked = ["2".to_string(), "1".to_string()];
         assert_eq!(seeds_drawn(&[agg(&[1, 2])], &asked), "2, 1");
         assert_eq!(seeds_drawn(&[agg(&[1])], &asked), "1 finished of 2, 1");
         assert_eq!(seeds_drawn(&[agg(&[1]), agg(&[2])], &asked), "2, 1");
-    }
-
-    #[test]
-    fn interval_and_median_follow_the_textbook() {
-        assert_eq!(ci95(&[0.5]), None);
-        // n = 3, s = 0.1: t(0.975, 2) = 4.303, so 4.303 * 0.1 / sqrt(3).
-        let c = ci95(&[0.8, 0.9, 1.0]).unwrap();
-        assert!((c - 4.303 * 0.1 / 3f64.sqrt()).abs() < 1e-9, "{c}");
-        assert_eq!(median(&mut [3.0, 1.0, 2.0]), Some(2.0));
-        assert_eq!(median(&mut [4.0, 1.0, 2.0, 3.0]), Some(2.5));
-        assert_eq!(
-            median(&mut [1.0, f64::INFINITY, f64::INFINITY]),
-            Some(f64::INFINITY)
-        );
     }
 }

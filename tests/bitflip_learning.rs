@@ -27,6 +27,10 @@ fn run(strategy: &str) -> f64 {
     );
     let last = lines.last().expect("at least one metrics line");
     assert_eq!(last["final"], true);
+    // The budget is a whole number of epochs: the last one is the final
+    // policy's alone.
+    assert_one_line_per_epoch(&lines);
+    assert_eq!(last["epoch"], BUDGET / config(&dir.0).run.epoch_env_steps);
     assert!(last["env_steps"].as_u64().unwrap() >= BUDGET);
     assert!(
         last["env_steps"].as_u64().unwrap() < BUDGET + 1_000,

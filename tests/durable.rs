@@ -58,6 +58,7 @@ fn a_replay_killed_mid_run_comes_back_from_its_snapshot() {
     let lines = metrics(&dir.0);
     let last = lines.last().unwrap();
     assert_eq!(last["final"], true);
+    assert_one_line_per_epoch(&lines);
     assert_eq!(last["replay_restarts"], 1, "{last}");
     assert_eq!(
         last["actor_restarts"], 0,

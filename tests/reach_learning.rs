@@ -1,7 +1,7 @@
-//! FetchReach with DDPG + HER, end to end on real processes: test success
-//! ≥ 0.9 within 10,000 environment steps (the reference implementation's
-//! README: under 5,000), and a final test success (mean of the last
-//! epochs, fresh test episodes each) ≥ 0.9.
+//! FetchReach with DDPG + HER, end to end on real processes: solved (a
+//! 5-epoch moving mean of test success ≥ 0.9) within 10,000 environment
+//! steps (the reference implementation's README: under 5,000), and a final
+//! test success (mean of the last epochs, fresh test episodes each) ≥ 0.9.
 
 mod common;
 use common::*;
@@ -27,16 +27,19 @@ fn ddpg_her_solves_reach_within_10k_steps() {
     assert_clean(&dir.0);
 
     let lines = metrics(&dir.0);
-    let first = lines
-        .iter()
-        .find(|l| l["test_success"].as_f64().unwrap() >= 0.9)
-        .unwrap_or_else(|| {
-            panic!(
-                "test success never reached 0.9 within {BUDGET} steps (best {})",
-                best_success(&lines)
-            )
-        });
-    assert!(first["env_steps"].as_u64().unwrap() <= BUDGET + 100);
+    assert_one_line_per_epoch(&lines);
+    // Solved as every table counts it: a 5-epoch moving mean of test
+    // success at or above 0.9, within the budget.
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.0.join("summary.json")).unwrap())
+            .unwrap();
+    let solved = &summary["solved_at"];
+    assert!(
+        solved.is_object(),
+        "no 5 epochs in a row averaged 0.9 within {BUDGET} steps (best epoch {}): {summary}",
+        best_success(&lines)
+    );
+    assert!(solved["env_steps"].as_u64().unwrap() <= BUDGET + 100);
     // And it stays solved: the mean of the last epochs, on fresh test episodes.
     let f = final_success(&dir.0);
     assert!(f >= 0.9, "final test success {f}");

@@ -94,6 +94,18 @@ pub fn metrics(run_dir: &Path) -> Vec<serde_json::Value> {
         .collect()
 }
 
+/// A run writes each epoch once, in order: a final report never repeats
+/// the last epoch's line.
+pub fn assert_one_line_per_epoch(lines: &[serde_json::Value]) {
+    let epochs: Vec<u64> = lines.iter().map(|l| l["epoch"].as_u64().unwrap()).collect();
+    assert!(
+        epochs.windows(2).all(|w| w[0] < w[1]),
+        "epochs not strictly increasing: {epochs:?}"
+    );
+    let finals = lines.iter().filter(|l| l["final"] == true).count();
+    assert_eq!(finals, 1, "one final line, the last: {epochs:?}");
+}
+
 pub fn config(run_dir: &Path) -> protocol::RunConfig {
     let text =
         std::fs::read_to_string(run_dir.join("config.toml")).expect("run folder has config.toml");

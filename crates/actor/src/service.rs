@@ -343,10 +343,19 @@ pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
             transport::wait_for(&wake, Duration::from_millis(100));
             continue;
         };
-        let epoch = cur.env_steps() / cfg.run.epoch_env_steps;
-        if epoch < next_epoch && !cur.is_final() {
+        let mut epoch = cur.env_steps() / cfg.run.epoch_env_steps;
+        // A policy of the budget's end that is not the final one comes
+        // from the learner's last update, whose final snapshot follows at
+        // once: that one is the last epoch's, and no epoch is played twice.
+        let budget_spent = cur.env_steps() >= cfg.run.total_env_steps;
+        if (epoch < next_epoch || budget_spent) && !cur.is_final() {
             transport::wait_for(&wake, Duration::from_millis(100));
             continue;
+        }
+        if cur.is_final() {
+            // A budget that is not a whole number of epochs ends in a part
+            // epoch, after the last whole one played.
+            epoch = epoch.max(next_epoch);
         }
         let rate = play_test_episodes(cfg, &mut stepper, &mut cur, version, epoch);
         episodes += cfg.run.eval_episodes as u64;

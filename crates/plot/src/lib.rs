@@ -45,6 +45,25 @@ pub fn png_file(
 ) -> Result<()> {
     use image::ImageEncoder;
     use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    let px = frame(size, draw)?;
+    let mut bytes = Vec::new();
+    PngEncoder::new_with_quality(&mut bytes, CompressionType::Best, FilterType::Adaptive)
+        .write_image(&px, size.0, size.1, image::ExtendedColorType::Rgb8)
+        .context("PNG encoding failed")?;
+    write_through_temp(out, &bytes)
+}
+
+/// `bytes` into `out` by way of a temporary file beside it.
+fn write_through_temp(out: &Path, bytes: &[u8]) -> Result<()> {
+    let mut tmp = out.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, out).with_context(|| format!("cannot write {}", out.display()))
+}
+
+/// Draws a `size` picture on white with `draw`: its RGB pixels, row by row.
+pub fn frame(size: (u32, u32), draw: impl FnOnce(&Area) -> Result<()>) -> Result<Vec<u8>> {
     init_fonts();
     let mut px = vec![255u8; size.0 as usize * size.1 as usize * 3];
     {
@@ -52,13 +71,32 @@ pub fn png_file(
         draw(&area)?;
         area.present().map_err(err)?;
     }
+    Ok(px)
+}
+
+/// Frames of `frame`'s RGB pixels as an animated GIF that loops, each shown
+/// for its delay in milliseconds; written through a temporary file.
+pub fn gif_file(out: &Path, size: (u32, u32), frames: &[(Vec<u8>, u32)]) -> Result<()> {
+    use image::codecs::gif::{GifEncoder, Repeat};
     let mut bytes = Vec::new();
-    PngEncoder::new_with_quality(&mut bytes, CompressionType::Best, FilterType::Adaptive)
-        .write_image(&px, size.0, size.1, image::ColorType::Rgb8)
-        .context("PNG encoding failed")?;
-    let tmp = out.with_extension("png.tmp");
-    std::fs::write(&tmp, &bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, out).with_context(|| format!("cannot write {}", out.display()))
+    {
+        // Speed 10: the encoder's own default balance of palette quality and time.
+        let mut enc = GifEncoder::new_with_speed(&mut bytes, 10);
+        enc.set_repeat(Repeat::Infinite)
+            .context("GIF encoding failed")?;
+        for (px, delay_ms) in frames {
+            let rgba: Vec<u8> = px
+                .chunks_exact(3)
+                .flat_map(|p| [p[0], p[1], p[2], 255])
+                .collect();
+            let img = image::RgbaImage::from_raw(size.0, size.1, rgba)
+                .context("a frame is not of the picture's size")?;
+            let delay = image::Delay::from_numer_denom_ms(*delay_ms, 1);
+            enc.encode_frame(image::Frame::from_parts(img, 0, 0, delay))
+                .context("GIF encoding failed")?;
+        }
+    }
+    write_through_temp(out, &bytes)
 }
 
 /// Colours for successive lines, told apart also in grey print.
@@ -71,8 +109,41 @@ pub const PALETTE: [Rgb; 6] = [
     [110, 110, 110],
 ];
 
+/// One colour per method in every figure: ours, the reference
+/// implementation, and the ablation without HER; other variants of ours
+/// (earlier task versions, other settings) take `VARIANTS` in turn.
+pub const OURS: Rgb = PALETTE[0];
+pub const REFERENCE: Rgb = PALETTE[1];
+pub const NO_HER: Rgb = PALETTE[5];
+pub const VARIANTS: [Rgb; 3] = [PALETTE[2], PALETTE[3], PALETTE[4]];
+
+/// The method a series' label names, by the words our tools label them with.
+pub fn method_colour_of(labels: &[&str]) -> Vec<Rgb> {
+    let mut ours_seen = false;
+    let mut next = 0;
+    labels
+        .iter()
+        .map(|l| {
+            let lower = l.to_lowercase();
+            if lower.contains("reference") {
+                REFERENCE
+            } else if lower.contains("strategy=none") || lower.contains("no her") || lower == "dqn"
+            {
+                NO_HER
+            } else if !ours_seen {
+                ours_seen = true;
+                OURS
+            } else {
+                next += 1;
+                VARIANTS[(next - 1) % VARIANTS.len()]
+            }
+        })
+        .collect()
+}
+
 /// One line of a chart: points joined in order, an optional band (x, low,
-/// high) shaded behind it, optional dots at the points.
+/// high) shaded behind it, optional dots at the points. A line with an
+/// empty label gets no legend entry (a seed's thin line under its mean).
 pub struct Line {
     pub label: String,
     pub color: Rgb,
@@ -80,6 +151,8 @@ pub struct Line {
     pub band: Vec<(f64, f64, f64)>,
     pub dots: bool,
     pub width: u32,
+    /// 1: solid; less: paler, for lines drawn under a bold one.
+    pub opacity: f64,
 }
 
 impl Line {
@@ -91,11 +164,13 @@ impl Line {
             band: Vec::new(),
             dots: false,
             width: 2,
+            opacity: 1.0,
         }
     }
 }
 
-/// A line chart with a title, labelled axes with tick numbers, and a legend.
+/// A line chart with a title, labelled axes with tick numbers, and a
+/// legend under the plot, outside the data.
 pub struct Chart {
     pub title: String,
     pub x_label: String,
@@ -103,61 +178,8 @@ pub struct Chart {
     pub x_range: (f64, f64),
     pub y_range: (f64, f64),
     pub lines: Vec<Line>,
+    /// The plot's size; the legend adds its rows below.
     pub size: (u32, u32),
-    /// Where the legend goes; `None`: the corner the lines leave clearest.
-    pub legend: Option<SeriesLabelPosition>,
-}
-
-/// The corner of the plot that `lines` (and their bands) cross least, for
-/// the legend: learning curves fill different corners (a solved task's the
-/// top, an unsolved one's the bottom), so no fixed corner suits them all.
-/// Ties go to the lower right, then the upper left.
-pub fn clearest_corner(
-    lines: &[Line],
-    x_range: (f64, f64),
-    y_range: (f64, f64),
-) -> SeriesLabelPosition {
-    // A legend box's share of the plot, from each corner.
-    const W: f64 = 0.5;
-    const H: f64 = 0.3;
-    let nx = |x: f64| (x - x_range.0) / (x_range.1 - x_range.0).max(1e-12);
-    let ny = |y: f64| (y - y_range.0) / (y_range.1 - y_range.0).max(1e-12);
-    let corners = [
-        (SeriesLabelPosition::LowerRight, (1.0 - W, 1.0), (0.0, H)),
-        (SeriesLabelPosition::UpperLeft, (0.0, W), (1.0 - H, 1.0)),
-        (
-            SeriesLabelPosition::UpperRight,
-            (1.0 - W, 1.0),
-            (1.0 - H, 1.0),
-        ),
-        (SeriesLabelPosition::LowerLeft, (0.0, W), (0.0, H)),
-    ];
-    let mut cover = [0usize; 4];
-    // Vertical spans (x, low, high) sampled along each line (a span of no
-    // height) and band, so sparse points still count the segments between them.
-    let mut spans = Vec::new();
-    for l in lines {
-        let line: Vec<(f64, f64, f64)> = l.points.iter().map(|&(x, y)| (x, y, y)).collect();
-        for track in [&line, &l.band] {
-            for w in track.windows(2) {
-                for i in 0..=16 {
-                    let t = i as f64 / 16.0;
-                    let at = |a: f64, b: f64| a + t * (b - a);
-                    spans.push((at(w[0].0, w[1].0), at(w[0].1, w[1].1), at(w[0].2, w[1].2)));
-                }
-            }
-        }
-    }
-    for &(x, lo, hi) in &spans {
-        let (x, lo, hi) = (nx(x), ny(lo.min(hi)), ny(lo.max(hi)));
-        for (c, (_, (x0, x1), (y0, y1))) in corners.iter().enumerate() {
-            if (*x0..=*x1).contains(&x) && lo <= *y1 && hi >= *y0 {
-                cover[c] += 1;
-            }
-        }
-    }
-    let best = (0..4).min_by_key(|&c| (cover[c], c)).unwrap_or(0);
-    corners[best].0.clone()
 }
 
 /// Tick numbers as people write them: 250k, 1.5M.
@@ -179,16 +201,91 @@ fn color(c: Rgb) -> RGBColor {
     RGBColor(c[0], c[1], c[2])
 }
 
+/// Pixels per legend row.
+const LEGEND_ROW: u32 = 20;
+
+/// The legend's entries (lines with a label, each label once) and its height.
+fn legend_of(lines: &[Line]) -> (Vec<&Line>, u32) {
+    let mut entries: Vec<&Line> = Vec::new();
+    for l in lines.iter().filter(|l| !l.label.is_empty()) {
+        if !entries.iter().any(|e| e.label == l.label) {
+            entries.push(l);
+        }
+    }
+    let h = if entries.is_empty() {
+        0
+    } else {
+        8 + LEGEND_ROW * entries.len() as u32
+    };
+    (entries, h)
+}
+
+fn draw_legend(entries: &[&Line], area: &Area) -> Result<()> {
+    for (i, l) in entries.iter().enumerate() {
+        let y = 4 + (i as u32 * LEGEND_ROW + LEGEND_ROW / 2) as i32;
+        let style = color(l.color).mix(l.opacity).stroke_width(l.width.max(2));
+        area.draw(&PathElement::new(vec![(60, y), (88, y)], style))
+            .map_err(err)?;
+        area.draw(&Text::new(
+            l.label.clone(),
+            (96, y - 7),
+            (FONT, 13).into_font().color(&BLACK),
+        ))
+        .map_err(err)?;
+    }
+    Ok(())
+}
+
 /// Draws `chart` into the PNG file `out`.
 pub fn draw_chart(chart: &Chart, out: &Path) -> Result<()> {
-    png_file(out, chart.size, |root| draw_on(chart, root))
+    let (entries, legend_h) = legend_of(&chart.lines);
+    let size = (chart.size.0, chart.size.1 + legend_h);
+    png_file(out, size, |root| {
+        let (plot, legend) = root.split_vertically(chart.size.1);
+        draw_on(chart, &plot)?;
+        draw_legend(&entries, &legend)
+    })
+}
+
+/// Several charts side by side, `columns` a row, under one title, with one
+/// legend below them all (each label once): a panel per setting.
+pub fn draw_panels(title: &str, charts: &[Chart], columns: usize, out: &Path) -> Result<()> {
+    let columns = columns.clamp(1, charts.len().max(1));
+    let rows = charts.len().div_ceil(columns).max(1);
+    let cell = charts.first().map_or((400, 300), |c| c.size);
+    let all: Vec<Line> = charts
+        .iter()
+        .flat_map(|c| c.lines.iter())
+        .map(|l| Line {
+            label: l.label.clone(),
+            color: l.color,
+            points: Vec::new(),
+            band: Vec::new(),
+            dots: false,
+            width: l.width,
+            opacity: l.opacity,
+        })
+        .collect();
+    let (entries, legend_h) = legend_of(&all);
+    const TITLE_H: u32 = 32;
+    let plots_h = cell.1 * rows as u32;
+    let size = (cell.0 * columns as u32, TITLE_H + plots_h + legend_h);
+    png_file(out, size, |root| {
+        let (head, rest) = root.split_vertically(TITLE_H);
+        head.titled(title, (FONT, 18)).map_err(err)?;
+        let (plots, legend) = rest.split_vertically(plots_h);
+        for (chart, area) in charts.iter().zip(plots.split_evenly((rows, columns))) {
+            draw_on(chart, &area)?;
+        }
+        draw_legend(&entries, &legend)
+    })
 }
 
 fn draw_on(chart: &Chart, root: &Area) -> Result<()> {
     let (x0, x1) = chart.x_range;
     let (y0, y1) = chart.y_range;
     let mut c = ChartBuilder::on(root)
-        .caption(&chart.title, (FONT, 18))
+        .caption(&chart.title, (FONT, 16))
         .margin(12)
         .x_label_area_size(44)
         .y_label_area_size(56)
@@ -215,32 +312,21 @@ fn draw_on(chart: &Chart, root: &Area) -> Result<()> {
         .map_err(err)?;
     }
     for l in &chart.lines {
-        let style = color(l.color).stroke_width(l.width);
-        c.draw_series(LineSeries::new(l.points.iter().copied(), style))
-            .map_err(err)?
-            .label(&l.label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], style));
+        let style = color(l.color).mix(l.opacity).stroke_width(l.width);
+        // Width 0: dots alone.
+        if l.width > 0 {
+            c.draw_series(LineSeries::new(l.points.iter().copied(), style))
+                .map_err(err)?;
+        }
         if l.dots {
             c.draw_series(
                 l.points
                     .iter()
-                    .map(|&p| Circle::new(p, 3, color(l.color).filled())),
+                    .map(|&p| Circle::new(p, 3, color(l.color).mix(l.opacity).filled())),
             )
             .map_err(err)?;
         }
     }
-    c.configure_series_labels()
-        .label_font((FONT, 13))
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(160, 160, 160))
-        .position(
-            chart
-                .legend
-                .clone()
-                .unwrap_or_else(|| clearest_corner(&chart.lines, chart.x_range, chart.y_range)),
-        )
-        .draw()
-        .map_err(err)?;
     Ok(())
 }
 
@@ -259,25 +345,17 @@ mod tests {
     }
 
     #[test]
-    fn the_legend_goes_where_the_curves_are_not() {
-        let rising = Line::new(
-            "solved",
-            PALETTE[0],
-            vec![(0.0, 0.1), (2.0, 1.0), (10.0, 1.0)],
-        );
+    fn each_method_keeps_its_colour() {
+        let c = method_colour_of(&[
+            "hindsight, now",
+            "reference HER, FetchPush-v4",
+            "hindsight, before",
+            "replay.strategy=none",
+        ]);
+        assert_eq!(c, [OURS, REFERENCE, VARIANTS[0], NO_HER]);
         assert_eq!(
-            clearest_corner(&[rising], (0.0, 10.0), (0.0, 1.0)),
-            SeriesLabelPosition::LowerRight
-        );
-        let mut late = Line::new(
-            "late",
-            PALETTE[1],
-            vec![(0.0, 0.05), (8.0, 0.1), (10.0, 0.5)],
-        );
-        late.band = vec![(0.0, 0.0, 0.1), (8.0, 0.0, 0.2), (10.0, 0.1, 0.9)];
-        assert_eq!(
-            clearest_corner(&[late], (0.0, 10.0), (0.0, 1.0)),
-            SeriesLabelPosition::UpperLeft
+            method_colour_of(&["DQN + HER (future)", "DQN"]),
+            [OURS, NO_HER]
         );
     }
 
@@ -301,11 +379,32 @@ mod tests {
             y_range: (0.0, 1.0),
             lines: vec![a],
             size: (400, 300),
-            legend: None,
         };
         draw_chart(&chart, &out).unwrap();
         let bytes = std::fs::read(&out).unwrap();
         assert_eq!(&bytes[1..4], b"PNG");
+        // The legend's row is added under the plot.
+        let img = image::load_from_memory(&bytes).unwrap();
+        assert_eq!((img.width(), img.height()), (400, 300 + 8 + LEGEND_ROW));
+        // And an animation of two frames, read back as one.
+        let gif = dir.join("a.gif");
+        let white = frame((40, 30), |_| Ok(())).unwrap();
+        let dot = frame((40, 30), |a| {
+            a.draw(&Circle::new((20, 15), 5, BLACK.filled()))
+                .map_err(err)
+        })
+        .unwrap();
+        gif_file(&gif, (40, 30), &[(white, 100), (dot, 500)]).unwrap();
+        use image::AnimationDecoder;
+        let dec = image::codecs::gif::GifDecoder::new(std::io::BufReader::new(
+            std::fs::File::open(&gif).unwrap(),
+        ))
+        .unwrap();
+        let frames = dec.into_frames().collect_frames().unwrap();
+        assert_eq!(frames.len(), 2);
+        assert_eq!(frames[1].delay().numer_denom_ms(), (500, 1));
+        let centre = frames[1].buffer().get_pixel(20, 15).0;
+        assert!(centre[0] < 60, "the dot is drawn: {centre:?}");
         // Deflated well: far below the raw 400 x 300 x 3 bytes.
         assert!(bytes.len() < 40_000, "{} bytes", bytes.len());
         std::fs::remove_dir_all(&dir).unwrap();
