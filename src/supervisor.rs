@@ -296,6 +296,9 @@ struct Supervisor<'a> {
     procs: HashMap<Role, Proc>,
     agg: Aggregator,
     metrics: File,
+    /// The same lines as TensorBoard scalars; None once it cannot be
+    /// written (a view of the metrics must not end a run).
+    tensorboard: Option<crate::tensorboard::EventWriter>,
     curve: Vec<(f64, f64, Option<f64>)>,
     quiet: bool,
     learner_done: Option<Instant>,
@@ -335,6 +338,15 @@ impl<'a> Supervisor<'a> {
                 .with_context(|| {
                     format!("cannot write {}", self.run_dir.join(METRICS).display())
                 })?;
+            if let Some(tb) = &mut self.tensorboard {
+                let written = serde_json::from_str(&line.json)
+                    .map_err(anyhow::Error::from)
+                    .and_then(|v| tb.metrics_line(&v));
+                if let Err(e) = written {
+                    tracing::warn!("TensorBoard events stop here: {e:#}");
+                    self.tensorboard = None;
+                }
+            }
             self.curve.push(line.point);
             if let Err(e) = curve::draw(self.cfg, &self.curve, &self.run_dir.join(CURVE)) {
                 // A missing picture must not end a run.
@@ -641,6 +653,11 @@ pub(crate) fn supervise(
         } else {
             File::create(run_dir.join(METRICS))?
         },
+        tensorboard: crate::tensorboard::EventWriter::create(
+            &run_dir.join(crate::tensorboard::DIR),
+        )
+        .inspect_err(|e| tracing::warn!("no TensorBoard events for this launch: {e:#}"))
+        .ok(),
         curve: earlier
             .lines
             .iter()

@@ -1,0 +1,117 @@
+//! A run's TensorBoard event files, read back with TensorBoard's own reader
+//! (Python, from the test virtual environment `deploy/test.sh` makes),
+//! hold every metrics line's scalars at its env step.
+
+mod common;
+use common::*;
+use std::process::Command;
+use std::time::Duration;
+
+/// The Python with `tensorboard` installed: `deploy/test.sh` sets it.
+fn python() -> Option<String> {
+    let p = std::env::var("HINDSIGHT_TEST_PYTHON").ok();
+    if p.is_none() {
+        // CI runs deploy/test.sh, which always sets it: there, a missing
+        // reader is a failure, not a skip.
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "HINDSIGHT_TEST_PYTHON is not set: run the tests with deploy/test.sh"
+        );
+        eprintln!("skipped: HINDSIGHT_TEST_PYTHON is not set (deploy/test.sh sets it)");
+    }
+    p
+}
+
+#[test]
+fn a_runs_event_files_hold_its_metrics_lines() {
+    let Some(python) = python() else { return };
+    let dir = TempDir::new("tensorboard");
+    let mut child = launch(
+        &dir.0,
+        "bitflip15",
+        &["run.total_env_steps=15000", "run.epoch_env_steps=3000"],
+    );
+    let status = wait_timeout(&mut child, Duration::from_secs(600)).expect("run finished in time");
+    assert!(status.success(), "launcher exit: {status}");
+    assert_clean(&dir.0);
+    let lines = metrics(&dir.0);
+    assert!(
+        (3..=5).contains(&lines.len()),
+        "about one line per epoch: {lines:?}"
+    );
+
+    let out = Command::new(&python)
+        .arg(repo_root().join("tests/python/read_tensorboard.py"))
+        .arg(dir.0.join("tensorboard"))
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "TensorBoard's reader failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let read: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for (tag, key) in hindsight::tensorboard::SCALARS {
+        let points = read[tag]
+            .as_array()
+            .unwrap_or_else(|| panic!("no scalar {tag} in {read}"));
+        let want: Vec<(u64, f64)> = lines
+            .iter()
+            .filter_map(|l| {
+                let v = if key.is_empty() {
+                    l.as_object()?
+                        .iter()
+                        .filter(|(k, _)| k.ends_with("_restarts"))
+                        .filter_map(|(_, v)| v.as_f64())
+                        .sum()
+                } else {
+                    l[key].as_f64()?
+                };
+                Some((l["env_steps"].as_u64()?, v))
+            })
+            .collect();
+        assert_eq!(points.len(), want.len(), "{tag}: {points:?} vs {want:?}");
+        for (p, (step, v)) in points.iter().zip(&want) {
+            assert_eq!(p[0].as_u64(), Some(*step), "{tag}");
+            // Event files hold 32-bit floats.
+            let got = p[1].as_f64().unwrap();
+            assert!(
+                (got - v).abs() <= 1e-6 * v.abs().max(1.0),
+                "{tag} at {step}: {got} vs {v}"
+            );
+            assert!(p[2].as_f64().unwrap() > 1.7e9, "wall time is unix time");
+        }
+    }
+
+    // The same files from the lines alone (`hindsight tensorboard`), for
+    // runs that have none: a second folder, the same scalars.
+    let copy = TempDir::new("tensorboard-copy");
+    std::fs::copy(dir.0.join("metrics.jsonl"), copy.0.join("metrics.jsonl")).unwrap();
+    let out = Command::new(bin_dir().join("hindsight"))
+        .arg("tensorboard")
+        .arg(&copy.0)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let again = Command::new(&python)
+        .arg(repo_root().join("tests/python/read_tensorboard.py"))
+        .arg(copy.0.join("tensorboard"))
+        .output()
+        .unwrap();
+    let again: serde_json::Value = serde_json::from_slice(&again.stdout).unwrap();
+    for (tag, _) in hindsight::tensorboard::SCALARS {
+        let steps = |v: &serde_json::Value| -> Vec<u64> {
+            v[tag]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|p| p[0].as_u64().unwrap())
+                .collect()
+        };
+        assert_eq!(steps(&again), steps(&read), "{tag}");
+    }
+}
