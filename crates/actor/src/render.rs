@@ -1,4 +1,4 @@
-//! A trained policy's episode as a PNG sheet: what the agent does.
+//! A trained policy's episodes as a PNG sheet or an animated GIF: what the agent does.
 
 use crate::trained::TrainedArmPolicy;
 use anyhow::{Context, Result};
@@ -16,5 +16,23 @@ pub fn render_policy(
 ) -> Result<bool> {
     let mut policy = TrainedArmPolicy::load(config, checkpoint)?;
     sim::render::render_episode(policy.task, seed, columns, out, |obs| policy.act(obs))
+        .with_context(|| format!("cannot write {}", out.display()))
+}
+
+/// Plays `episodes` fresh test episodes (the checkpoint test stream that
+/// `hindsight evaluate` scores from) with the policy in `checkpoint` and
+/// writes them as one looping GIF to `out`; returns each episode's success.
+pub fn animate_policy(
+    config: &Path,
+    checkpoint: &Path,
+    episodes: usize,
+    out: &Path,
+) -> Result<Vec<bool>> {
+    anyhow::ensure!(episodes > 0, "--episodes must be at least 1");
+    let mut policy = TrainedArmPolicy::load(config, checkpoint)?;
+    let seeds: Vec<u64> = (0..episodes as u64)
+        .map(|i| crate::seeds::checkpoint_test_episode(policy.cfg.run.seed, i))
+        .collect();
+    sim::animate::animate_episodes(policy.task, &seeds, out, |obs| policy.act(obs))
         .with_context(|| format!("cannot write {}", out.display()))
 }

@@ -1,6 +1,7 @@
 //! Goal-conditioned environments, in the spirit of Gymnasium's `GoalEnv`.
 //! No IPC and no learning code lives here.
 
+pub mod animate;
 pub mod arm;
 mod bitflip;
 pub mod render;
