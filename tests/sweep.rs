@@ -82,15 +82,21 @@ fn a_sweep_aggregates_its_seeds_survives_an_interrupt_and_skips_finished_runs() 
     for r in &rows {
         assert_eq!(r[1], "2", "two seeds per configuration: {csv}");
     }
-    let final_of = |label: &str| -> f64 {
+    // (lowest, highest) seed's final test success.
+    let finals_of = |label: &str| -> (f64, f64) {
         let r = rows.iter().find(|r| r[0].contains(label)).unwrap();
-        r[2].parse().unwrap()
+        assert_eq!(r[2].split(';').count(), 2, "every seed's value: {csv}");
+        (r[3].parse().unwrap(), r[4].parse().unwrap())
     };
-    assert!(final_of("future") >= 0.9, "HER on 10 bits: {csv}");
-    assert!(final_of("none") <= 0.5, "no HER on 10 bits: {csv}");
-    assert!(final_of("future") > final_of("none"));
+    assert!(finals_of("future").0 >= 0.9, "HER on 10 bits: {csv}");
+    assert!(finals_of("none").1 <= 0.5, "no HER on 10 bits: {csv}");
+    for r in &rows {
+        // Two seeds are too few for an interval: its columns stay empty.
+        assert_eq!(&r[5..11], ["", "", "", "", "", ""], "{csv}");
+    }
     let md = std::fs::read_to_string(dir.join("aggregate/results.md")).unwrap();
-    assert!(md.contains("| replay.strategy=future | 2 |"), "{md}");
+    assert!(md.contains("| replay.strategy=future | 2 | 1: "), "{md}");
+    assert!(md.contains("(2 seeds: no interval)"), "{md}");
     let png = std::fs::read(dir.join("aggregate/curve.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
 

@@ -51,25 +51,22 @@ fn a_runs_event_files_hold_its_metrics_lines() {
         String::from_utf8_lossy(&out.stderr)
     );
     let read: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    for (tag, key) in hindsight::tensorboard::SCALARS {
+    for (tag, _) in hindsight::tensorboard::SCALARS {
         let points = read[tag]
             .as_array()
             .unwrap_or_else(|| panic!("no scalar {tag} in {read}"));
+        // What each line says of this tag (the mapping is unit-tested beside it).
         let want: Vec<(u64, f64)> = lines
             .iter()
             .filter_map(|l| {
-                let v = if key.is_empty() {
-                    l.as_object()?
-                        .iter()
-                        .filter(|(k, _)| k.ends_with("_restarts"))
-                        .filter_map(|(_, v)| v.as_f64())
-                        .sum()
-                } else {
-                    l[key].as_f64()?
-                };
+                let v = hindsight::tensorboard::scalars_of(l)
+                    .into_iter()
+                    .find(|(t, _)| *t == tag)?
+                    .1;
                 Some((l["env_steps"].as_u64()?, v))
             })
             .collect();
+        assert!(!want.is_empty(), "{tag}: no line holds it");
         assert_eq!(points.len(), want.len(), "{tag}: {points:?} vs {want:?}");
         for (p, (step, v)) in points.iter().zip(&want) {
             assert_eq!(p[0].as_u64(), Some(*step), "{tag}");
