@@ -30,7 +30,7 @@ fi
 
 # name -> sweep arguments
 declare -A ROWS=(
-    [reach]="--preset reach --seeds 1,2,3"
+    [reach]="--preset reach --seeds 1,2,3,4,5"
     [push]="--preset push --seeds 1,2 --axis replay.strategy=future,none"
     [push-1m]="--preset push --seeds 2,1 --set run.total_env_steps=1000000"
     [slide]="--preset slide --seeds 1,2"
@@ -45,14 +45,17 @@ declare -A ROWS=(
     [pick_and_place-4m]="--preset pick_and_place --seeds 3,1 --set run.total_env_steps=4000000"
     # The HER paper's aid: half the training episodes start with the cube held.
     [pick_and_place-grasped]="--preset pick_and_place --seeds 1,2 --set env.grasped_start=0.5"
-    [bitflip15]="--preset bitflip15 --seeds 1,2,3 --axis replay.strategy=future,none"
+    [bitflip15]="--preset bitflip15 --seeds 1,2,3,4,5 --axis replay.strategy=future,none"
     [bitflip30]="--preset bitflip15 --seeds 1,2,3 --set env.bits=30 --set run.total_env_steps=300000 --set run.epoch_env_steps=15000"
     [bitflip50]="--preset bitflip15 --seeds 1,2,3 --set env.bits=50 --set run.total_env_steps=1500000 --set run.epoch_env_steps=50000"
-    [bitflip50-4m]="--preset bitflip15 --seeds 1,2,3 --set env.bits=50 --set run.total_env_steps=4000000 --set run.epoch_env_steps=100000"
+    [bitflip50-4m]="--preset bitflip15 --seeds 1,2,3,4,5 --set env.bits=50 --set run.total_env_steps=4000000 --set run.epoch_env_steps=100000"
 )
 # What a row's COMMAND must say beside its command: runs that came into its
 # folder another way.
 declare -A NOTES=(
+    [reach]="seeds 1, 2 and 3 ran on 2026-12-14 on a 2-core Intel Xeon (family 6, model 167) as this command with --seeds 1,2,3, and were put in runs/results/reach/base/seed-N for the sweep to skip; seeds 4 and 5 ran on 2026-12-23 on a 2-core AMD EPYC (family 25, model 1)"
+    [bitflip15]="seeds 1, 2 and 3 ran on 2026-12-14 on a 2-core Intel Xeon (family 6, model 167) as this command with --seeds 1,2,3, and were put in runs/results/bitflip15/CONFIGURATION/seed-N for the sweep to skip; seeds 4 and 5 ran on 2026-12-23 on a 2-core AMD EPYC (family 25, model 1)"
+    [bitflip50-4m]="seeds 1, 2 and 3 ran on 2026-12-16 on a 2-core AMD EPYC (family 25, model 1) as this command with --seeds 1,2,3, and were put in runs/results/bitflip50-4m/base/seed-N for the sweep to skip; seeds 4 and 5 ran on 2026-12-23 on the same kind of machine"
     [pick_and_place-3m]="seed 3 is seed 3 of deploy/results.sh pick_and_place resumed with \`hindsight launch --resume RUN --set run.total_env_steps=N\` to 2,000,000 (docs/results/pick_and_place-2m-seed-3) and then 3,000,000 env steps, and put in runs/results/pick_and_place-3m/base/seed-3 for the sweep to skip; its launches.jsonl records the three sittings"
     [pick_and_place-4m]="both seeds are copies of the runs of deploy/results.sh pick_and_place-3m resumed with \`hindsight launch --resume RUN --set run.total_env_steps=4000000\` and put in runs/results/pick_and_place-4m/base/seed-N for the sweep to skip; each run's launches.jsonl records its sittings"
 )
@@ -114,7 +117,7 @@ reaggregate() { # name
             "$run_hs" $line --aggregate-only --quiet > /dev/null
             ;;
     esac
-    grep "^$hs compare " "$dst/COMMAND" | while read -r line; do
+    { grep "^$hs compare " "$dst/COMMAND" || true; } | while read -r line; do
         echo "== $1: hindsight ${line#"$hs" }" | cut -c1-160
         # Our own committed command lines, with their quoted labels.
         eval "\"\$run_hs\" ${line#"$hs" }" > /dev/null
