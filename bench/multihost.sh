@@ -3,7 +3,7 @@
 # every actor on a second host (a network namespace with its own /dev/shm,
 # deploy/netns.sh) that reaches the head only over the zenoh link. Needs
 # root. The run folders land in OUT (default runs/multihost-bench);
-# BENCHMARKS.md, "Several hosts", has the table.
+# docs/BENCHMARKS.md, "Several hosts", has the table.
 #   bench/multihost.sh [OUT]
 #   PAIRS="reach bitflip15" bench/multihost.sh OUT   # some of the pairs only
 set -euo pipefail
