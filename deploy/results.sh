@@ -33,7 +33,7 @@ declare -A ROWS=(
     [reach]="--preset reach --seeds 1,2,3,4,5"
     [push]="--preset push --seeds 1,2 --axis replay.strategy=future,none"
     [push-1m]="--preset push --seeds 2,1 --set run.total_env_steps=1000000"
-    [slide]="--preset slide --seeds 1,2"
+    [slide]="--preset slide --seeds 1,2,3"
     # Slide's first 400,000 steps, a policy kept every 50,000, with an inbox
     # that holds new episodes back from replay for a few cycles, not ten.
     [slide-inbox-2]="--preset slide --seeds 1 --set run.total_env_steps=400000 --set learner.keep_policy_every=50000 --set replay.inbox_episodes=2"
@@ -55,19 +55,19 @@ declare -A ROWS=(
 declare -A NOTES=(
     [reach]="seeds 1, 2 and 3 ran on 2026-12-14 on a 2-core Intel Xeon (family 6, model 167) as this command with --seeds 1,2,3, and were put in runs/results/reach/base/seed-N for the sweep to skip; seeds 4 and 5 ran on 2026-12-23 on a 2-core AMD EPYC (family 25, model 1)"
     [bitflip15]="seeds 1, 2 and 3 ran on 2026-12-14 on a 2-core Intel Xeon (family 6, model 167) as this command with --seeds 1,2,3, and were put in runs/results/bitflip15/CONFIGURATION/seed-N for the sweep to skip; seeds 4 and 5 ran on 2026-12-23 on a 2-core AMD EPYC (family 25, model 1)"
+    [slide]="seeds 1 and 2 ran on 2026-12-18 on a 2-core AMD EPYC (family 25, model 1) as this command with --seeds 1,2, and were put in runs/results/slide/base/seed-N for the sweep to skip; seed 3 ran on 2026-12-23 on the same kind of machine"
     [bitflip50-4m]="seeds 1, 2 and 3 ran on 2026-12-16 on a 2-core AMD EPYC (family 25, model 1) as this command with --seeds 1,2,3, and were put in runs/results/bitflip50-4m/base/seed-N for the sweep to skip; seeds 4 and 5 ran on 2026-12-23 on the same kind of machine"
     [pick_and_place-3m]="seed 3 is seed 3 of deploy/results.sh pick_and_place resumed with \`hindsight launch --resume RUN --set run.total_env_steps=N\` to 2,000,000 (docs/results/pick_and_place-2m-seed-3) and then 3,000,000 env steps, and put in runs/results/pick_and_place-3m/base/seed-3 for the sweep to skip; its launches.jsonl records the three sittings"
     [pick_and_place-4m]="both seeds are copies of the runs of deploy/results.sh pick_and_place-3m resumed with \`hindsight launch --resume RUN --set run.total_env_steps=4000000\` and put in runs/results/pick_and_place-4m/base/seed-N for the sweep to skip; each run's launches.jsonl records its sittings"
 )
 
-# A finished arm run's final checkpoint, scored on fresh test episodes
+# A finished run's final checkpoint, scored on fresh test episodes
 # after the run (`hindsight evaluate`), kept beside its summary; so is each
 # policy it kept on the way (`learner.keep_policy_every`):
 # checkpoints/policy-N-steps.safetensors -> evaluate-at-N-steps.json.
 evaluate() { # run folder
     local run=$1 kept steps
-    if [ ! -f "$run/checkpoints/policy-final.safetensors" ] ||
-        grep -q '^kind = "bitflip"' "$run/config.toml"; then
+    if [ ! -f "$run/checkpoints/policy-final.safetensors" ]; then
         return 0
     fi
     score "$run" "$run/checkpoints/policy-final.safetensors" "$run/evaluate.json"

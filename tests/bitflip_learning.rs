@@ -52,7 +52,20 @@ fn run(strategy: &str) -> f64 {
         assert!(last.get(key).is_some(), "metrics line lacks {key}: {last}");
     }
     assert_eq!(last["rejected"], 0, "nothing malformed in a clean run");
-    final_success(&dir.0)
+    // The final policy on fresh test episodes after the run agrees with
+    // what the evaluator saw.
+    let e = evaluate(&dir.0, 200, None);
+    assert_eq!(
+        (e["task"].as_str(), e["all"]["episodes"].as_u64()),
+        (Some("bitflip"), Some(200))
+    );
+    let after = e["all"]["success"].as_f64().unwrap();
+    let f = final_success(&dir.0);
+    assert!(
+        (after - f).abs() <= 0.25,
+        "final {f}, on 200 fresh episodes {after}"
+    );
+    f
 }
 
 #[test]

@@ -86,6 +86,26 @@ fn ddpg_her_solves_reach_within_10k_steps() {
     let kept = dir.0.join("checkpoints/policy-7500-steps.safetensors");
     let e = evaluate(&dir.0, 50, Some(&kept));
     assert_eq!(e["all"]["episodes"], 50);
+
+    // The default run's checkpoint as an animation: a GIF with a frame per
+    // step of each episode, and the episodes' outcomes said.
+    let gif = dir.0.join("episodes.gif");
+    let out = std::process::Command::new(bin_dir().join("hindsight"))
+        .args(["animate", "--episodes", "2", "--run-dir"])
+        .arg(&dir.0)
+        .arg("--out")
+        .arg(&gif)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(said.contains("2 episodes"), "{said}");
+    let bytes = std::fs::read(&gif).unwrap();
+    assert_eq!(&bytes[..6], b"GIF89a");
 }
 
 /// A safetensors file's `__metadata__`.
@@ -94,25 +114,4 @@ fn metadata(path: &std::path::Path) -> serde_json::Value {
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
     header["__metadata__"].clone()
-}
-
-/// `hindsight evaluate` on the run's final policy, or on `checkpoint`.
-fn evaluate(
-    run_dir: &std::path::Path,
-    episodes: usize,
-    checkpoint: Option<&std::path::Path>,
-) -> serde_json::Value {
-    let mut cmd = std::process::Command::new(bin_dir().join("hindsight"));
-    cmd.args(["evaluate", "--episodes", &episodes.to_string(), "--run-dir"])
-        .arg(run_dir);
-    if let Some(c) = checkpoint {
-        cmd.arg("--checkpoint").arg(c);
-    }
-    let out = cmd.output().expect("hindsight evaluate runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("JSON report")
 }

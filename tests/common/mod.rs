@@ -197,3 +197,24 @@ pub fn kill_and_await_restart(run_dir: &Path, role: &str) -> i32 {
     assert!(alive(pid), "restarted {role} runs");
     pid
 }
+
+/// `hindsight evaluate` on the run's final policy, or on `checkpoint`.
+pub fn evaluate(
+    run_dir: &std::path::Path,
+    episodes: usize,
+    checkpoint: Option<&std::path::Path>,
+) -> serde_json::Value {
+    let mut cmd = std::process::Command::new(bin_dir().join("hindsight"));
+    cmd.args(["evaluate", "--episodes", &episodes.to_string(), "--run-dir"])
+        .arg(run_dir);
+    if let Some(c) = checkpoint {
+        cmd.arg("--checkpoint").arg(c);
+    }
+    let out = cmd.output().expect("hindsight evaluate runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("JSON report")
+}

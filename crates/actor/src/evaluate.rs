@@ -102,6 +102,10 @@ pub fn evaluate_policy(config: &Path, checkpoint: &Path, episodes: usize) -> Res
     if episodes == 0 {
         bail!("--episodes must be at least 1");
     }
+    let cfg = crate::trained::run_config(config)?;
+    if cfg.env.kind.task().is_none() {
+        return evaluate_without_arm(&cfg, checkpoint, episodes);
+    }
     let mut policy = TrainedArmPolicy::load(config, checkpoint)?;
     let task = policy.task;
     let run_seed = policy.cfg.run.seed;
@@ -141,6 +145,44 @@ pub fn evaluate_policy(config: &Path, checkpoint: &Path, episodes: usize) -> Res
         goal_on_the_table: split.then(|| Share::of(table.1, table.0)),
         goal_in_the_air: split.then(|| Share::of(air.1, air.0)),
         by_goal_distance: task.has_object().then(|| distance_bins(&by_distance)),
+    })
+}
+
+/// A task without an arm (bit flipping): the share of `episodes` fresh
+/// test episodes whose final step is a success, played as the evaluator
+/// plays them (greedy actions, one episode at a time).
+fn evaluate_without_arm(
+    cfg: &protocol::RunConfig,
+    checkpoint: &Path,
+    episodes: usize,
+) -> Result<Evaluation> {
+    let mut net = crate::trained::load_net(cfg, checkpoint)?;
+    let dims = cfg.shape().dims;
+    let mut stepper = crate::stepper::Stepper::new(
+        vec![cfg.env.kind.make(cfg.env.bits)],
+        dims,
+        cfg.run.run_id,
+        u32::MAX,
+        cfg.run.seed,
+        true,
+    );
+    let mut wins = 0;
+    let mut done = Vec::new();
+    for i in 0..episodes as u64 {
+        stepper.reset_all(&[crate::seeds::checkpoint_test_episode(cfg.run.seed, i)]);
+        done.clear();
+        while done.is_empty() {
+            stepper.step(&mut net, 0, crate::stepper::Explore::NONE, &mut done, false);
+        }
+        wins += done[0].success as usize;
+    }
+    Ok(Evaluation {
+        task: "bitflip",
+        run_seed: cfg.run.seed,
+        all: Share::of(wins, episodes),
+        goal_on_the_table: None,
+        goal_in_the_air: None,
+        by_goal_distance: None,
     })
 }
 

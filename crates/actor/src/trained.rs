@@ -19,39 +19,14 @@ impl TrainedArmPolicy {
     /// The policy in `checkpoint`, trained by the run whose `config.toml`
     /// is given; refused when either is missing or they do not fit.
     pub fn load(config: &Path, checkpoint: &Path) -> Result<Self> {
-        if !config.is_file() {
-            bail!(
-                "{} does not exist: give the folder of a finished run",
-                config.display()
-            );
-        }
-        let cfg = RunConfig::load(&config.display().to_string(), &[])?;
+        let cfg = run_config(config)?;
         let Some(task) = cfg.env.kind.task() else {
             bail!(
                 "this command plays the arm tasks; this run's env.kind is {}",
                 cfg.env.kind
             );
         };
-        let ck = policy::checkpoint::load(checkpoint)?;
-        let hidden = &ck.sizes[1..ck.sizes.len() - 1];
-        let n_out = *ck.sizes.last().expect("checked by load");
-        let mut net = PolicyNet::new(
-            (ck.obs_dim, ck.goal_dim),
-            hidden,
-            n_out,
-            ck.head,
-            cfg.learner.normalize.then_some(cfg.learner.norm_clip),
-            policy::device(&cfg)?.without_autodiff(),
-        );
-        if net.layout_hash() != ck.layout_hash || n_out != 4 {
-            bail!(
-                "checkpoint {} does not hold a policy for {} (sizes {:?})",
-                checkpoint.display(),
-                task.name(),
-                ck.sizes
-            );
-        }
-        net.load(&ck.norm, &ck.weights);
+        let net = load_net(&cfg, checkpoint)?;
         Ok(TrainedArmPolicy { cfg, task, net })
     }
 
@@ -59,4 +34,32 @@ impl TrainedArmPolicy {
         let a = self.net.forward(&obs.observation, &obs.desired_goal, 1);
         [a[0], a[1], a[2], a[3]]
     }
+}
+
+/// The configuration of a finished run, from its `config.toml`.
+pub fn run_config(config: &Path) -> Result<RunConfig> {
+    if !config.is_file() {
+        bail!(
+            "{} does not exist: give the folder of a finished run",
+            config.display()
+        );
+    }
+    RunConfig::load(&config.display().to_string(), &[])
+}
+
+/// The acting network in `checkpoint`, refused unless it is the one the
+/// run's configuration makes (sizes, head and layout).
+pub fn load_net(cfg: &RunConfig, checkpoint: &Path) -> Result<PolicyNet> {
+    let ck = policy::checkpoint::load(checkpoint)?;
+    let (_, mut net) = policy::acting_net(cfg)?;
+    if net.layout_hash() != ck.layout_hash {
+        bail!(
+            "checkpoint {} does not hold a policy of this run's {} network (sizes {:?})",
+            checkpoint.display(),
+            cfg.env.kind,
+            ck.sizes
+        );
+    }
+    net.load(&ck.norm, &ck.weights);
+    Ok(net)
 }
