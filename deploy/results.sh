@@ -97,6 +97,25 @@ evaluate_all() { # sweep folder, sweep arguments...
     done
     # shellcheck disable=SC2068
     "$run_hs" $@ --aggregate-only > /dev/null
+    animate_first "$src"
+}
+
+# A finished arm run's final policy on three fresh test episodes as a GIF
+# (`hindsight animate`), the first seed's, kept beside the aggregate.
+animate_first() { # sweep folder
+    local src=$1 s run
+    [ -f "$src/episodes.gif" ] && return 0
+    for s in "$src"/*/*/summary.json; do
+        run=$(dirname "$s")
+        if grep -q '"outcome": "finished"' "$s" 2>/dev/null &&
+            [ -f "$run/checkpoints/policy-final.safetensors" ] &&
+            ! grep -q '^kind = "bitflip"' "$run/config.toml"; then
+            "$run_hs" animate --run-dir "$run" --episodes 3 --out "$src/episodes.gif.part" > /dev/null &&
+                mv "$src/episodes.gif.part" "$src/episodes.gif"
+            echo "${run#"$src"/}" > "$src/episodes.gif.run"
+            return 0
+        fi
+    done
 }
 
 # A committed row's aggregate from its raw data: the COMMAND's first line
@@ -141,10 +160,10 @@ publish() { # name command...
     mkdir -p "$dst"
     # Finished runs only: an interrupted one's files stay in runs/ until
     # a rerun of the row finishes it.
-    (cd "$src" && find . -name config.toml -o -name metrics.jsonl -o -name summary.json -o -name launches.jsonl -o -name 'evaluate*.json' -o -path './aggregate/*' -type f) |
+    (cd "$src" && find . -name config.toml -o -name metrics.jsonl -o -name summary.json -o -name launches.jsonl -o -name 'evaluate*.json' -o -path ./episodes.gif -o -path './aggregate/*' -type f) |
         while read -r f; do
             run=$(dirname "$f")
-            if [ "${f#./aggregate/}" = "$f" ] && ! grep -q '"outcome": "finished"' "$src/$run/summary.json" 2>/dev/null; then
+            if [ "${f#./aggregate/}" = "$f" ] && [ "$f" != ./episodes.gif ] && ! grep -q '"outcome": "finished"' "$src/$run/summary.json" 2>/dev/null; then
                 continue
             fi
             mkdir -p "$dst/$(dirname "$f")"
@@ -159,6 +178,9 @@ publish() { # name command...
         if [ -n "$(find "$dst" -name 'evaluate-at-*-steps.json')" ]; then
             echo "and for each policy it kept, RUN/checkpoints/policy-N-steps.safetensors: $hs evaluate --run-dir RUN --checkpoint RUN/checkpoints/policy-N-steps.safetensors --episodes $EVALUATE_EPISODES > RUN/evaluate-at-N-steps.json" >> "$dst/COMMAND"
         fi
+    fi
+    if [ -f "$dst/episodes.gif" ]; then
+        echo "and for the animation, the final policy of $(cat "$src/episodes.gif.run"): $hs animate --run-dir RUN --episodes 3 --out episodes.gif" >> "$dst/COMMAND"
     fi
     echo "published $dst"
 }

@@ -157,25 +157,10 @@ fn evaluate_without_arm(
     episodes: usize,
 ) -> Result<Evaluation> {
     let mut net = crate::trained::load_net(cfg, checkpoint)?;
-    let dims = cfg.shape().dims;
-    let mut stepper = crate::stepper::Stepper::new(
-        vec![cfg.env.kind.make(cfg.env.bits)],
-        dims,
-        cfg.run.run_id,
-        u32::MAX,
-        cfg.run.seed,
-        true,
-    );
-    let mut wins = 0;
-    let mut done = Vec::new();
-    for i in 0..episodes as u64 {
-        stepper.reset_all(&[crate::seeds::checkpoint_test_episode(cfg.run.seed, i)]);
-        done.clear();
-        while done.is_empty() {
-            stepper.step(&mut net, 0, crate::stepper::Explore::NONE, &mut done, false);
-        }
-        wins += done[0].success as usize;
-    }
+    let mut stepper = crate::service::test_stepper(cfg, cfg.shape().dims);
+    let seeds =
+        (0..episodes as u64).map(|i| crate::seeds::checkpoint_test_episode(cfg.run.seed, i));
+    let wins = crate::service::greedy_wins(&mut stepper, &mut net, 0, seeds);
     Ok(Evaluation {
         task: "bitflip",
         run_seed: cfg.run.seed,

@@ -325,14 +325,7 @@ pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
     let (domain, dims, mut cur, policy_sub) = setup(cfg, "evaluator")?;
     let stats_out = domain.stats_publisher()?;
     let wake = domain.listener(transport::ACTOR_WAKE)?;
-    let mut stepper = Stepper::new(
-        vec![cfg.env.kind.make(cfg.env.bits)],
-        dims,
-        cfg.run.run_id,
-        u32::MAX,
-        cfg.run.seed,
-        true,
-    );
+    let mut stepper = test_stepper(cfg, dims);
     let mut rejects = RejectCounter::default();
     let mut next_epoch = 1u64;
     let mut seq = 0u64;
@@ -396,15 +389,40 @@ fn play_test_episodes(
     version: u64,
     epoch: u64,
 ) -> f64 {
-    let mut wins = 0usize;
+    let seeds = (0..cfg.run.eval_episodes as u64)
+        .map(|i| crate::seeds::test_episode(cfg.run.seed, epoch, i));
+    greedy_wins(stepper, &mut cur.net, version, seeds) as f64 / cfg.run.eval_episodes as f64
+}
+
+/// One environment of the run's task in test mode: what the evaluator and
+/// `hindsight evaluate` play on.
+pub(crate) fn test_stepper(cfg: &RunConfig, dims: Dims) -> Stepper {
+    Stepper::new(
+        vec![cfg.env.kind.make(cfg.env.bits)],
+        dims,
+        cfg.run.run_id,
+        u32::MAX,
+        cfg.run.seed,
+        true,
+    )
+}
+
+/// Plays one greedy episode from each seed; how many ended in success.
+pub(crate) fn greedy_wins(
+    stepper: &mut Stepper,
+    net: &mut policy::PolicyNet,
+    version: u64,
+    seeds: impl Iterator<Item = u64>,
+) -> usize {
+    let mut wins = 0;
     let mut done = Vec::new();
-    for i in 0..cfg.run.eval_episodes {
-        stepper.reset_all(&[crate::seeds::test_episode(cfg.run.seed, epoch, i as u64)]);
+    for seed in seeds {
+        stepper.reset_all(&[seed]);
         done.clear();
         while done.is_empty() {
-            stepper.step(&mut cur.net, version, Explore::NONE, &mut done, false);
+            stepper.step(net, version, Explore::NONE, &mut done, false);
         }
         wins += done[0].success as usize;
     }
-    wins as f64 / cfg.run.eval_episodes as f64
+    wins
 }
