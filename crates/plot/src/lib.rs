@@ -313,8 +313,17 @@ fn draw_on(chart: &Chart, root: &Area) -> Result<()> {
     }
     for l in &chart.lines {
         let style = color(l.color).mix(l.opacity).stroke_width(l.width);
-        // Width 0: dots alone.
-        if l.width > 0 {
+        // Width 0: dots alone. A wide line goes segment by segment:
+        // plotters joins a wide path with mitres, which shoot out as spikes
+        // where a noisy curve turns sharply.
+        if l.width > 1 {
+            c.draw_series(
+                l.points
+                    .windows(2)
+                    .map(|w| PathElement::new(vec![w[0], w[1]], style)),
+            )
+            .map_err(err)?;
+        } else if l.width == 1 {
             c.draw_series(LineSeries::new(l.points.iter().copied(), style))
                 .map_err(err)?;
         }
