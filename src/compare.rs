@@ -4,11 +4,12 @@
 //! their headline figures beside it.
 
 use crate::metrics::Evaluation;
-use crate::stats::{mean, one_per_epoch};
+use crate::stats::mean;
 use crate::sweep::{
-    Aggregate, EVALUATE, FinalPolicy, RunResult, read_evaluations, seed_lines, seed_lines_caption,
-    table_header, table_legend,
+    Aggregate, EVALUATE, RunResult, read_evaluations, read_final_policy, seed_lines,
+    seed_lines_caption, table_header, table_legend,
 };
+use actor::evaluate::Share;
 use anyhow::{Context, Result, bail};
 use plot::Chart;
 use std::fmt::Write as _;
@@ -66,13 +67,13 @@ fn seed_of(path: &Path, index: usize) -> u64 {
 
 /// The final policy's 1,000-episode score beside a series file: a run
 /// folder's `evaluate.json`, or `NAME.evaluate.json` beside `NAME.jsonl`.
-fn final_policy_of(path: &Path) -> Result<Option<FinalPolicy>> {
+fn final_policy_of(path: &Path) -> Result<Option<Share>> {
     let beside = if path.file_name().is_some_and(|n| n == "metrics.jsonl") {
         path.with_file_name(EVALUATE)
     } else {
         path.with_extension("evaluate.json")
     };
-    FinalPolicy::read(&beside)
+    read_final_policy(&beside)
 }
 
 /// How many parts of the budget the pace table splits it into.
@@ -81,7 +82,7 @@ const PARTS: u64 = 4;
 /// Per part of the budget: each seed's mean test success over its epochs
 /// in that part (an epoch past the budget counts in the last), then the
 /// mean over the seeds that have one. Learning per env step, side by side.
-fn pace(runs: &[Vec<Evaluation>], budget: u64) -> Vec<Option<f64>> {
+fn pace(runs: &[&[Evaluation]], budget: u64) -> Vec<Option<f64>> {
     let part_of = |steps: u64| {
         let p = (steps.saturating_sub(1) * PARTS / budget.max(1)) as usize;
         p.min(PARTS as usize - 1)
@@ -131,19 +132,20 @@ pub fn compare(o: &CompareOptions) -> Result<String> {
     for (s, colour) in o.series.iter().zip(colours) {
         let mut runs = Vec::new();
         for (i, f) in s.files.iter().enumerate() {
-            let evals = one_per_epoch(&read_evaluations(f)?);
+            let evals = read_evaluations(f)?;
             if evals.is_empty() {
                 bail!("series {:?}: {} holds no evaluations", s.label, f.display());
             }
             runs.push(RunResult::new(seed_of(f, i), &evals, final_policy_of(f)?));
         }
         most_seeds = most_seeds.max(runs.len());
-        let curves: Vec<Vec<Evaluation>> = runs.iter().map(|r| r.evaluations.clone()).collect();
         let agg = Aggregate {
             label: s.label.clone(),
             runs,
         };
         let _ = writeln!(table, "{}", agg.md_row());
+        let slices: Vec<&[Evaluation]> =
+            agg.runs.iter().map(|r| r.evaluations.as_slice()).collect();
         let files: Vec<String> = s
             .files
             .iter()
@@ -154,12 +156,11 @@ pub fn compare(o: &CompareOptions) -> Result<String> {
             pace_table,
             "| {} |{}",
             s.label,
-            pace(&curves, o.budget)
+            pace(&slices, o.budget)
                 .iter()
                 .map(|v| v.map(|v| format!(" {v:.2} |")).unwrap_or(" — |".into()))
                 .collect::<String>()
         );
-        let slices: Vec<&[Evaluation]> = curves.iter().map(Vec::as_slice).collect();
         lines.extend(seed_lines(
             format!(
                 "{} ({} seed{})",
@@ -242,7 +243,7 @@ mod tests {
         // 401 (an epoch's overshoot) falls in the last.
         let a = run(&[(50, 0.0), (100, 0.2), (150, 0.4), (350, 0.8), (401, 1.0)]);
         let b = run(&[(100, 0.4), (200, 0.6)]);
-        let p = pace(&[a, b], 400);
+        let p = pace(&[&a, &b], 400);
         let want = [Some((0.1 + 0.4) / 2.0), Some(0.5), None, Some(0.9)];
         for (got, want) in p.iter().zip(want) {
             match (got, want) {

@@ -11,7 +11,8 @@ use std::time::Instant;
 use crate::stats::{FINAL_EPOCHS, final_test_success, one_per_epoch, solved_at};
 
 pub struct Line {
-    pub json: String,
+    /// The metrics line, as written (and handed to TensorBoard unparsed).
+    pub json: serde_json::Value,
     pub progress: String,
     pub final_: bool,
     /// (env steps, test success, train success) for the learning curve.
@@ -84,7 +85,7 @@ pub struct Aggregator {
 }
 
 /// The restart counters a metrics line carries, by process kind.
-pub(crate) const RESTART_KINDS: [&str; 5] = ["actor", "learner", "replay", "evaluator", "link"];
+pub const RESTART_KINDS: [&str; 5] = ["actor", "learner", "replay", "evaluator", "link"];
 
 impl Aggregator {
     pub fn new(cfg: &RunConfig) -> Self {
@@ -612,7 +613,7 @@ impl Aggregator {
             if final_ { " | final" } else { "" }
         );
         Line {
-            json: j.to_string(),
+            json: j,
             progress,
             final_,
             point: (e.env_steps as f64, test, train_success),
@@ -831,8 +832,10 @@ mod tests {
                 ..Default::default()
             };
             agg.take(&e.message(7, 0, seq)).map(|l| {
-                let j: serde_json::Value = serde_json::from_str(&l.json).unwrap();
-                (j["epoch"].as_u64().unwrap(), j["final"].as_bool().unwrap())
+                (
+                    l.json["epoch"].as_u64().unwrap(),
+                    l.json["final"].as_bool().unwrap(),
+                )
             })
         };
         assert_eq!(report(&mut agg, 1, 0.2, false), Some((1, false)));

@@ -338,14 +338,11 @@ impl<'a> Supervisor<'a> {
                 .with_context(|| {
                     format!("cannot write {}", self.run_dir.join(METRICS).display())
                 })?;
-            if let Some(tb) = &mut self.tensorboard {
-                let written = serde_json::from_str(&line.json)
-                    .map_err(anyhow::Error::from)
-                    .and_then(|v| tb.metrics_line(&v));
-                if let Err(e) = written {
-                    tracing::warn!("TensorBoard events stop here: {e:#}");
-                    self.tensorboard = None;
-                }
+            if let Some(tb) = &mut self.tensorboard
+                && let Err(e) = tb.metrics_line(&line.json)
+            {
+                tracing::warn!("TensorBoard events stop here: {e:#}");
+                self.tensorboard = None;
             }
             self.curve.push(line.point);
             if let Err(e) = curve::draw(self.cfg, &self.curve, &self.run_dir.join(CURVE)) {

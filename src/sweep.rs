@@ -12,6 +12,7 @@ use crate::stats::{
     FINAL_EPOCHS, OverSeeds, SMOOTHING, SOLVED, median_if_all, one_per_epoch, range, thousands,
 };
 use crate::{LaunchOptions, Outcome};
+use actor::evaluate::Share;
 use anyhow::{Context, Result, bail};
 use plot::{Chart, Line};
 use protocol::RunConfig;
@@ -151,54 +152,39 @@ pub struct RunResult {
     pub evaluations: Vec<Evaluation>,
     /// The final policy scored on many fresh test episodes after the run
     /// (`hindsight evaluate`, `evaluate.json` beside the metrics), if it was.
-    pub final_policy: Option<FinalPolicy>,
+    pub final_policy: Option<Share>,
 }
 
-/// An `evaluate.json`'s overall figure: successes among fresh test episodes.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct FinalPolicy {
-    pub episodes: u64,
-    pub success: f64,
-    /// Wilson score interval, 95 %.
-    pub interval: (f64, f64),
-}
-
-impl FinalPolicy {
-    /// Reads `path` if it is there; one that is there but not an
-    /// evaluation is an error, not a silent gap in a table.
-    pub fn read(path: &Path) -> Result<Option<FinalPolicy>> {
-        let Ok(text) = std::fs::read_to_string(path) else {
-            return Ok(None);
-        };
-        let v: serde_json::Value = serde_json::from_str(&text)
-            .with_context(|| format!("{} is not JSON", path.display()))?;
-        let all = &v["all"];
-        let (Some(episodes), Some(successes)) =
-            (all["episodes"].as_u64(), all["successes"].as_u64())
-        else {
-            bail!(
-                "{} holds no episodes and successes under \"all\"",
-                path.display()
-            );
-        };
-        if successes > episodes || episodes == 0 {
-            bail!(
-                "{}: {successes} successes of {episodes} episodes",
-                path.display()
-            );
-        }
-        let s = actor::evaluate::Share::of(successes as usize, episodes as usize);
-        Ok(Some(FinalPolicy {
-            episodes,
-            success: s.success,
-            interval: (s.interval_95[0], s.interval_95[1]),
-        }))
+/// An `evaluate.json`'s overall share (`all`), read back from its counts:
+/// its rate and Wilson interval are computed again, not believed. `None`
+/// when there is no such file; one that is there but not an evaluation is
+/// an error, not a silent gap in a table.
+pub fn read_final_policy(path: &Path) -> Result<Option<Share>> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(None);
+    };
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    let all = &v["all"];
+    let (Some(episodes), Some(successes)) = (all["episodes"].as_u64(), all["successes"].as_u64())
+    else {
+        bail!(
+            "{} holds no episodes and successes under \"all\"",
+            path.display()
+        );
+    };
+    if successes > episodes || episodes == 0 {
+        bail!(
+            "{}: {successes} successes of {episodes} episodes",
+            path.display()
+        );
     }
+    Ok(Some(Share::of(successes as usize, episodes as usize)))
 }
 
 impl RunResult {
     /// A run's figures from its evaluations (one per epoch is kept).
-    pub fn new(seed: u64, evaluations: &[Evaluation], final_policy: Option<FinalPolicy>) -> Self {
+    pub fn new(seed: u64, evaluations: &[Evaluation], final_policy: Option<Share>) -> Self {
         let evaluations = one_per_epoch(evaluations);
         RunResult {
             seed,
@@ -256,7 +242,7 @@ pub fn read_run(run_dir: &Path, seed: u64) -> Result<Option<RunResult>> {
         return Ok(None);
     }
     let evaluations = read_evaluations(&RunFolder(run_dir).metrics())?;
-    let final_policy = FinalPolicy::read(&run_dir.join(EVALUATE))?;
+    let final_policy = read_final_policy(&run_dir.join(EVALUATE))?;
     Ok(Some(RunResult::new(seed, &evaluations, final_policy)))
 }
 
@@ -419,10 +405,10 @@ impl Aggregate {
             return "—".into();
         }
         per_seed(&self.runs, |r| {
-            Some(r.final_policy.map_or("—".into(), |p| {
+            Some(r.final_policy.as_ref().map_or("—".into(), |p| {
                 format!(
                     "{:.3} [{:.3}, {:.3}]",
-                    p.success, p.interval.0, p.interval.1
+                    p.success, p.interval_95[0], p.interval_95[1]
                 )
             }))
         })
@@ -469,11 +455,13 @@ impl Aggregate {
             num(median_if_all(&self.to_solve(|e| e.wall_s)), 1),
             seeds(&|r| r
                 .final_policy
+                .as_ref()
                 .map(|p| format!("{:.4}", p.success))
                 .unwrap_or_default()),
             seeds(&|r| r
                 .final_policy
-                .map(|p| format!("{:.4}-{:.4}", p.interval.0, p.interval.1))
+                .as_ref()
+                .map(|p| format!("{:.4}-{:.4}", p.interval_95[0], p.interval_95[1]))
                 .unwrap_or_default()),
         )
     }

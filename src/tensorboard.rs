@@ -19,7 +19,8 @@ use std::path::{Path, PathBuf};
 pub const DIR: &str = "tensorboard";
 
 /// (TensorBoard tag, `metrics.jsonl` key): every scalar a line gives.
-/// `faults/restarts` is the sum of the line's `*_restarts` counters.
+/// `faults/restarts` is the sum of the line's restart counters
+/// (`metrics::RESTART_KINDS`).
 pub const SCALARS: [(&str, &str); 12] = [
     ("success/test", "test_success"),
     ("success/train", "train_success"),
@@ -170,11 +171,10 @@ pub fn scalars_of(line: &serde_json::Value) -> Vec<(&'static str, f64)> {
         .iter()
         .filter_map(|&(tag, key)| {
             let v = if key.is_empty() {
-                let restarts = line
-                    .as_object()?
+                let restarts = crate::metrics::RESTART_KINDS
                     .iter()
-                    .filter(|(k, _)| k.ends_with("_restarts"));
-                Some(restarts.filter_map(|(_, v)| v.as_f64()).sum())
+                    .filter_map(|kind| line[format!("{kind}_restarts")].as_f64());
+                Some(restarts.sum())
             } else {
                 line[key].as_f64()
             };

@@ -11,7 +11,7 @@ use sim::{Fetch, GoalEnv};
 use std::path::Path;
 
 /// Successes among some episodes, with a 95 % interval for the rate.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Share {
     pub episodes: usize,
     pub successes: usize,
