@@ -32,7 +32,7 @@ fi
 declare -A ROWS=(
     [reach]="--preset reach --seeds 1,2,3,4,5"
     [push]="--preset push --seeds 1,2 --axis replay.strategy=future,none"
-    [push-1m]="--preset push --seeds 2,1 --set run.total_env_steps=1000000"
+    [push-1m]="--preset push --seeds 2,1,3,4,5 --set run.total_env_steps=1000000"
     [slide]="--preset slide --seeds 1,2,3"
     # Slide's first 400,000 steps, a policy kept every 50,000, with an inbox
     # that holds new episodes back from replay for a few cycles, not ten.
@@ -55,6 +55,7 @@ declare -A ROWS=(
 declare -A NOTES=(
     [reach]="seeds 1, 2 and 3 ran on 2026-12-14 on a 2-core Intel Xeon (family 6, model 167) as this command with --seeds 1,2,3, and were put in runs/results/reach/base/seed-N for the sweep to skip; seeds 4 and 5 ran on 2026-12-23 on a 2-core AMD EPYC (family 25, model 1)"
     [bitflip15]="seeds 1, 2 and 3 ran on 2026-12-14 on a 2-core Intel Xeon (family 6, model 167) as this command with --seeds 1,2,3, and were put in runs/results/bitflip15/CONFIGURATION/seed-N for the sweep to skip; seeds 4 and 5 ran on 2026-12-23 on a 2-core AMD EPYC (family 25, model 1)"
+    [push-1m]="seeds 2 and 1 ran on 2026-12-16 on a 2-core AMD EPYC (family 25, model 1) as this command with --seeds 2,1, and were put in runs/results/push-1m/base/seed-N for the sweep to skip; seed 3 ran on 2026-12-23 on the same kind of machine"
     [slide]="seeds 1 and 2 ran on 2026-12-18 on a 2-core AMD EPYC (family 25, model 1) as this command with --seeds 1,2, and were put in runs/results/slide/base/seed-N for the sweep to skip; seed 3 ran on 2026-12-23 on the same kind of machine"
     [bitflip50-4m]="seeds 1, 2 and 3 ran on 2026-12-16 on a 2-core AMD EPYC (family 25, model 1) as this command with --seeds 1,2,3, and were put in runs/results/bitflip50-4m/base/seed-N for the sweep to skip; seeds 4 and 5 ran on 2026-12-23 on the same kind of machine"
     [pick_and_place-3m]="seed 3 is seed 3 of deploy/results.sh pick_and_place resumed with \`hindsight launch --resume RUN --set run.total_env_steps=N\` to 2,000,000 (docs/results/pick_and_place-2m-seed-3) and then 3,000,000 env steps, and put in runs/results/pick_and_place-3m/base/seed-3 for the sweep to skip; its launches.jsonl records the three sittings"
@@ -160,7 +161,8 @@ publish() { # name command...
     mkdir -p "$dst"
     # Finished runs only: an interrupted one's files stay in runs/ until
     # a rerun of the row finishes it.
-    (cd "$src" && find . -name config.toml -o -name metrics.jsonl -o -name summary.json -o -name launches.jsonl -o -name 'evaluate*.json' -o -path ./episodes.gif -o -path './aggregate/*' -type f) |
+    # (A sweep keeps what a failed attempt left in seed-N.failed-K: not a result.)
+    (cd "$src" && find . -path '*.failed-*' -prune -o \( -name config.toml -o -name metrics.jsonl -o -name summary.json -o -name launches.jsonl -o -name 'evaluate*.json' -o -path ./episodes.gif -o -path './aggregate/*' -type f \) -print) |
         while read -r f; do
             run=$(dirname "$f")
             if [ "${f#./aggregate/}" = "$f" ] && [ "$f" != ./episodes.gif ] && ! grep -q '"outcome": "finished"' "$src/$run/summary.json" 2>/dev/null; then
