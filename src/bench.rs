@@ -38,8 +38,8 @@ fn start_replay(bin_dir: &Path, bits: usize, id: u64) -> Result<Child> {
         "run.actors=1".into(),
         "replay.capacity=100000000".into(),
         "replay.min_size=1000".into(),
-        "replay.samples_per_insert=1e9".into(),
-        "replay.error_band=1e18".into(),
+        "replay.samples_per_insert=1e-6".into(),
+        "replay.error_band=1e12".into(),
         "learner.batch_size=256".into(),
     ];
     let mut cmd = Command::new(bin_dir.join("replay"));
@@ -302,6 +302,7 @@ pub fn run(o: &BenchOptions) -> Result<()> {
             );
         }
     }
+    auth_bench()?;
     for &n in &o.subscribers {
         for w in [11_791usize, 140_000] {
             let (p50, p99) = policy_bench(o, n, w)?;
@@ -310,5 +311,60 @@ pub fn run(o: &BenchOptions) -> Result<()> {
             );
         }
     }
+    Ok(())
+}
+
+/// Median microseconds of `f` over `reps` calls.
+fn median_us(reps: usize, mut f: impl FnMut()) -> f64 {
+    let mut v: Vec<f64> = (0..reps)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64() * 1e6
+        })
+        .collect();
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// What the keys of `protocol::auth` cost per message, at the Push
+/// preset's shapes: a batch of `learner.batch_size` tagged by replay and
+/// checked by the learner, the actor network's snapshot signed by the
+/// learner and checked by each receiver.
+fn auth_bench() -> Result<()> {
+    use protocol::auth;
+    let cfg = RunConfig::load("push", &[])?;
+    let d = cfg.shape().dims;
+    let b = cfg.learner.batch_size;
+    let payload: Vec<f32> = (0..protocol::batch_len(&d, b)).map(|i| i as f32).collect();
+    let secret = auth::Secret::new()?;
+    let key = secret.derive("batch");
+    let mut h = protocol::BatchHeader::answering(&BatchRequest::new(1, 1, b, 0), &d);
+    let tag = median_us(2_000, || {
+        auth::tag(&mut h, &[auth::payload_bytes(&payload)], &key)
+    });
+    let check = median_us(2_000, || {
+        assert!(auth::is_tagged(&h, &[auth::payload_bytes(&payload)], &key));
+    });
+    println!(
+        "| batch tag (HMAC-SHA-256), made by replay / checked by the learner | Push, batch {b} ({} floats) | {tag:.1} µs / {check:.1} µs |",
+        payload.len()
+    );
+    let mut sizes = vec![d.obs + d.goal];
+    sizes.extend(&cfg.learner.hidden);
+    sizes.push(d.act);
+    let n: usize = sizes.windows(2).map(|w| w[0] * w[1] + w[1]).sum();
+    let weights = vec![0.5f32; protocol::policy_len(&d, n)];
+    let signing = secret.policy_signing();
+    let public = signing.verifying_key();
+    let mut ph = PolicyHeader::new(&d, 1, 1, n);
+    let sign = median_us(200, || auth::sign_policy(&mut ph, &[&weights], &signing));
+    let verify = median_us(200, || assert!(auth::policy_signed(&ph, &weights, &public)));
+    println!(
+        "| snapshot signature (Ed25519 over SHA-256), made by the learner / checked by each receiver | Push actor {sizes:?} ({n} weights) | {sign:.1} µs / {verify:.1} µs |"
+    );
+    let mut m = protocol::StatsMsg::default();
+    let stats = median_us(2_000, || auth::tag(&mut m, &[], &key));
+    println!("| stats tag | one message | {stats:.2} µs |");
     Ok(())
 }

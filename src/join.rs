@@ -158,6 +158,12 @@ pub fn join(o: &JoinOptions) -> Result<Outcome> {
                 ],
                 actors_remote: true,
             }),
+            keys: supervisor::RunKeys {
+                // Used for nothing here: this host starts no learner or
+                // replay; its actors' stats keys come from the token.
+                secret: protocol::auth::Secret::new()?,
+                token: Some(protocol::auth::Secret::from_bytes(o.token.as_bytes())),
+            },
         },
         procs: HashMap::new(),
         log_dir: RunFolder(&run_dir).logs(),
@@ -320,9 +326,9 @@ fn run_actors(
         "rejected": sum(&|a| a.rejected),
         "restarts": host.procs.values().map(|p| p.restarts).sum::<u32>(),
     });
-    std::fs::write(
-        run_dir.join(SUMMARY),
-        serde_json::to_string_pretty(&summary)? + "\n",
+    protocol::tensorfile::write_atomic(
+        &run_dir.join(SUMMARY),
+        (serde_json::to_string_pretty(&summary)? + "\n").as_bytes(),
     )?;
     Ok(outcome)
 }

@@ -8,6 +8,7 @@ pub mod compare;
 pub mod curve;
 pub mod join;
 pub mod metrics;
+pub mod resume;
 pub mod soak;
 pub mod stats;
 mod supervisor;
@@ -20,7 +21,7 @@ use protocol::transport;
 use std::fs::File;
 use std::path::PathBuf;
 
-use protocol::run_folder::{CONFIG, LAUNCHES, METRICS, RunFolder, SUMMARY};
+use protocol::run_folder::{CONFIG, RunFolder};
 
 /// How a launch ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -98,6 +99,7 @@ fn head_link(
         );
     }
     Ok(supervisor::HeadLink {
+        token: token.clone(),
         args: vec![
             "--listen".into(),
             h.listen.clone(),
@@ -106,110 +108,6 @@ fn head_link(
         ],
         local_actors: local,
     })
-}
-
-/// The settings a resumed run may change: its budget, to go on further.
-const RESUMABLE_KEYS: [&str; 1] = ["run.total_env_steps"];
-
-/// Reads what a run folder needs to go on: its configuration (with the
-/// budget overridden, if asked), its metrics lines, and which launch this
-/// is. Refuses a folder that is no run, a run still going, and a finished
-/// one whose budget was not raised.
-fn resumable(
-    run_dir: &std::path::Path,
-    overrides: &[String],
-) -> Result<(RunConfig, supervisor::Earlier)> {
-    let config = run_dir.join(CONFIG);
-    if !config.is_file() {
-        bail!(
-            "{} has no {CONFIG}: not a run folder to resume",
-            run_dir.display()
-        );
-    }
-    for o in overrides {
-        let key = o.split('=').next().unwrap_or_default().trim();
-        if !RESUMABLE_KEYS.contains(&key) {
-            bail!(
-                "--set {key}: a resumed run keeps its settings; only {} may change",
-                RESUMABLE_KEYS.join(", ")
-            );
-        }
-    }
-    let cfg = RunConfig::load(&config.display().to_string(), overrides)
-        .with_context(|| format!("cannot resume {}", run_dir.display()))?;
-    if !transport::domain_shm_files(&cfg.domain()).is_empty() {
-        bail!(
-            "the run in {} is still going (its processes are alive): stop it first",
-            run_dir.display()
-        );
-    }
-    if let Ok(text) = std::fs::read_to_string(run_dir.join(SUMMARY))
-        && let Ok(summary) = serde_json::from_str::<serde_json::Value>(&text)
-        && summary["outcome"] == "finished"
-        && summary["env_steps"].as_u64().unwrap_or(0) >= cfg.run.total_env_steps
-    {
-        bail!(
-            "the run in {} has finished its budget of {} env steps; raise it to go on (--set run.total_env_steps=N)",
-            run_dir.display(),
-            cfg.run.total_env_steps
-        );
-    }
-    // A launcher killed mid-write may have left a cut last line: keep the
-    // whole lines and write them back, so appended lines start clean.
-    let metrics = run_dir.join(METRICS);
-    let text = std::fs::read_to_string(&metrics).unwrap_or_default();
-    let lines: Vec<serde_json::Value> = text
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect();
-    if lines.len() != text.lines().count() {
-        eprintln!(
-            "{}: {} line(s) cut short by the end of the last launch are dropped",
-            metrics.display(),
-            text.lines().count() - lines.len()
-        );
-    }
-    let mut kept = String::new();
-    for l in &lines {
-        kept += &format!("{l}\n");
-    }
-    protocol::tensorfile::write_atomic(&metrics, kept.as_bytes())?;
-    let launches = std::fs::read_to_string(run_dir.join(LAUNCHES))
-        .map(|t| t.lines().count())
-        .unwrap_or(0)
-        .max(1);
-    Ok((
-        cfg,
-        supervisor::Earlier {
-            launch: launches as u32,
-            lines,
-        },
-    ))
-}
-
-/// Adds this launch to the run's `launches.jsonl`.
-fn record_launch(run_dir: &std::path::Path, earlier: &supervisor::Earlier) -> Result<()> {
-    use std::io::Write;
-    let unix_s = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
-    let line = serde_json::json!({
-        "launch": earlier.launch,
-        "unix_s": unix_s,
-        "from_epoch": earlier.lines.last().map(|l| l["epoch"].clone()),
-        "from_env_steps": earlier.lines.last().map(|l| l["env_steps"].clone()),
-    });
-    let path = run_dir.join(LAUNCHES);
-    let mut f = if earlier.launch == 0 {
-        File::create(&path)?
-    } else {
-        std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&path)?
-    };
-    writeln!(f, "{line}").with_context(|| format!("cannot write {}", path.display()))
 }
 
 fn random_run_id() -> u64 {
@@ -265,12 +163,12 @@ pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
             d.trim_end_matches('_')
         );
     }
-    let (cfg, run_dir, earlier) = if opts.resume {
+    let (mut cfg, run_dir, earlier) = if opts.resume {
         let run_dir = opts
             .run_dir
             .clone()
             .context("resuming needs the run's folder")?;
-        let (cfg, earlier) = resumable(&run_dir, &opts.overrides)?;
+        let (cfg, earlier) = resume::resumable(&run_dir, &opts.overrides)?;
         (cfg, run_dir, earlier)
     } else {
         let mut cfg = RunConfig::load(&opts.preset, &opts.overrides)?;
@@ -283,17 +181,22 @@ pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
                 .runs_root
                 .join(format!("{}-{}", cfg.run.name, timestamp())),
         };
+        resume::check_fresh(&run_dir)?;
         let first = supervisor::Earlier {
             launch: 0,
             lines: Vec::new(),
         };
         (cfg, run_dir, first)
     };
+    // This launch's keys (`protocol::auth`): the secret stays in memory;
+    // config.toml gets the public key its processes check snapshots with.
+    let secret = protocol::auth::Secret::new()?;
+    cfg.run.policy_key = protocol::auth::public_key_hex(&secret.policy_signing());
     std::fs::create_dir_all(RunFolder(&run_dir).logs())?;
     std::fs::create_dir_all(RunFolder(&run_dir).pids())?;
     let config_path = run_dir.join(CONFIG);
-    std::fs::write(&config_path, cfg.to_toml())?;
-    record_launch(&run_dir, &earlier)?;
+    protocol::tensorfile::write_atomic(&config_path, cfg.to_toml().as_bytes())?;
+    resume::record_launch(&run_dir, &earlier)?;
     let bin_dir = match &opts.bin_dir {
         Some(d) => d.clone(),
         None => default_bin_dir()?,
@@ -313,12 +216,15 @@ pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
     let domain_name = cfg.domain();
     let result = supervisor::supervise(
         &cfg,
-        &run_dir,
-        &config_path,
-        &bin_dir,
+        supervisor::Folders {
+            run_dir: &run_dir,
+            config: &config_path,
+            bin_dir: &bin_dir,
+        },
         opts.quiet,
         &earlier,
         head,
+        secret,
     );
     // Whatever happened, leave nothing of this run in shared memory.
     let removed = transport::remove_domain_files(&domain_name);

@@ -82,6 +82,10 @@ pub struct Aggregator {
     /// What earlier launches of a resumed run had counted: wall seconds,
     /// actor env steps, published episodes. Zero for a new run.
     before: (f64, f64, f64),
+    /// The key each process's stats must be tagged with, by (source, id):
+    /// a pid is only a claim, the key is not. None: no tags are checked
+    /// (a launcher whose processes hold no keys, as in unit tests).
+    stats_keys: Option<HashMap<(u32, u32), protocol::auth::MacKey>>,
 }
 
 /// The restart counters a metrics line carries, by process kind.
@@ -110,7 +114,14 @@ impl Aggregator {
             rejects: RejectCounter::default(),
             evals: Vec::new(),
             before: (0.0, 0.0, 0.0),
+            stats_keys: None,
         }
+    }
+
+    /// From now on a stats message counts only when tagged with the key of
+    /// the process it names.
+    pub fn require_tags(&mut self, keys: HashMap<(u32, u32), protocol::auth::MacKey>) {
+        self.stats_keys = Some(keys);
     }
 
     /// Actors `ids` run on other hosts: their stats count from any pid
@@ -356,6 +367,15 @@ impl Aggregator {
                 return None;
             }
         };
+        if let Some(keys) = &self.stats_keys
+            && !keys
+                .get(&(m.source, m.source_id))
+                .is_some_and(|k| protocol::auth::is_tagged(m, &[], k))
+        {
+            self.rejects
+                .record("stats message", protocol::Reject::Unauthenticated);
+            return None;
+        }
         let key = (m.source, m.source_id, m.pid);
         if !self.allowed.contains(&key)
             && src == Source::Actor
@@ -706,6 +726,39 @@ fn sum_values(v: &serde_json::Value) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_stats_message_counts_only_under_the_key_of_the_process_it_names() {
+        let mut cfg = RunConfig::load("bitflip15", &[]).unwrap();
+        cfg.run.run_id = 7;
+        let secret = protocol::auth::Secret::from_bytes(b"launch");
+        let key = |role: &str| secret.derive(&format!("stats/{role}"));
+        let mut agg = Aggregator::new(&cfg);
+        agg.require_tags(HashMap::from([
+            ((Source::Actor as u32, 0), key("actor-0")),
+            ((Source::Evaluator as u32, 0), key("evaluator")),
+        ]));
+        agg.started(Source::Actor, 0, 11);
+        let steps = ActorStats {
+            env_steps: 10,
+            ..Default::default()
+        };
+        let bare = StatsMsg {
+            pid: 11,
+            ..steps.message(7, 0, 1)
+        };
+        // Right pid and all, but no tag; then the evaluator's key.
+        agg.take(&bare);
+        let mut wrong = bare;
+        protocol::auth::tag(&mut wrong, &[], &key("evaluator"));
+        agg.take(&wrong);
+        assert_eq!(agg.env_steps(), 0.0);
+        assert_eq!(agg.rejects.total(), 2);
+        let mut good = bare;
+        protocol::auth::tag(&mut good, &[], &key("actor-0"));
+        agg.take(&good);
+        assert_eq!(agg.env_steps(), 10.0);
+    }
 
     #[test]
     fn only_started_processes_count_and_the_table_stays_bounded() {

@@ -194,9 +194,9 @@ pub fn soak(o: &SoakOptions) -> Result<serde_json::Value> {
             })
             .collect::<serde_json::Map<_, _>>(),
     });
-    std::fs::write(
-        RunFolder(&o.run_dir).soak(),
-        serde_json::to_string_pretty(&report)? + "\n",
+    protocol::tensorfile::write_atomic(
+        &RunFolder(&o.run_dir).soak(),
+        (serde_json::to_string_pretty(&report)? + "\n").as_bytes(),
     )?;
     Ok(report)
 }

@@ -119,6 +119,69 @@ impl Proc {
     }
 }
 
+/// The keys of a launch: what the launcher hands each process it starts
+/// on its standard input (`protocol::auth`), and checks stats against.
+pub(crate) struct RunKeys {
+    /// This launch's secret, written to no file.
+    pub secret: protocol::auth::Secret,
+    /// For the stats of actors behind a link: the key both the head and
+    /// the actor host derive from the join token.
+    pub token: Option<protocol::auth::Secret>,
+}
+
+impl RunKeys {
+    /// The key the stats of `role` are tagged with.
+    fn stats(&self, role: Role, behind_link: bool) -> Option<protocol::auth::MacKey> {
+        let purpose = format!("stats/{}", role.name());
+        match role {
+            Role::Link => None,
+            Role::Actor(_) if behind_link => self.token.as_ref().map(|t| t.derive(&purpose)),
+            _ => Some(self.secret.derive(&purpose)),
+        }
+    }
+
+    /// What `role`'s process gets: only what its role needs.
+    fn for_role(&self, role: Role, behind_link: bool) -> Option<protocol::auth::Keys> {
+        let batch = || Some(self.secret.derive("batch"));
+        let stats = self.stats(role, behind_link);
+        Some(match role {
+            Role::Link => return None,
+            Role::Replay => protocol::auth::Keys {
+                batch: batch(),
+                stats,
+                ..Default::default()
+            },
+            Role::Learner => protocol::auth::Keys {
+                policy_signing: Some(self.secret.policy_signing()),
+                batch: batch(),
+                stats,
+            },
+            Role::Actor(_) | Role::Evaluator => protocol::auth::Keys {
+                stats,
+                ..Default::default()
+            },
+        })
+    }
+
+    /// The key each process's stats must bear, by (source, id): actors
+    /// `remote` behind a link, the rest started here.
+    pub(crate) fn stats_keys(
+        &self,
+        actors: u32,
+        remote: std::ops::Range<u32>,
+    ) -> HashMap<(u32, u32), protocol::auth::MacKey> {
+        [Role::Replay, Role::Learner, Role::Evaluator]
+            .into_iter()
+            .chain((0..actors).map(Role::Actor))
+            .filter_map(|r| {
+                let behind = matches!(r, Role::Actor(i) if remote.contains(&i));
+                let (src, id) = r.source()?;
+                Some(((src as u32, id), self.stats(r, behind)?))
+            })
+            .collect()
+    }
+}
+
 pub(crate) struct Spawner {
     pub bin_dir: PathBuf,
     pub run_dir: PathBuf,
@@ -131,6 +194,8 @@ pub(crate) struct Spawner {
     /// actors are started as behind a link (`actor --remote`) unless this
     /// host is the head.
     pub link: Option<LinkArgs>,
+    /// Handed out on each process's standard input.
+    pub keys: RunKeys,
 }
 
 pub(crate) struct LinkArgs {
@@ -195,11 +260,18 @@ impl Spawner {
         } else {
             1
         };
+        let behind_link = self.link.as_ref().is_some_and(|l| l.actors_remote);
+        let keys = self.keys.for_role(role, behind_link);
         let mut cmd = Command::new(&exe);
         cmd.arg("--config")
             .arg(&self.config)
             .args(&extra)
-            .stdin(Stdio::null())
+            .args(keys.is_some().then_some("--keys-stdin"))
+            .stdin(if keys.is_some() {
+                Stdio::piped()
+            } else {
+                Stdio::null()
+            })
             .stdout(log.try_clone()?)
             .stderr(log)
             // A capped number of threads per process, so they do not fight
@@ -209,12 +281,17 @@ impl Spawner {
         // The child dies with us, so no process outlives the launcher, even
         // after a kill -9.
         dies_with_parent(&mut cmd, libc::SIGKILL);
-        let child = cmd
+        let mut child = cmd
             .spawn()
             .with_context(|| format!("cannot start {}", exe.display()))?;
-        std::fs::write(
-            RunFolder(&self.run_dir).pid(&role.name()),
-            child.id().to_string(),
+        if let (Some(keys), Some(mut stdin)) = (keys, child.stdin.take()) {
+            // A pipe, never a file or an argument: no other process sees it.
+            // One that died at once cannot read it; its exit says why.
+            let _ = stdin.write_all(keys.to_line().as_bytes());
+        }
+        protocol::tensorfile::write_atomic(
+            &RunFolder(&self.run_dir).pid(&role.name()),
+            child.id().to_string().as_bytes(),
         )?;
         Ok(child)
     }
@@ -577,9 +654,9 @@ impl<'a> Supervisor<'a> {
                 self.log_of(Role::Replay).display()
             );
         }
-        std::fs::write(
-            self.run_dir.join(SUMMARY),
-            serde_json::to_string_pretty(&totals)? + "\n",
+        protocol::tensorfile::write_atomic(
+            &self.run_dir.join(SUMMARY),
+            (serde_json::to_string_pretty(&totals)? + "\n").as_bytes(),
         )
         .with_context(|| format!("cannot write {}", self.run_dir.join(SUMMARY).display()))?;
         if !self.quiet {
@@ -601,17 +678,32 @@ pub(crate) struct Earlier {
 pub(crate) struct HeadLink {
     pub args: Vec<String>,
     pub local_actors: usize,
+    /// The join token, from which head and actor hosts derive the keys of
+    /// remote actors' stats.
+    pub token: String,
+}
+
+/// Where a launch's files are: its run folder, the `config.toml` every
+/// process reads, and the folder of the binaries it starts.
+pub(crate) struct Folders<'a> {
+    pub run_dir: &'a Path,
+    pub config: &'a Path,
+    pub bin_dir: &'a Path,
 }
 
 pub(crate) fn supervise(
     cfg: &RunConfig,
-    run_dir: &Path,
-    config: &Path,
-    bin_dir: &Path,
+    folders: Folders,
     quiet: bool,
     earlier: &Earlier,
     head: Option<HeadLink>,
+    secret: protocol::auth::Secret,
 ) -> Result<Outcome> {
+    let Folders {
+        run_dir,
+        config,
+        bin_dir,
+    } = folders;
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "launcher")?;
     let stats = domain.stats_subscriber()?;
     let local_actors = head.as_ref().map_or(cfg.run.actors, |h| h.local_actors);
@@ -621,8 +713,16 @@ pub(crate) fn supervise(
     if head.is_some() {
         roles.push(Role::Link);
     }
+    let keys = RunKeys {
+        secret,
+        token: head
+            .as_ref()
+            .map(|h| protocol::auth::Secret::from_bytes(h.token.as_bytes())),
+    };
+    let remote = local_actors as u32..cfg.run.actors as u32;
     let mut agg = Aggregator::new(cfg);
-    agg.remote_actors(local_actors as u32..cfg.run.actors as u32);
+    agg.remote_actors(remote.clone());
+    agg.require_tags(keys.stats_keys(cfg.run.actors as u32, remote));
     let mut s = Supervisor {
         cfg,
         run_dir,
@@ -636,20 +736,17 @@ pub(crate) fn supervise(
                 args: h.args,
                 actors_remote: false,
             }),
+            keys,
         },
         roles,
         procs: HashMap::new(),
         agg,
-        // A resumed run appends to the lines its earlier launches wrote; a
-        // new one starts the file afresh.
-        metrics: if earlier.launch > 0 {
-            OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(run_dir.join(METRICS))?
-        } else {
-            File::create(run_dir.join(METRICS))?
-        },
+        // Only ever appended to: a resumed run's lines follow its earlier
+        // launches' (a new run's folder holds none, see `resume`).
+        metrics: OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(run_dir.join(METRICS))?,
         tensorboard: crate::tensorboard::EventWriter::create(
             &run_dir.join(crate::tensorboard::DIR),
         )

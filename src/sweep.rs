@@ -17,6 +17,7 @@ use anyhow::{Context, Result, bail};
 use plot::{Chart, Line};
 use protocol::RunConfig;
 use protocol::run_folder::RunFolder;
+use protocol::tensorfile::write_atomic;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -263,6 +264,16 @@ fn resumable(run_dir: &Path) -> bool {
         && matches!(outcome.as_deref(), None | Some("interrupted"))
 }
 
+/// Where a sweep keeps what a failed attempt at a run left: beside it,
+/// `seed-N.failed-1`, `seed-N.failed-2`, … (no aggregate reads those).
+fn failed_aside(run_dir: &Path) -> PathBuf {
+    let name = run_dir.file_name().unwrap_or_default().to_string_lossy();
+    (1..)
+        .map(|i| run_dir.with_file_name(format!("{name}.failed-{i}")))
+        .find(|p| !p.exists())
+        .expect("some name is free")
+}
+
 /// Runs every (seed, variant) not yet finished, then writes the aggregate.
 pub fn sweep(o: &SweepOptions) -> Result<Outcome> {
     if o.seeds.is_empty() {
@@ -295,7 +306,10 @@ pub fn sweep(o: &SweepOptions) -> Result<Outcome> {
         print!("{}", aggregate(o)?);
         return Ok(Outcome::Finished);
     }
-    std::fs::write(&manifest, serde_json::to_string_pretty(&o.plan)? + "\n")?;
+    write_atomic(
+        &manifest,
+        (serde_json::to_string_pretty(&o.plan)? + "\n").as_bytes(),
+    )?;
 
     let total = o.seeds.len() * o.plan.variants.len();
     let mut done = 0;
@@ -312,9 +326,15 @@ pub fn sweep(o: &SweepOptions) -> Result<Outcome> {
             let resume = resumable(&run_dir);
             if run_dir.exists() && !resume {
                 // What a failed run, or one stopped before it saved
-                // anything, left: start that run afresh.
-                std::fs::remove_dir_all(&run_dir)
-                    .with_context(|| format!("cannot clear {}", run_dir.display()))?;
+                // anything, left: kept aside (its logs say why), and the
+                // run starts afresh.
+                let aside = failed_aside(&run_dir);
+                std::fs::rename(&run_dir, &aside)
+                    .with_context(|| format!("cannot move {} aside", run_dir.display()))?;
+                println!(
+                    "  what an earlier attempt left is kept in {}",
+                    aside.display()
+                );
             }
             println!(
                 "[{done}/{total}] {name}: {}{}",
@@ -569,8 +589,8 @@ pub fn aggregate(o: &SweepOptions) -> Result<String> {
         let _ = writeln!(csv, "{}", a.csv_row());
     }
     let md = markdown(&o.plan, &seeds, &aggs);
-    std::fs::write(dir.join("results.csv"), csv)?;
-    std::fs::write(dir.join("results.md"), &md)?;
+    write_atomic(&dir.join("results.csv"), csv.as_bytes())?;
+    write_atomic(&dir.join("results.md"), md.as_bytes())?;
     draw_mean_curves(
         &aggs,
         &cfg,
@@ -871,7 +891,7 @@ pub fn draw_bits_figure(o: &SweepOptions, bits: &[usize], steps_per_bit: u64) ->
         lines.push(seeds);
         lines.push(line);
     }
-    std::fs::write(dir.join("bits.csv"), csv)?;
+    write_atomic(&dir.join("bits.csv"), csv.as_bytes())?;
     let seeds: Vec<String> = o.seeds.iter().map(u64::to_string).collect();
     let chart = Chart {
         title: format!(

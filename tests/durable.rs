@@ -104,51 +104,17 @@ fn a_replay_killed_mid_run_comes_back_from_its_snapshot() {
     );
 }
 
-fn hindsight(args: &[&str]) -> std::process::Command {
-    let mut cmd = std::process::Command::new(bin_dir().join("hindsight"));
-    cmd.current_dir(repo_root())
-        .args(args)
-        .stdin(std::process::Stdio::null());
-    cmd
-}
-
 #[test]
 fn a_run_whose_launcher_was_killed_goes_on_with_resume() {
     let dir = TempDir::new("resume");
     // Room for the kill: a fast host spends 120,000 env steps in about 6 s.
     let budget = 300_000u64;
-    let total = format!("run.total_env_steps={budget}");
-    let every = format!("replay.snapshot_every_s={SNAPSHOT_EVERY_S}");
-    let mut child = launch(&dir.0, "bitflip15", &[total.as_str(), every.as_str()]);
-    let snapshot = dir.0.join("checkpoints").join("replay.safetensors");
-    let state = dir.0.join("checkpoints").join("learner-state.safetensors");
-    let t = Instant::now();
-    while !(snapshot.exists() && state.exists() && metrics(&dir.0).len() >= 8) {
-        assert!(t.elapsed() < Duration::from_secs(300), "no state saved");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    interrupted_run(&dir.0, budget, SNAPSHOT_EVERY_S, 8);
     let run_id = config(&dir.0).run.run_id;
-    let pids: Vec<i32> = ["replay", "learner", "actor-0", "evaluator"]
-        .iter()
-        .map(|r| pid_of(&dir.0, r))
-        .collect();
-    // The machine going down, as far as the run can tell.
-    child.kill().unwrap();
-    child.wait().unwrap();
-    let t = Instant::now();
-    while pids.iter().any(|&p| alive(p)) {
-        assert!(
-            t.elapsed() < Duration::from_secs(10),
-            "processes outlived their launcher"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
     let before = metrics(&dir.0);
-    assert!(
-        before.last().unwrap()["env_steps"].as_u64().unwrap() < budget,
-        "killed before the end"
-    );
     let good_before = before.last().unwrap()["test_success"].as_f64().unwrap();
+    let bytes_before = std::fs::read(dir.0.join("metrics.jsonl")).unwrap();
+    let launches_before = std::fs::read(dir.0.join("launches.jsonl")).unwrap();
     // A cut line, as a kill in the middle of a write leaves.
     use std::io::Write;
     std::fs::OpenOptions::new()
@@ -168,6 +134,18 @@ fn a_run_whose_launcher_was_killed_goes_on_with_resume() {
     assert_clean(&dir.0);
     assert_eq!(config(&dir.0).run.run_id, run_id, "the same run");
 
+    // Appended to, never rewritten: the first launch's bytes stand as
+    // they were, less the cut line.
+    let bytes_after = std::fs::read(dir.0.join("metrics.jsonl")).unwrap();
+    assert!(
+        bytes_after.starts_with(&bytes_before),
+        "metrics.jsonl was rewritten"
+    );
+    let launches_after = std::fs::read(dir.0.join("launches.jsonl")).unwrap();
+    assert!(
+        launches_after.starts_with(&launches_before),
+        "launches.jsonl was rewritten"
+    );
     let lines = metrics(&dir.0);
     let last = lines.last().unwrap();
     assert_eq!(last["final"], true);

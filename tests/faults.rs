@@ -129,6 +129,7 @@ fn inject_garbage(cfg: &protocol::RunConfig, run_dir: &std::path::Path) -> Intru
             learner_id: cfg.run.learner_id ^ 1,
             seq: asked,
             sent_ns: protocol::now_ns(),
+            tag: [0; 2],
         };
         if let Delivery::Delivered(_) = transport::send_value(&requests, req).unwrap() {
             asked += 1;
@@ -508,7 +509,6 @@ fn killing_the_launcher_takes_its_processes_and_the_next_launch_cleans_up() {
     let domain = config(&dir.0).domain();
     child.kill().unwrap();
     child.wait().unwrap();
-    let t = Instant::now();
     let pids: Vec<i32> = std::fs::read_dir(dir.0.join("pids"))
         .unwrap()
         .flatten()
@@ -520,13 +520,7 @@ fn killing_the_launcher_takes_its_processes_and_the_next_launch_cleans_up() {
                 .unwrap()
         })
         .collect();
-    while pids.iter().any(|&p| alive(p)) {
-        assert!(
-            t.elapsed() < Duration::from_secs(10),
-            "processes outlived their launcher"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    assert_all_exit(&pids);
     assert!(
         !transport::domain_shm_files(&domain).is_empty(),
         "a SIGKILLed run cannot clean up after itself"

@@ -168,6 +168,7 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
         head_summary["rejected_by"]["replay"], 3.0,
         "the replay rejected the intruder's episodes, and nothing else: {head_summary}"
     );
+
     let success = final_success(&head_dir.0);
     assert!(
         success >= 0.9,
@@ -179,6 +180,12 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
     eprintln!("actor host: {summary}");
     eprintln!("head's last line: {last}");
     assert_eq!(summary["outcome"], "finished");
+    // The forged FINAL snapshot: refused by the actors beside it (the
+    // run went to its budget, above, so none took it at the head either).
+    assert!(
+        summary["rejected"].as_u64().unwrap() >= 1,
+        "the actors refused the forged snapshot: {summary}"
+    );
     // Every episode the actor host published reached the replay, but for
     // those still in flight when the run ended: unacknowledged, or taken
     // from the inbox and waiting for the rate limiter (two inboxes' worth
@@ -201,7 +208,8 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
 
 /// Started by the test above on the actor host, beside its processes: three
 /// malformed episodes (another protocol version, a NaN, another run) on
-/// actor 1's inbox, which cross the link like the actor's own.
+/// actor 1's inbox, which cross the link like the actor's own, and a forged
+/// FINAL policy snapshot.
 #[test]
 #[ignore = "started by bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link"]
 fn remote_intruder() {
@@ -249,6 +257,16 @@ fn remote_intruder() {
             );
             std::thread::sleep(Duration::from_millis(20));
         }
+    }
+    // A FINAL snapshot bearing the run's learner id (the config this host
+    // was sent holds it), which would end the run: it crosses the link too,
+    // and every receiver, here and at the head, must refuse it.
+    let version = 1_000;
+    let (h, payload) = forged_final_snapshot(&cfg, version);
+    let policy = domain.policy_publisher(payload.len()).unwrap();
+    for _ in 0..50 {
+        protocol::transport::send_slice(&policy, h, &payload).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
     }
     // The link takes them from this publisher's memory: keep it a moment.
     std::thread::sleep(Duration::from_secs(2));

@@ -218,3 +218,92 @@ pub fn evaluate(
     );
     serde_json::from_slice(&out.stdout).expect("JSON report")
 }
+
+/// `hindsight ARGS…` from the repository root, without input.
+pub fn hindsight(args: &[&str]) -> Command {
+    let mut cmd = Command::new(bin_dir().join("hindsight"));
+    cmd.current_dir(repo_root()).args(args).stdin(Stdio::null());
+    cmd
+}
+
+/// A bit-flipping run of `budget` env steps started in `run_dir` and its
+/// launcher killed (the machine going down, as far as the run can tell)
+/// once it has saved a replay snapshot, a learner state and `lines`
+/// metrics lines; returns when every process of it is gone.
+pub fn interrupted_run(run_dir: &Path, budget: u64, snapshot_every_s: f64, lines: usize) {
+    let total = format!("run.total_env_steps={budget}");
+    let every = format!("replay.snapshot_every_s={snapshot_every_s}");
+    let mut child = launch(run_dir, "bitflip15", &[total.as_str(), every.as_str()]);
+    let checkpoints = run_dir.join("checkpoints");
+    let snapshot = checkpoints.join("replay.safetensors");
+    let state = checkpoints.join("learner-state.safetensors");
+    let t = Instant::now();
+    while !(snapshot.exists() && state.exists() && metrics(run_dir).len() >= lines) {
+        assert!(t.elapsed() < Duration::from_secs(300), "no state saved");
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before it could be interrupted"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let pids: Vec<i32> = ["replay", "learner", "actor-0", "evaluator"]
+        .iter()
+        .map(|r| pid_of(run_dir, r))
+        .collect();
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert_all_exit(&pids);
+    assert!(
+        metrics(run_dir).last().unwrap()["env_steps"]
+            .as_u64()
+            .unwrap()
+            < budget,
+        "killed before the end"
+    );
+}
+
+/// Ends the run at once, as a forged FINAL snapshot would, unless refused:
+/// well-formed for this run's DQN, bearing the run's learner id (read from
+/// `config.toml`, as any process of the user can), flagged final, at the
+/// version the real learner would send next.
+pub fn forged_final_snapshot(
+    cfg: &protocol::RunConfig,
+    version: u64,
+) -> (protocol::PolicyHeader, Vec<f32>) {
+    let d = cfg.shape().dims;
+    let mut sizes = vec![d.obs + d.goal];
+    sizes.extend(&cfg.learner.hidden);
+    sizes.push(cfg.env.bits);
+    let n = learner::nets::n_weights(&sizes);
+    let header = protocol::PolicyHeader {
+        flags: protocol::POLICY_FINAL,
+        version,
+        layout_hash: learner::nets::layout_hash("dqn", &sizes),
+        env_steps: cfg.run.total_env_steps,
+        ..protocol::PolicyHeader::new(&d, cfg.run.run_id, cfg.run.learner_id, n)
+    };
+    let mut payload = vec![0.0f32; protocol::policy_len(&d, n)];
+    // Standard deviations of 1.
+    payload[d.obs..2 * d.obs].fill(1.0);
+    payload[2 * d.obs + d.goal..2 * (d.obs + d.goal)].fill(1.0);
+    (header, payload)
+}
+
+/// Waits until every process of `pids` is gone: at most 10 s, as a run's
+/// processes take after their launcher's death.
+pub fn assert_all_exit(pids: &[i32]) {
+    let t = Instant::now();
+    while pids.iter().any(|&p| alive(p)) {
+        assert!(
+            t.elapsed() < Duration::from_secs(10),
+            "processes outlived their launcher"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// A finished (or stopped) run's `summary.json`.
+pub fn summary(run_dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(run_dir.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary is JSON")
+}

@@ -19,7 +19,7 @@ fn setup(
     let (dims, net) = policy::acting_net(cfg)?;
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, name)?;
     let sub = domain.policy_subscriber()?;
-    Ok((domain, dims, PolicyIn::new(net), sub))
+    Ok((domain, dims, PolicyIn::new(net, cfg), sub))
 }
 
 fn training_envs(cfg: &RunConfig, n: usize) -> Vec<Box<dyn sim::GoalEnv>> {

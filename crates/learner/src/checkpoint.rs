@@ -31,7 +31,8 @@ pub struct LearnerState {
 
 impl LearnerState {
     /// Written durably and atomically (see [`tensorfile::write_atomic`]): a
-    /// learner killed while writing leaves the previous state whole.
+    /// learner killed while writing leaves the previous state whole, and
+    /// the state before stays beside it as the last good copy.
     pub fn save(&self, path: &Path) -> Result<()> {
         let mut parts = vec![Part::f32s("norm", &self.norm)];
         let mut meta = HashMap::from([
@@ -53,12 +54,20 @@ impl LearnerState {
             let ids: Vec<String> = n.ids.iter().map(u64::to_string).collect();
             meta.insert(format!("{}.ids", n.name), ids.join(","));
         }
-        tensorfile::save(path, &parts, meta)
+        tensorfile::write_keeping_previous(path, &tensorfile::encode(&parts, meta)?)
     }
 
     /// Reads a state written by [`LearnerState::save`].
     pub fn load(path: &Path) -> Result<LearnerState> {
-        let f = TensorFile::open(path)?;
+        Self::decode(TensorFile::open(path)?, path)
+    }
+
+    /// [`LearnerState::load`] of bytes already read (`path` names them in errors).
+    pub fn from_bytes(path: &Path, bytes: Vec<u8>) -> Result<LearnerState> {
+        Self::decode(TensorFile::from_bytes(path, bytes)?, path)
+    }
+
+    fn decode(f: TensorFile, path: &Path) -> Result<LearnerState> {
         let get = |k: &str| f.meta(k).map(str::to_string);
         if get("format")? != STATE_FORMAT {
             anyhow::bail!(
@@ -136,5 +145,76 @@ mod tests {
         std::fs::write(&path, b"not a checkpoint").unwrap();
         assert!(load(&path).is_err());
         std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    /// Written once (a file write with its fsyncs), copied for each case.
+    fn state_bytes() -> Vec<u8> {
+        static BYTES: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+        BYTES.get_or_init(write_state).clone()
+    }
+
+    fn write_state() -> Vec<u8> {
+        let dir = std::env::temp_dir().join(format!("hs-state-prop-{}", std::process::id()));
+        let path = dir.join("learner-state.safetensors");
+        LearnerState {
+            algo: "ddpg".into(),
+            run_id: 5,
+            layout_hash: 11,
+            version: 3,
+            env_steps: 1_000,
+            updates: 400,
+            norm: vec![0.0, 1.0, 0.5, 2.0],
+            nets: vec![crate::nets::NetState {
+                name: "actor".into(),
+                weights: vec![0.25; 6],
+                ids: vec![1, 2],
+                optim: Some(vec![7; 5]),
+            }],
+        }
+        .save(&path)
+        .unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::remove_dir_all(dir).unwrap();
+        bytes
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(10_000))]
+
+        /// Cut short or with a byte changed anywhere, a learner state is
+        /// refused or read back unchanged; never a panic.
+        #[test]
+        fn a_damaged_learner_state_is_refused_never_a_panic(
+            at in proptest::prelude::any::<proptest::sample::Index>(),
+            xor in 1u8..,
+            truncate in proptest::prelude::any::<bool>(),
+        ) {
+            let good = LearnerState::from_bytes(Path::new("s"), state_bytes()).unwrap();
+            let mut bytes = state_bytes();
+            let i = at.index(bytes.len());
+            if truncate {
+                bytes.truncate(i);
+            } else {
+                bytes[i] ^= xor;
+            }
+            if let Ok(st) = LearnerState::from_bytes(Path::new("s"), bytes) {
+                proptest::prop_assert!(!truncate);
+                proptest::prop_assert_eq!(st, good);
+            }
+        }
+
+        /// Metadata forged with a checksum to match reads without a panic;
+        /// whether it fits the run is the learner's check (`restorable`).
+        #[test]
+        fn forged_learner_metadata_never_panics(
+            key in proptest::sample::select(vec!["nets", "actor.ids", "env_steps", "version", "format"]),
+            value in "[,0-9a-z_.-]{0,24}",
+        ) {
+            let bytes = tensorfile::rewrite_meta(&state_bytes(), |m| {
+                m.insert(key.to_string(), value.clone());
+            })
+            .unwrap();
+            let _ = LearnerState::from_bytes(Path::new("s"), bytes);
+        }
     }
 }

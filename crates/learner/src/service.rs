@@ -7,7 +7,7 @@
 
 use crate::algo::Algorithm;
 use crate::guard::Guard;
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use iceoryx2::port::update_connections::UpdateConnections;
 use policy::snapshot::{PolicyOut, SnapshotInfo};
 use protocol::transport::SliceSubscriber;
@@ -19,9 +19,10 @@ use protocol::{
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-/// The training state at `path`, when there is one of this run that fits
-/// this configuration; a state of another run is left alone (and will be
-/// overwritten), one that does not fit is an error.
+/// The training state at `path`, when there is one, trusting nothing in
+/// it: it must be this run's (a state of another run is refused, never
+/// overwritten), of this algorithm and network layout, of finite values,
+/// and count no more env steps than the run can take.
 fn restorable(
     cfg: &RunConfig,
     layout: u64,
@@ -31,23 +32,55 @@ fn restorable(
         return Ok(None);
     }
     let st = crate::checkpoint::LearnerState::load(path)?;
+    let p = path.display();
     if st.run_id != cfg.run.run_id {
-        tracing::warn!(
-            path = %path.display(),
-            "learner state of another run (id {}): starting afresh",
-            st.run_id
+        bail!(
+            "{p} is the learner state of another run (id {}), not of this run ({})",
+            st.run_id,
+            cfg.run.run_id
         );
-        return Ok(None);
     }
     if st.algo != cfg.learner.algo.name() || st.layout_hash != layout {
         bail!(
-            "{} holds a {} learner of another network layout than this run's {}",
-            path.display(),
+            "{p} holds a {} learner of another network layout than this run's {}",
             st.algo,
             cfg.learner.algo
         );
     }
+    let dims = cfg.shape().dims;
+    if st.norm.len() != 2 * (dims.obs + dims.goal) || !st.norm.iter().all(|v| v.is_finite()) {
+        bail!("{p} holds a normaliser that does not fit this run");
+    }
+    if !st
+        .nets
+        .iter()
+        .all(|n| n.weights.iter().all(|w| w.is_finite()))
+    {
+        bail!("{p} holds weights that are not finite");
+    }
+    if st.env_steps > cfg.env_step_ceiling() {
+        bail!(
+            "{p} claims {} env steps, more than this run can take ({}): a forged or damaged counter",
+            st.env_steps,
+            cfg.env_step_ceiling()
+        );
+    }
     Ok(Some(st))
+}
+
+/// What `hindsight launch --resume` checks of a run's learner state before
+/// it starts any process: all a learner checks when it restores it
+/// ([`restorable`]), and that its networks take it. Returns its (env
+/// steps, updates), or None where the run has none yet.
+pub fn check_state(cfg: &RunConfig, path: &Path) -> Result<Option<(u64, u64)>> {
+    let mut algo = crate::algo::build(cfg, policy::device(cfg)?)?;
+    let layout = crate::nets::layout_hash(algo.head().name(), algo.policy_sizes());
+    let Some(st) = restorable(cfg, layout, path)? else {
+        return Ok(None);
+    };
+    algo.restore(&st.nets, st.updates)
+        .with_context(|| format!("{} does not fit this run's networks", path.display()))?;
+    Ok(Some((st.env_steps, st.updates)))
 }
 
 /// The first multiple of `every` above `steps`; never when `every` is 0.
@@ -128,6 +161,10 @@ struct Learner<'a> {
     sampled: u64,
     rejects: RejectCounter,
     in_flight: usize,
+    /// The seqs of the requests sent and not yet answered, oldest first
+    /// (at most [`OUTSTANDING_KEPT`]): a batch is taken only as the answer
+    /// to one of them, once.
+    outstanding: std::collections::VecDeque<u64>,
     seq: u64,
     last_batch: Instant,
     waited: Duration,
@@ -159,6 +196,10 @@ struct Learner<'a> {
 /// How long the learner lets its newest snapshot stand before it sends it
 /// again (`resend_policy`).
 const POLICY_RESEND: Duration = Duration::from_secs(1);
+
+/// How many unanswered requests the learner remembers: far more than it
+/// keeps in flight (`learner.prefetch`) and re-sends after a replay's death.
+const OUTSTANDING_KEPT: usize = 256;
 
 pub fn run(cfg: &RunConfig, checkpoints: Option<&Path>, env_steps_seen: u64) -> Result<()> {
     let mut learner = Learner::start(cfg, checkpoints, env_steps_seen)?;
@@ -228,6 +269,7 @@ impl<'a> Learner<'a> {
             sampled: ((l.prefetch + transport::BATCH_INBOX) * l.batch_size) as u64,
             rejects: RejectCounter::default(),
             in_flight: 0,
+            outstanding: std::collections::VecDeque::new(),
             seq: 0,
             last_batch: Instant::now(),
             waited: Duration::ZERO,
@@ -324,13 +366,21 @@ impl<'a> Learner<'a> {
     fn request_batches(&mut self) -> Result<()> {
         let (run, l) = (&self.cfg.run, &self.cfg.learner);
         while self.in_flight < l.prefetch {
-            let req = BatchRequest::new(run.run_id, run.learner_id, l.batch_size, self.seq);
+            let mut req = BatchRequest::new(run.run_id, run.learner_id, l.batch_size, self.seq);
+            if let Some(key) = &protocol::auth::keys().batch {
+                protocol::auth::tag(&mut req, &[], key);
+            }
             self.seq += 1;
             if transport::send_value(&self.ports.requests, req)? != Delivery::Delivered(1) {
                 // No replay service (yet): nothing is in flight; ask again after a wait.
                 break;
             }
             self.in_flight += 1;
+            if self.outstanding.len() == OUTSTANDING_KEPT {
+                // So old it will not be answered (a replay that died).
+                self.outstanding.pop_front();
+            }
+            self.outstanding.push_back(req.seq);
             let _ = self.ports.wake_replay.notify();
         }
         Ok(())
@@ -350,8 +400,28 @@ impl<'a> Learner<'a> {
             else {
                 break;
             };
-            self.in_flight = self.in_flight.saturating_sub(1);
             got = true;
+            if let Some(key) = &protocol::auth::keys().batch
+                && !protocol::auth::is_tagged(
+                    sample.user_header(),
+                    &[protocol::auth::payload_bytes(sample.payload())],
+                    key,
+                )
+            {
+                // Not from the run's replay, however plausible.
+                self.rejects
+                    .record("batch", protocol::Reject::Unauthenticated);
+                continue;
+            }
+            let seq = sample.user_header().seq;
+            let Some(at) = self.outstanding.iter().position(|&s| s == seq) else {
+                // Not an answer to this learner: it neither counts as one
+                // nor frees a request's place.
+                self.rejects.record("batch", protocol::Reject::Unrequested);
+                continue;
+            };
+            self.outstanding.remove(at);
+            self.in_flight = self.in_flight.saturating_sub(1);
             self.last_batch = Instant::now();
             if !self.train_on(sample.user_header(), sample.payload())? {
                 continue; // refused or skipped: on to the next batch

@@ -63,7 +63,15 @@ pub struct Loaded {
 /// Reads a checkpoint written by [`Checkpoint::save`], checking that its
 /// parts agree with each other.
 pub fn load(path: &Path) -> Result<Loaded> {
-    let f = TensorFile::open(path)?;
+    decode(TensorFile::open(path)?, path)
+}
+
+/// [`load`] of bytes already read (`path` names them in errors).
+pub fn load_bytes(path: &Path, bytes: Vec<u8>) -> Result<Loaded> {
+    decode(TensorFile::from_bytes(path, bytes)?, path)
+}
+
+fn decode(f: TensorFile, path: &Path) -> Result<Loaded> {
     let kind = f.meta("kind")?;
     let head = crate::net::Head::parse(kind)
         .ok_or_else(|| anyhow::anyhow!("checkpoint kind {kind:?} is unknown"))?;
@@ -79,6 +87,7 @@ pub fn load(path: &Path) -> Result<Loaded> {
     let (gm, gs) = (f.f32s("goal_mean")?, f.f32s("goal_std")?);
     let (obs_dim, goal_dim) = (om.len(), gm.len());
     if sizes.len() < 2
+        || sizes.iter().any(|&n| n == 0 || n > 1 << 16)
         || sizes[0] != obs_dim + goal_dim
         || os.len() != obs_dim
         || gs.len() != goal_dim
@@ -88,6 +97,14 @@ pub fn load(path: &Path) -> Result<Loaded> {
             "checkpoint {} is inconsistent: sizes {sizes:?}, {} weights, {obs_dim} + {goal_dim} inputs",
             path.display(),
             weights.len()
+        );
+    }
+    let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
+    let stds_positive = os.iter().chain(&gs).all(|s| s.is_finite() && *s > 0.0);
+    if !(finite(&weights) && finite(&om) && finite(&gm) && stds_positive) {
+        anyhow::bail!(
+            "checkpoint {} holds weights or a normaliser that are not finite",
+            path.display()
         );
     }
     let num = |k: &str| f.num(k);
@@ -102,4 +119,85 @@ pub fn load(path: &Path) -> Result<Loaded> {
         goal_dim,
         weights,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Written once (a file write with its fsyncs), copied for each case.
+    fn checkpoint_bytes() -> Vec<u8> {
+        static BYTES: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+        BYTES.get_or_init(write_checkpoint).clone()
+    }
+
+    fn write_checkpoint() -> Vec<u8> {
+        let sizes = [3, 4, 1];
+        let weights: Vec<f32> = (0..crate::net::n_weights(&sizes))
+            .map(|i| i as f32 / 7.0)
+            .collect();
+        let norm = [0.0, 0.5, 1.0, 2.0, 0.1, 3.0];
+        let dir = std::env::temp_dir().join(format!("hs-policy-ckpt-{}", std::process::id()));
+        let path = dir.join("policy.safetensors");
+        Checkpoint {
+            head: crate::net::Head::Tanh,
+            sizes: &sizes,
+            layout_hash: 9,
+            version: 4,
+            env_steps: 100,
+            updates: 8,
+            norm: &norm,
+            obs_dim: 2,
+            weights: &weights,
+        }
+        .save(&path)
+        .unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::remove_dir_all(dir).unwrap();
+        bytes
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(10_000))]
+
+        /// Cut short or with a byte changed anywhere, a policy checkpoint
+        /// is refused or read back unchanged; never a panic.
+        #[test]
+        fn a_damaged_policy_checkpoint_is_refused_never_a_panic(
+            at in any::<prop::sample::Index>(),
+            xor in 1u8..,
+            truncate in any::<bool>(),
+        ) {
+            let good = load_bytes(Path::new("p"), checkpoint_bytes()).unwrap();
+            let mut bytes = checkpoint_bytes();
+            let i = at.index(bytes.len());
+            if truncate {
+                bytes.truncate(i);
+            } else {
+                bytes[i] ^= xor;
+            }
+            if let Ok(l) = load_bytes(Path::new("p"), bytes) {
+                prop_assert!(!truncate);
+                prop_assert_eq!(l, good);
+            }
+        }
+
+        /// Metadata forged with a checksum to match: refused where it
+        /// contradicts the tensors, never a panic.
+        #[test]
+        fn forged_policy_metadata_is_refused_never_a_panic(
+            key in prop::sample::select(vec!["kind", "sizes", "layout_hash", "version", "env_steps"]),
+            value in "[\\[\\], 0-9a-z-]{0,24}",
+        ) {
+            let bytes = tensorfile::rewrite_meta(&checkpoint_bytes(), |m| {
+                m.insert(key.to_string(), value.clone());
+            })
+            .unwrap();
+            if let Ok(l) = load_bytes(Path::new("p"), bytes) {
+                prop_assert_eq!(l.weights.len(), crate::net::n_weights(&l.sizes));
+                prop_assert_eq!(l.sizes[0], l.obs_dim + l.goal_dim);
+            }
+        }
+    }
 }

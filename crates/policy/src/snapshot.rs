@@ -72,7 +72,7 @@ impl PolicyOut {
     fn send_once(&self, info: SnapshotInfo, norm: &[f32], weights: &[f32]) -> Result<()> {
         let d = &self.dims;
         let len = protocol::policy_len(d, weights.len());
-        let header = PolicyHeader {
+        let mut header = PolicyHeader {
             flags: if info.final_ { POLICY_FINAL } else { 0 },
             version: info.version,
             layout_hash: self.layout_hash,
@@ -80,6 +80,9 @@ impl PolicyOut {
             updates: info.updates,
             ..PolicyHeader::new(d, self.run_id, self.learner_id, weights.len())
         };
+        if let Some(key) = &protocol::auth::keys().policy_signing {
+            protocol::auth::sign_policy(&mut header, &[norm, weights], key);
+        }
         transport::send_slice_with(&self.publisher, header, len, |buf| {
             let (n, w) = buf.split_at_mut(norm.len());
             n.copy_from_slice(norm);
@@ -103,16 +106,20 @@ pub struct PolicyIn {
     latencies: std::collections::VecDeque<f64>,
     /// When the held snapshot was taken (how far the learner can have gone since).
     taken: Instant,
+    /// The run's policy key (`run.policy_key`): snapshots must be signed
+    /// with its private half; none for pieces started by hand.
+    key: Option<protocol::auth::VerifyingKey>,
 }
 
 impl PolicyIn {
-    pub fn new(net: PolicyNet) -> Self {
+    pub fn new(net: PolicyNet, cfg: &RunConfig) -> Self {
         PolicyIn {
             net,
             held: None,
             latency_ms: 0.0,
             latencies: Default::default(),
             taken: Instant::now(),
+            key: cfg.policy_key(),
         }
     }
 
@@ -179,6 +186,13 @@ impl PolicyIn {
                 self.net.n_weights(),
             )
             .and_then(|parts| {
+                // Whoever knows the run's fields can fill them in; only the
+                // learner can sign.
+                if let Some(key) = &self.key
+                    && !protocol::auth::policy_signed(&h, s.payload(), key)
+                {
+                    return Err(protocol::Reject::Unauthenticated);
+                }
                 protocol::check_snapshot(
                     &h,
                     cfg.run.learner_id,

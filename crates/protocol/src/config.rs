@@ -49,6 +49,12 @@ pub struct RunSection {
     /// started by hand, which then all agree).
     #[serde(default)]
     pub learner_id: u64,
+    /// Filled in by the launcher at each launch: the public key its learner
+    /// signs policy snapshots with (64 hex digits, `auth`); receivers take
+    /// only snapshots it checks. Empty for pieces started by hand, which
+    /// then neither sign nor check.
+    #[serde(default)]
+    pub policy_key: String,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -367,8 +373,33 @@ impl RunConfig {
             + self.run.total_env_steps / 100
     }
 
+    /// The most env steps a run of this configuration can ever count: its
+    /// budget, plus what its actors may still deliver after the learner
+    /// ends it (the limiter's lead, an inbox and an episode per environment,
+    /// the slack of [`Self::env_step_reach`]). A restored counter beyond it
+    /// is no counter of this run.
+    pub fn env_step_ceiling(&self) -> u64 {
+        let rp = &self.replay;
+        let per_episode = self.max_episode_steps() as u64;
+        let envs = (self.run.actors * self.run.envs_per_actor) as u64;
+        let inboxes = (self.run.actors * rp.inbox_episodes) as u64;
+        self.run.total_env_steps
+            + rp.min_size as u64
+            + (rp.error_band / rp.samples_per_insert).ceil() as u64
+            + (envs + inboxes) * per_episode
+            + self.run.total_env_steps / 100
+    }
+
     /// How far a restored learner's first version lies above the last one
     /// its predecessor can have sent after the state it restores.
+    /// The public key policy snapshots must be signed with; None for
+    /// pieces started by hand (`run.policy_key` empty).
+    pub fn policy_key(&self) -> Option<crate::auth::VerifyingKey> {
+        (!self.run.policy_key.is_empty())
+            .then(|| crate::auth::parse_public_key(&self.run.policy_key).ok())
+            .flatten()
+    }
+
     pub fn restore_version_jump(&self) -> u64 {
         let l = &self.learner;
         l.checkpoint_every.div_ceil(l.publish_every) + 2
@@ -386,6 +417,9 @@ impl RunConfig {
         let rp = &self.replay;
         let l = &self.learner;
         check_name("run.name", &r.name)?;
+        if !r.policy_key.is_empty() {
+            crate::auth::parse_public_key(&r.policy_key).context("run.policy_key")?;
+        }
         int(
             "run.total_env_steps",
             r.total_env_steps,
@@ -890,6 +924,10 @@ pub struct ProcessArgs {
     /// Run id (names the iceoryx2 domain); overrides the config's.
     #[arg(long)]
     pub run_id: Option<u64>,
+    /// Read this process's keys from standard input (one line, as the
+    /// launcher hands them: `auth::Keys`) before anything else.
+    #[arg(long)]
+    pub keys_stdin: bool,
 }
 
 impl ProcessArgs {
@@ -897,6 +935,9 @@ impl ProcessArgs {
         let mut cfg = RunConfig::load(&self.config, &self.set)?;
         if let Some(id) = self.run_id {
             cfg.run.run_id = id;
+        }
+        if self.keys_stdin {
+            crate::auth::install(crate::auth::Keys::from_stdin()?);
         }
         Ok(cfg)
     }

@@ -2,6 +2,7 @@
 //! the message layouts that cross shared memory, the service names of a run's
 //! iceoryx2 domain, and the validation of whatever arrives.
 
+pub mod auth;
 pub mod config;
 pub mod hosts;
 pub mod messages;
@@ -18,7 +19,7 @@ pub use messages::*;
 pub use stats::*;
 
 /// Bumped whenever a message layout or its meaning changes.
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// Monotonic nanoseconds, comparable between processes on one host
 /// (CLOCK_MONOTONIC is system-wide), used for latency figures.

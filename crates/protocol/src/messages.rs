@@ -107,6 +107,9 @@ pub struct PolicyHeader {
     pub goal_dim: u32,
     pub n_weights: u32,
     pub payload_len: u32,
+    /// The learner's Ed25519 signature of this header (with this field 0)
+    /// and the payload ([`crate::auth`]); 0 from a piece started by hand.
+    pub signature: crate::auth::Signature,
 }
 
 impl PolicyHeader {
@@ -144,6 +147,8 @@ pub struct BatchRequest {
     pub learner_id: u64,
     pub seq: u64,
     pub sent_ns: u64,
+    /// Tag under the key replay and learner share ([`crate::auth`]).
+    pub tag: crate::auth::Tag,
 }
 
 impl BatchRequest {
@@ -156,6 +161,7 @@ impl BatchRequest {
             learner_id,
             seq,
             sent_ns: crate::now_ns(),
+            tag: [0; 2],
         }
     }
 }
@@ -202,6 +208,21 @@ pub struct BatchHeader {
     pub goal_dim: u32,
     pub act_dim: u32,
     pub payload_len: u32,
+    /// Tag of this header (with this field 0) and the payload, under the
+    /// key replay and learner share ([`crate::auth`]).
+    pub tag: crate::auth::Tag,
+}
+
+impl crate::auth::Tagged for BatchRequest {
+    fn tag_mut(&mut self) -> &mut crate::auth::Tag {
+        &mut self.tag
+    }
+}
+
+impl crate::auth::Tagged for BatchHeader {
+    fn tag_mut(&mut self) -> &mut crate::auth::Tag {
+        &mut self.tag
+    }
 }
 
 impl BatchHeader {
@@ -320,10 +341,12 @@ pub enum Reject {
     Action,
     Range,
     Identity,
+    Unrequested,
+    Unauthenticated,
 }
 
 impl Reject {
-    pub const ALL: [Reject; 11] = [
+    pub const ALL: [Reject; 13] = [
         Reject::Version,
         Reject::Run,
         Reject::Dims,
@@ -335,6 +358,8 @@ impl Reject {
         Reject::Action,
         Reject::Range,
         Reject::Identity,
+        Reject::Unrequested,
+        Reject::Unauthenticated,
     ];
     pub fn name(self) -> &'static str {
         match self {
@@ -351,6 +376,8 @@ impl Reject {
             Reject::Identity => {
                 "sender is not the run's (learner id, or a pid the launcher did not start)"
             }
+            Reject::Unrequested => "a batch answering none of the learner's outstanding requests",
+            Reject::Unauthenticated => "not signed or tagged with the run's key for it",
         }
     }
 }
@@ -753,6 +780,7 @@ mod tests {
             goal_dim: 2,
             n_weights: n as u32,
             payload_len: len as u32,
+            signature: [0; 8],
         };
         let mut p = vec![0.5; len];
         let (norm, w) = validate_policy(&h, &p, &D, 7, 42, n).unwrap();
@@ -791,6 +819,7 @@ mod tests {
             goal_dim: 2,
             act_dim: 1,
             payload_len: bl as u32,
+            tag: [0; 2],
         };
         let mut bp = vec![0.0; bl];
         let norm = bl - 2 * (D.obs + D.goal);
@@ -821,6 +850,7 @@ mod tests {
             learner_id: 3,
             seq: 0,
             sent_ns: 0,
+            tag: [0; 2],
         };
         assert_eq!(validate_request(&r, 7, 3, 256).unwrap_err(), Reject::Steps);
         let r = BatchRequest {
@@ -846,6 +876,7 @@ mod tests {
             pid: 0,
             seq: 0,
             values: [0.0; STATS_VALUES],
+            tag: [0; 2],
         };
         assert_eq!(validate_stats(&s, 7).unwrap_err(), Reject::Flags);
         s.source = 1;
@@ -956,5 +987,15 @@ mod tests {
         c.record("episode", Reject::Run);
         assert_eq!(c.total(), 3);
         assert_eq!(c.count(Reject::Length), 2);
+    }
+
+    #[test]
+    fn headers_have_no_padding_so_their_bytes_are_what_is_tagged() {
+        use std::mem::size_of;
+        assert_eq!(size_of::<PolicyHeader>(), 8 + 7 * 8 + 4 * 4 + 64);
+        assert_eq!(size_of::<BatchRequest>(), 8 + 4 * 8 + 16);
+        assert_eq!(size_of::<BatchHeader>(), 8 + 6 * 8 + 4 * 4 + 16);
+        assert_eq!(size_of::<StatsMsg>(), 8 + 8 + 8 + 8 + 8 * STATS_VALUES + 16);
+        assert_eq!(size_of::<EpisodeHeader>() % 8, 0);
     }
 }

@@ -268,3 +268,30 @@ proptest! {
         }
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(10_000))]
+
+    /// A run's `config.toml` cut short or with a byte changed anywhere is
+    /// refused or read as a valid configuration; never a panic.
+    #[test]
+    fn a_damaged_config_file_is_refused_or_valid_never_a_panic(
+        at in any::<prop::sample::Index>(),
+        xor in 1u8..,
+        truncate in any::<bool>(),
+    ) {
+        let text = RunConfig::load(&preset("push"), &[]).unwrap().to_toml();
+        let mut bytes = text.into_bytes();
+        let i = at.index(bytes.len());
+        if truncate {
+            bytes.truncate(i);
+        } else {
+            bytes[i] ^= xor;
+        }
+        if let Ok(cfg) = RunConfig::from_toml_str(&String::from_utf8_lossy(&bytes), &[]) {
+            prop_assert!(cfg.run.total_env_steps >= 1 && cfg.learner.batch_size >= 1);
+            prop_assert!(cfg.learner.lr > 0.0 && cfg.learner.lr.is_finite());
+            prop_assert!(cfg.replay.error_band.is_finite() && cfg.replay.snapshot_every_s > 0.0);
+        }
+    }
+}

@@ -57,6 +57,15 @@ pub struct StatsMsg {
     pub pid: u32,
     pub seq: u64,
     pub values: [f64; STATS_VALUES],
+    /// Tag under the sender's own key ([`crate::auth`]); 0 from a piece
+    /// started by hand.
+    pub tag: crate::auth::Tag,
+}
+
+impl crate::auth::Tagged for StatsMsg {
+    fn tag_mut(&mut self) -> &mut crate::auth::Tag {
+        &mut self.tag
+    }
 }
 
 /// A value a stats slot carries, and which slot values can be one.
@@ -154,8 +163,9 @@ pub trait Stats: Sized + Default {
     }
 
     /// This process's message with these counters.
+    /// Tagged with this process's stats key, where it holds one.
     fn message(&self, run_id: u64, source_id: u32, seq: u64) -> StatsMsg {
-        StatsMsg {
+        let mut m = StatsMsg {
             protocol_version: PROTOCOL_VERSION,
             source: Self::SOURCE as u32,
             run_id,
@@ -163,7 +173,12 @@ pub trait Stats: Sized + Default {
             pid: std::process::id(),
             seq,
             values: self.encode(),
+            tag: [0; 2],
+        };
+        if let Some(key) = &crate::auth::keys().stats {
+            crate::auth::tag(&mut m, &[], key);
         }
+        m
     }
 }
 

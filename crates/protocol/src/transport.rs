@@ -572,12 +572,27 @@ pub fn send_slice_with<H: std::fmt::Debug + ZeroCopySend + Copy + Default>(
     len: usize,
     fill: impl FnOnce(&mut [f32]),
 ) -> Result<Delivery> {
+    send_slice_sealed(publisher, header, len, fill, |_, _| {})
+}
+
+/// Like [`send_slice_with`], then `seal` may change the header knowing the
+/// payload (to tag both) before it goes.
+pub fn send_slice_sealed<H: std::fmt::Debug + ZeroCopySend + Copy + Default>(
+    publisher: &SlicePublisher<H>,
+    header: H,
+    len: usize,
+    fill: impl FnOnce(&mut [f32]),
+    seal: impl FnOnce(&mut H, &[f32]),
+) -> Result<Delivery> {
     let mut sample = publisher
         .loan_slice_uninit(len)
         .map_err(|e| anyhow!("cannot loan {len} floats: {e:?}"))?;
     *sample.user_header_mut() = header;
     let mut sample = sample.write_from_fn(|_| 0.0);
     fill(sample.payload_mut());
+    let mut h = *sample.user_header();
+    seal(&mut h, sample.payload());
+    *sample.user_header_mut() = h;
     delivery(sample.send())
 }
 

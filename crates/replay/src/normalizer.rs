@@ -74,6 +74,12 @@ pub struct Normalizer {
 impl Normalizer {
     /// `clip_obs`: values are clipped to ±clip_obs before they are counted;
     /// `eps`: the floor of every standard deviation.
+    /// A fresh normaliser of a run's dims and settings.
+    pub fn of(cfg: &protocol::RunConfig) -> Self {
+        let d = cfg.shape().dims;
+        Self::new(d.obs, d.goal, cfg.replay.norm_clip_obs, cfg.replay.norm_eps)
+    }
+
     pub fn new(obs_dim: usize, goal_dim: usize, clip_obs: f32, eps: f64) -> Self {
         Normalizer {
             obs: RunningStats::new(obs_dim),

@@ -177,7 +177,7 @@ impl<'a> Replay<'a> {
             ports,
             store: Store::new(dims, rp.capacity),
             limiter: RateLimiter::new(rp.samples_per_insert, rp.min_size, rp.error_band),
-            norm: Normalizer::new(dims.obs, dims.goal, rp.norm_clip_obs, rp.norm_eps),
+            norm: Normalizer::of(cfg),
             relabel: Relabel {
                 strategy: rp.strategy,
                 future_p: cfg.future_p(),
@@ -213,17 +213,7 @@ impl<'a> Replay<'a> {
     /// run that silently starts over.
     fn restore(&mut self, path: &Path) -> Result<()> {
         let t = Instant::now();
-        let r = snapshot::load(
-            path,
-            &snapshot::Expect {
-                run_id: self.cfg.run.run_id,
-                dims: self.dims,
-                value_bound: self.spec.value_bound,
-                discrete_actions: self.spec.discrete_actions,
-                capacity: self.cfg.replay.capacity,
-                norm: &self.norm,
-            },
-        )?;
+        let r = snapshot::load_for(self.cfg, path)?;
         self.store = r.store;
         self.norm = r.norm;
         self.limiter.restore(r.limiter.0, r.limiter.1);
@@ -360,7 +350,17 @@ impl<'a> Replay<'a> {
                     break;
                 }
             };
-            match protocol::validate_request(s.payload(), run.run_id, run.learner_id, max_batch) {
+            let checked =
+                protocol::validate_request(s.payload(), run.run_id, run.learner_id, max_batch)
+                    .and_then(|()| match &protocol::auth::keys().batch {
+                        // The learner's learner id is readable by any process of
+                        // the user; its key is not.
+                        Some(key) if !protocol::auth::is_tagged(s.payload(), &[], key) => {
+                            Err(protocol::Reject::Unauthenticated)
+                        }
+                        _ => Ok(()),
+                    });
+            match checked {
                 Ok(()) if self.pending.len() >= MAX_PENDING => self
                     .rejects
                     .record("batch request", protocol::Reject::Range),
@@ -410,7 +410,7 @@ impl<'a> Replay<'a> {
         let env = &self.env;
         let reward = |a: &[f32], g: &[f32]| env.compute_reward(a, g);
         let (store, rng, relabel, norm) = (&self.store, &mut self.rng, &self.relabel, &self.norm);
-        transport::send_slice_with(
+        transport::send_slice_sealed(
             &self.ports.batches,
             header,
             header.payload_len as usize,
@@ -418,6 +418,11 @@ impl<'a> Replay<'a> {
                 let (mut out, norm_out) = BatchOut::split(&d, b, buf);
                 store.sample_batch(rng, b, relabel, &reward, &mut out);
                 norm.write(norm_out);
+            },
+            |h, payload| {
+                if let Some(key) = &protocol::auth::keys().batch {
+                    protocol::auth::tag(h, &[protocol::auth::payload_bytes(payload)], key);
+                }
             },
         )
     }

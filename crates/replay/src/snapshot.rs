@@ -121,6 +121,9 @@ pub struct Expect<'a> {
     /// Action count of a discrete action space; continuous actions lie in [-1, 1].
     pub discrete_actions: Option<usize>,
     pub capacity: usize,
+    /// The most transitions this run can have inserted
+    /// ([`protocol::RunConfig::env_step_ceiling`]).
+    pub env_step_ceiling: u64,
     /// The normaliser the sums are put back into (its clip and eps).
     pub norm: &'a Normalizer,
 }
@@ -130,8 +133,36 @@ pub struct Expect<'a> {
 /// passes (length, actions in the action space, finite values within the
 /// environment's bound).
 pub fn load(path: &Path, x: &Expect) -> Result<Restored> {
+    decode(TensorFile::open(path)?, path, x)
+}
+
+/// [`load`] with what a run of `cfg` expects: the check a replay of that
+/// run makes when it starts, and `hindsight launch --resume` before it
+/// starts any process.
+pub fn load_for(cfg: &protocol::RunConfig, path: &Path) -> Result<Restored> {
+    let protocol::RunShape { spec, dims } = cfg.shape();
+    let norm = Normalizer::of(cfg);
+    load(
+        path,
+        &Expect {
+            run_id: cfg.run.run_id,
+            dims,
+            value_bound: spec.value_bound,
+            discrete_actions: spec.discrete_actions,
+            capacity: cfg.replay.capacity,
+            env_step_ceiling: cfg.env_step_ceiling(),
+            norm: &norm,
+        },
+    )
+}
+
+/// [`load`] of bytes already read (`path` names them in errors).
+pub fn load_bytes(path: &Path, bytes: Vec<u8>, x: &Expect) -> Result<Restored> {
+    decode(TensorFile::from_bytes(path, bytes)?, path, x)
+}
+
+fn decode(f: TensorFile, path: &Path, x: &Expect) -> Result<Restored> {
     let (run_id, dims) = (x.run_id, &x.dims);
-    let f = TensorFile::open(path)?;
     let p = path.display();
     if f.meta("format")? != FORMAT {
         bail!("{p} is not a replay snapshot of this version ({FORMAT})");
@@ -187,16 +218,20 @@ pub fn load(path: &Path, x: &Expect) -> Result<Restored> {
         sa += t * a;
     }
     let inserted = f.num("inserted_transitions")?;
-    if inserted < total as u64 {
-        bail!("{p} is inconsistent: it holds more transitions than it counts as inserted");
-    }
+    let (inserted_episodes, evicted) = (f.num("inserted_episodes")?, f.num("evicted_episodes")?);
+    check_counters(
+        &p.to_string(),
+        x,
+        [n as u64, total as u64],
+        [inserted_episodes, evicted, inserted],
+    )?;
     let store = Store::restore(
         *dims,
         x.capacity,
         episodes,
         inserted,
-        f.num("inserted_episodes")?,
-        f.num("evicted_episodes")?,
+        inserted_episodes,
+        evicted,
     );
     let mut norm = x.norm.clone();
     let sums = [
@@ -219,11 +254,16 @@ pub fn load(path: &Path, x: &Expect) -> Result<Restored> {
         dropped_batches: f.num("dropped_batches")?,
     };
     let limiter = (f.real("limiter_inserted")?, f.real("limiter_sampled")?);
-    if ![limiter.0, limiter.1]
-        .iter()
-        .all(|x| x.is_finite() && (0.0..=1e18).contains(x))
+    // The limiter counts what the store and the sampler count.
+    if !(limiter.0.is_finite()
+        && limiter.1.is_finite()
+        && (0.0..=inserted as f64).contains(&limiter.0)
+        && (0.0..=counters.sampled as f64).contains(&limiter.1))
     {
-        bail!("{p} holds rate-limiter counters out of range");
+        bail!("{p} holds rate-limiter counters beyond what its store and sampler count");
+    }
+    if counters.dropped_batches > counters.served {
+        bail!("{p} counts more dropped batches than batches served");
     }
     Ok(Restored {
         store,
@@ -231,6 +271,30 @@ pub fn load(path: &Path, x: &Expect) -> Result<Restored> {
         counters,
         limiter,
     })
+}
+
+/// The store's counters against what it holds and what the run allows: a
+/// restored counter is believed only where it can be true. `held` is
+/// (episodes, transitions); `counted` (inserted episodes, evicted episodes,
+/// inserted transitions).
+fn check_counters(p: &str, x: &Expect, held: [u64; 2], counted: [u64; 3]) -> Result<()> {
+    let [episodes, transitions] = held;
+    let [inserted_episodes, evicted, inserted] = counted;
+    if inserted < transitions || episodes.saturating_add(evicted) > inserted_episodes {
+        bail!("{p} is inconsistent: it holds more than it counts as inserted");
+    }
+    if inserted < inserted_episodes || inserted > inserted_episodes * x.dims.max_steps as u64 {
+        bail!(
+            "{p} is inconsistent: {inserted} transitions cannot make {inserted_episodes} episodes"
+        );
+    }
+    if inserted > x.env_step_ceiling {
+        bail!(
+            "{p} claims {inserted} inserted transitions, more than this run can take ({}): a forged or damaged counter",
+            x.env_step_ceiling
+        );
+    }
+    Ok(())
 }
 
 /// Writes snapshots on a thread of their own, so the disk never holds up
@@ -257,7 +321,7 @@ impl Snapshotter {
         let writer = std::thread::spawn(move || {
             for bytes in inbox {
                 let t = Instant::now();
-                let r = tensorfile::write_atomic(&target, &bytes).map(|()| t.elapsed());
+                let r = tensorfile::write_keeping_previous(&target, &bytes).map(|()| t.elapsed());
                 if done.send(r).is_err() {
                     break;
                 }
@@ -342,7 +406,7 @@ impl Snapshotter {
         let t = Instant::now();
         let bytes = encode()?;
         let encoded = t.elapsed();
-        let r = tensorfile::write_atomic(&self.path, &bytes);
+        let r = tensorfile::write_keeping_previous(&self.path, &bytes);
         match &r {
             Ok(()) => {
                 self.written += 1;
@@ -399,22 +463,16 @@ mod tests {
             value_bound: 100.0,
             discrete_actions: None,
             capacity: 10,
+            env_step_ceiling: 1_000,
             norm,
         }
     }
 
-    fn refused(r: Result<Restored>) -> String {
-        match r {
-            Ok(_) => panic!("a bad snapshot was restored"),
-            Err(e) => format!("{e:#}"),
-        }
-    }
-
-    #[test]
-    fn a_snapshot_restores_store_normaliser_and_counters() {
+    /// A replay's state: four episodes of 4 steps into room for 10
+    /// transitions (the first two evicted), and its counters.
+    fn snapshot_parts() -> (Store, Normalizer, RateLimiter, Counters) {
         let mut store = Store::new(dims(), 10);
         let mut norm = Normalizer::new(2, 1, 200.0, 0.01);
-        // Four episodes of 4 steps into room for 10: the first two are evicted.
         for i in 0..4 {
             store.insert(episode(4, i as f32));
             norm.add(&[i as f32, 1.0], &[2.0]);
@@ -427,7 +485,86 @@ mod tests {
             served: 3,
             dropped_batches: 1,
         };
-        let bytes = encode(3, &store, &norm, &limiter, &c).unwrap();
+        (store, norm, limiter, c)
+    }
+
+    fn snapshot_bytes() -> Vec<u8> {
+        let (store, norm, limiter, c) = snapshot_parts();
+        encode(3, &store, &norm, &limiter, &c).unwrap()
+    }
+
+    #[test]
+    fn forged_counters_are_refused_though_the_checksum_fits() {
+        let bytes = snapshot_bytes();
+        let fresh = Normalizer::new(2, 1, 200.0, 0.01);
+        let path = Path::new(protocol::run_folder::REPLAY_SNAPSHOT);
+        let forged = |k: &str, v: &str| {
+            let b = tensorfile::rewrite_meta(&bytes, |m| {
+                m.insert(k.into(), v.into());
+            })
+            .unwrap();
+            refused(load_bytes(path, b, &expect(&fresh)))
+        };
+        assert!(load_bytes(path, bytes.clone(), &expect(&fresh)).is_ok());
+        // 10^14 transitions, episodes to match: beyond what the run can take.
+        let e = forged("inserted_transitions", "100000000000000");
+        assert!(e.contains("cannot make"), "{e}");
+        let b = tensorfile::rewrite_meta(&bytes, |m| {
+            m.insert("inserted_transitions".into(), "100000000000000".into());
+            m.insert("inserted_episodes".into(), "25000000000000".into());
+        })
+        .unwrap();
+        let e = refused(load_bytes(path, b, &expect(&fresh)));
+        assert!(e.contains("more than this run can take (1000)"), "{e}");
+        assert!(forged("inserted_transitions", "7").contains("more than it counts"));
+        assert!(forged("evicted_episodes", "3").contains("more than it counts"));
+        assert!(forged("limiter_inserted", "17").contains("rate-limiter"));
+        assert!(forged("limiter_sampled", "31").contains("rate-limiter"));
+        assert!(forged("dropped_batches", "4").contains("dropped"));
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(10_000))]
+
+        /// Cut short or with a byte changed anywhere, a snapshot is refused
+        /// or (a change the format does not see, such as in padding) read
+        /// back whole; reading it never panics.
+        #[test]
+        fn a_damaged_snapshot_is_refused_never_a_panic(
+            cut in proptest::prelude::any::<proptest::sample::Index>(),
+            at in proptest::prelude::any::<proptest::sample::Index>(),
+            xor in 1u8..,
+            truncate in proptest::prelude::any::<bool>(),
+        ) {
+            let mut bytes = snapshot_bytes();
+            if truncate {
+                bytes.truncate(cut.index(bytes.len()));
+            } else {
+                let i = at.index(bytes.len());
+                bytes[i] ^= xor;
+            }
+            let fresh = Normalizer::new(2, 1, 200.0, 0.01);
+            let path = Path::new(protocol::run_folder::REPLAY_SNAPSHOT);
+            if let Ok(r) = load_bytes(path, bytes, &expect(&fresh)) {
+                proptest::prop_assert!(!truncate);
+                proptest::prop_assert_eq!(r.store.inserted_transitions(), 16);
+                proptest::prop_assert_eq!(r.store.episode(1).desired.clone(), vec![3.0]);
+                proptest::prop_assert_eq!(r.counters.sampled, 30);
+            }
+        }
+    }
+
+    fn refused(r: Result<Restored>) -> String {
+        match r {
+            Ok(_) => panic!("a bad snapshot was restored"),
+            Err(e) => format!("{e:#}"),
+        }
+    }
+
+    #[test]
+    fn a_snapshot_restores_store_normaliser_and_counters() {
+        let (_, norm, _, c) = snapshot_parts();
+        let bytes = snapshot_bytes();
         let dir = std::env::temp_dir().join(format!("hs-snap-{}", std::process::id()));
         let path = dir.join(protocol::run_folder::REPLAY_SNAPSHOT);
         tensorfile::write_atomic(&path, &bytes).unwrap();

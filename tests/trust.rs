@@ -1,0 +1,350 @@
+//! The trust boundaries at process level, each case as a user's mistake or
+//! a damaged disk would make it: a new run aimed at a folder that holds an
+//! interrupted one, and a resume from a damaged or forged snapshot or
+//! learner state. Each fails safe within seconds, names the file and the
+//! ways on, and leaves the run it refused as it was.
+
+mod common;
+use common::*;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+const BUDGET: u64 = 300_000;
+
+/// Every file of a run folder (but the logs and pids, which a refused
+/// command must not touch either) with its bytes.
+fn contents(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<String, Vec<u8>>) {
+        for e in std::fs::read_dir(dir).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(root, &p, out);
+            } else {
+                let name = p.strip_prefix(root).unwrap().display().to_string();
+                out.insert(name, std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    walk(dir, dir, &mut out);
+    out
+}
+
+/// `hindsight ARGS…`, which must fail within a few seconds having started
+/// no process: returns what it said.
+fn refused(args: &[&str], run_dir: &Path) -> String {
+    let t = Instant::now();
+    let out = hindsight(args).output().unwrap();
+    let said = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!out.status.success(), "{args:?} was not refused: {said}");
+    assert!(
+        t.elapsed() < Duration::from_secs(10),
+        "refused only after {:?}",
+        t.elapsed()
+    );
+    let domain = config(run_dir).domain();
+    assert!(
+        protocol::transport::domain_shm_files(&domain).is_empty(),
+        "a refused launch started processes"
+    );
+    said
+}
+
+fn resume_to_the_end(run_dir: &Path) {
+    let out = hindsight(&[
+        "launch",
+        "--resume",
+        &run_dir.display().to_string(),
+        "--quiet",
+    ])
+    .output()
+    .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_clean(run_dir);
+    let last = metrics(run_dir).last().cloned().unwrap();
+    assert_eq!(last["final"], true, "{last}");
+    assert!(last["env_steps"].as_u64().unwrap() >= BUDGET, "{last}");
+}
+
+#[test]
+fn a_new_run_into_a_folder_that_holds_one_is_refused_and_touches_nothing() {
+    let dir = TempDir::new("occupied");
+    interrupted_run(&dir.0, BUDGET, 2.0, 4);
+    let before = contents(&dir.0);
+    let run_dir = dir.0.display().to_string();
+    let said = refused(
+        &[
+            "launch",
+            "--preset",
+            "bitflip15",
+            "--run-dir",
+            &run_dir,
+            "--quiet",
+        ],
+        &dir.0,
+    );
+    assert!(said.contains("holds a run that did not end"), "{said}");
+    assert!(
+        said.contains(&format!("hindsight launch --resume {run_dir}")),
+        "{said}"
+    );
+    assert!(said.contains("another --run-dir"), "{said}");
+    assert_eq!(
+        contents(&dir.0),
+        before,
+        "the refused launch changed the folder"
+    );
+    // The run it held still goes on.
+    resume_to_the_end(&dir.0);
+    let said = refused(
+        &["launch", "--preset", "reach", "--run-dir", &run_dir],
+        &dir.0,
+    );
+    assert!(said.contains("holds a finished run"), "{said}");
+}
+
+#[test]
+fn a_truncated_replay_snapshot_stops_the_resume_at_once_by_name() {
+    let dir = TempDir::new("cutsnapshot");
+    interrupted_run(&dir.0, BUDGET, 0.5, 4);
+    let snapshot = dir.0.join("checkpoints").join("replay.safetensors");
+    let bytes = std::fs::read(&snapshot).unwrap();
+    std::fs::write(&snapshot, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let before = contents(&dir.0);
+    let run_dir = dir.0.display().to_string();
+    let said = refused(&["launch", "--resume", &run_dir], &dir.0);
+    assert!(said.contains("the replay snapshot is damaged"), "{said}");
+    assert!(said.contains(&snapshot.display().to_string()), "{said}");
+    assert!(said.contains("no process was started"), "{said}");
+    // Snapshots every half second: the one before was kept, whole.
+    let prev = dir.0.join("checkpoints").join("replay.prev.safetensors");
+    assert!(
+        said.contains(&format!("mv {} {}", prev.display(), snapshot.display())),
+        "{said}"
+    );
+    assert!(said.contains("without the replay's contents"), "{said}");
+    assert_eq!(
+        contents(&dir.0),
+        before,
+        "the refused resume changed the folder"
+    );
+    // The first way on, taken.
+    std::fs::rename(&prev, &snapshot).unwrap();
+    resume_to_the_end(&dir.0);
+}
+
+#[test]
+fn forged_counters_in_the_snapshot_or_learner_state_stop_the_resume() {
+    let dir = TempDir::new("forged");
+    interrupted_run(&dir.0, BUDGET, 2.0, 4);
+    let checkpoints = dir.0.join("checkpoints");
+    let run_dir = dir.0.display().to_string();
+    let forge = |name: &str, edit: &dyn Fn(&mut std::collections::HashMap<String, String>)| {
+        let path = checkpoints.join(name);
+        let good = std::fs::read(&path).unwrap();
+        let forged = protocol::tensorfile::rewrite_meta(&good, |m| edit(m)).unwrap();
+        std::fs::write(&path, forged).unwrap();
+        (path, good)
+    };
+    // 10^14 inserted transitions, a checksum to match, counters consistent
+    // with each other: only the run's own counts can tell.
+    let (path, good) = forge("replay.safetensors", &|m| {
+        m.insert("inserted_transitions".into(), "100000000000000".into());
+        m.insert("inserted_episodes".into(), "10000000000000".into());
+        m.insert("limiter_inserted".into(), "100000000000000".into());
+    });
+    let said = refused(&["launch", "--resume", &run_dir], &dir.0);
+    assert!(said.contains("100000000000000"), "{said}");
+    assert!(said.contains("forged or damaged counter"), "{said}");
+    assert!(said.contains(&path.display().to_string()), "{said}");
+    std::fs::write(&path, good).unwrap();
+
+    let (path, good) = forge("learner-state.safetensors", &|m| {
+        let steps: u64 = m["env_steps"].parse().unwrap();
+        m.insert("env_steps".into(), (steps + 10_000_000).to_string());
+    });
+    let said = refused(&["launch", "--resume", &run_dir], &dir.0);
+    assert!(
+        said.contains("the learner state is damaged or implausible"),
+        "{said}"
+    );
+    assert!(said.contains("forged or damaged counter"), "{said}");
+    std::fs::write(&path, good).unwrap();
+
+    // A flipped bit in the learner's weights: the checksum's case.
+    let path = checkpoints.join("learner-state.safetensors");
+    let mut bytes = std::fs::read(&path).unwrap();
+    let n = bytes.len();
+    bytes[n - 5] ^= 0x40;
+    std::fs::write(&path, &bytes).unwrap();
+    let said = refused(&["launch", "--resume", &run_dir], &dir.0);
+    assert!(said.contains("its checksum"), "{said}");
+    bytes[n - 5] ^= 0x40;
+    std::fs::write(&path, &bytes).unwrap();
+
+    // Put back whole, the run goes on, and counts what its actors took.
+    resume_to_the_end(&dir.0);
+    let last = metrics(&dir.0).last().cloned().unwrap();
+    assert!(last["env_steps"].as_u64().unwrap() < 2 * BUDGET, "{last}");
+}
+
+#[test]
+fn batches_answering_none_of_the_learners_requests_are_all_refused() {
+    let dir = TempDir::new("unrequested");
+    let budget = 400_000u64;
+    let mut child = launch(
+        &dir.0,
+        "bitflip15",
+        &[&format!("run.total_env_steps={budget}")],
+    );
+    assert!(
+        wait_for_lines(&dir.0, 1, Duration::from_secs(300)),
+        "run made no progress"
+    );
+    let cfg = config(&dir.0);
+    let d = cfg.shape().dims;
+    let domain =
+        protocol::transport::Domain::join(&cfg.domain(), cfg.run.run_id, "intruder").unwrap();
+    let b = cfg.learner.batch_size;
+    let len = protocol::batch_len(&d, b);
+    let batches = domain.batch_publisher(len).unwrap();
+    // The learner's wake-up, as the replay rings it for each batch.
+    let wake = domain.notifier(protocol::transport::LEARNER_WAKE).unwrap();
+    // Plausible in every field a batch is checked for: this run, its dims,
+    // rewards and actions in range, env steps no more than replay can have
+    // stored; only no request of the learner asked for it.
+    let mut payload = vec![0.0f32; len];
+    let [o, g, a, r, ..] = protocol::batch_columns(&d, b);
+    payload[o + g + a..o + g + a + r].fill(-1.0);
+    // The normaliser's statistics: means 0, standard deviations 1.
+    let norm = len - 2 * (d.obs + d.goal);
+    payload[norm + d.obs..norm + 2 * d.obs].fill(1.0);
+    payload[norm + 2 * d.obs + d.goal..].fill(1.0);
+    let mut sent = 0u64;
+    for i in 0..3_700u64 {
+        let header = protocol::BatchHeader {
+            env_steps: (i * 50).min(budget / 2),
+            seq: u64::MAX - i,
+            ..protocol::BatchHeader::answering(
+                &protocol::BatchRequest::new(cfg.run.run_id, cfg.run.learner_id, b, 0),
+                &d,
+            )
+        };
+        if let Ok(protocol::transport::Delivery::Delivered(_)) =
+            protocol::transport::send_slice(&batches, header, &payload)
+        {
+            sent += 1;
+            let _ = wake.notify();
+        }
+        // Paced so that the learner reads nearly all of them (its inbox
+        // holds 8 per publisher, the oldest overwritten).
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    assert!(sent >= 3_000, "the flood was delivered: {sent}");
+    let status = wait_timeout(&mut child, Duration::from_secs(600)).expect("the run ended");
+    assert!(status.success());
+    drop((batches, wake, domain));
+    assert_clean(&dir.0);
+    let summary = summary(&dir.0);
+    let refused = summary["rejected_by"]["learner"].as_f64().unwrap();
+    // Those the learner read (its inbox keeps 8 per publisher and drops
+    // the oldest, so not every one) were refused, and none trained on:
+    // every update took a batch the replay served.
+    assert!(
+        refused >= 200.0,
+        "{refused} of the {sent} forged batches refused: {summary}"
+    );
+    let served = summary["sampled_transitions"].as_u64().unwrap() / b as u64;
+    assert!(
+        summary["updates"].as_u64().unwrap() <= served,
+        "an update trained on a batch the replay never served: {summary}"
+    );
+    // The run went to its whole budget, counted by what the actors took.
+    let last = metrics(&dir.0).last().cloned().unwrap();
+    assert!(last["env_steps"].as_u64().unwrap() >= budget, "{last}");
+    assert!(
+        last["env_steps"].as_u64().unwrap() <= last["actor_env_steps"].as_u64().unwrap(),
+        "{last}"
+    );
+}
+
+#[test]
+fn forged_evaluations_and_a_forged_final_snapshot_are_refused() {
+    let dir = TempDir::new("forgedcontrol");
+    let budget = 400_000u64;
+    let mut child = launch(
+        &dir.0,
+        "bitflip15",
+        &[&format!("run.total_env_steps={budget}")],
+    );
+    assert!(
+        wait_for_lines(&dir.0, 2, Duration::from_secs(300)),
+        "run made no progress"
+    );
+    let cfg = config(&dir.0);
+    let domain =
+        protocol::transport::Domain::join(&cfg.domain(), cfg.run.run_id, "intruder").unwrap();
+    // Evaluations under the evaluator's pid (readable in pids/evaluator):
+    // epoch 1,000,001, every test episode a success.
+    let stats = domain.stats_publisher().unwrap();
+    let pid = pid_of(&dir.0, "evaluator") as u32;
+    for i in 0..5u64 {
+        use protocol::Stats;
+        let report = protocol::EvalStats {
+            epoch: 1_000_001 + i,
+            env_steps: budget / 2,
+            success_rate: protocol::Fraction(1.0),
+            policy_version: 1,
+            episodes: 10,
+            ..Default::default()
+        };
+        let mut m = report.message(cfg.run.run_id, 0, u64::MAX - 10 + i);
+        m.pid = pid;
+        protocol::transport::send_value(&stats, m).unwrap();
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    // A FINAL snapshot with the run's learner id, again and again, so that
+    // every actor and the evaluator meet it between the learner's.
+    let version = metrics(&dir.0).last().unwrap()["policy_version"]
+        .as_u64()
+        .unwrap();
+    let (header, payload) = forged_final_snapshot(&cfg, version + 20);
+    let policy = domain.policy_publisher(payload.len()).unwrap();
+    for _ in 0..50 {
+        protocol::transport::send_slice(&policy, header, &payload).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let status = wait_timeout(&mut child, Duration::from_secs(600)).expect("the run ended");
+    assert!(status.success());
+    drop((stats, policy, domain));
+    assert_clean(&dir.0);
+    let lines = metrics(&dir.0);
+    assert_one_line_per_epoch(&lines);
+    let last = lines.last().unwrap();
+    assert!(
+        lines
+            .iter()
+            .all(|l| l["epoch"].as_u64().unwrap() < 1_000_000),
+        "a forged evaluation was written"
+    );
+    // The run went to its budget: no actor or evaluator took the FINAL.
+    assert!(last["env_steps"].as_u64().unwrap() >= budget, "{last}");
+    let summary = summary(&dir.0);
+    assert!(
+        summary["rejected_by"]["launcher"].as_f64().unwrap() >= 5.0,
+        "the forged evaluations were refused and counted: {summary}"
+    );
+    assert!(
+        summary["rejected_by"]["actors"].as_f64().unwrap()
+            + summary["rejected_by"]["evaluator"].as_f64().unwrap()
+            >= 1.0,
+        "the forged snapshot was refused and counted: {summary}"
+    );
+    let log = std::fs::read_to_string(dir.0.join("logs").join("evaluator.log")).unwrap();
+    assert!(log.contains("not signed or tagged"), "{log}");
+}
