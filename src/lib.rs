@@ -58,6 +58,25 @@ pub struct HeadOptions {
 
 /// Where a head keeps its run's join token.
 pub const TOKEN_FILE: &str = "link-token";
+/// Where a run keeps the secret its keys derive from (this user's only).
+pub const KEY_FILE: &str = "run-key";
+
+/// The run's secret: the one a resumed run's first launch made (a run from
+/// before keys existed gets one now), else a new one.
+fn run_secret(run_dir: &std::path::Path, resume: bool) -> Result<protocol::auth::Secret> {
+    let path = run_dir.join(KEY_FILE);
+    if resume && let Ok(text) = std::fs::read_to_string(&path) {
+        return protocol::auth::Secret::from_hex(&text).with_context(|| {
+            format!(
+                "{} is damaged: the run's key; remove it to go on with new keys (a host that joined must join again)",
+                path.display()
+            )
+        });
+    }
+    let secret = protocol::auth::Secret::new()?;
+    protocol::hosts::write_secret(&path, &secret.to_hex())?;
+    Ok(secret)
+}
 
 /// Checks a head's flags against its run, writes the token file, and says
 /// how actor hosts join. Returns the link's flags and the local actors.
@@ -91,7 +110,7 @@ fn head_link(
     protocol::hosts::write_secret(&path, &token)?;
     if local < cfg.run.actors {
         println!(
-            "head of run {}: actors {local}..{} join from actor hosts with\n  hindsight join --head {} --token {token} --first-actor {local} --actors {}",
+            "head of run {}: actors {local}..{} join from actor hosts with\n  HINDSIGHT_TOKEN={token} hindsight join --head {} --first-actor {local} --actors {}\n(the token in the environment, not on the command line, where every user of the host can read it)",
             cfg.domain().trim_end_matches('_'),
             cfg.run.actors,
             h.listen,
@@ -188,12 +207,13 @@ pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
         };
         (cfg, run_dir, first)
     };
-    // This launch's keys (`protocol::auth`): the secret stays in memory;
-    // config.toml gets the public key its processes check snapshots with.
-    let secret = protocol::auth::Secret::new()?;
-    cfg.run.policy_key = protocol::auth::public_key_hex(&secret.policy_signing());
     std::fs::create_dir_all(RunFolder(&run_dir).logs())?;
     std::fs::create_dir_all(RunFolder(&run_dir).pids())?;
+    // The run's keys (`protocol::auth`): config.toml gets the public key its
+    // processes check snapshots with; the secret, kept for a resume (whose
+    // actor hosts still hold the public key), is this user's only.
+    let secret = run_secret(&run_dir, opts.resume)?;
+    cfg.run.policy_key = protocol::auth::public_key_hex(&secret.policy_signing());
     let config_path = run_dir.join(CONFIG);
     protocol::tensorfile::write_atomic(&config_path, cfg.to_toml().as_bytes())?;
     resume::record_launch(&run_dir, &earlier)?;

@@ -101,28 +101,50 @@ pub(crate) fn resumable(run_dir: &Path, overrides: &[String]) -> Result<(RunConf
             cfg.run.total_env_steps
         );
     }
-    let lines = read_lines(&folder.metrics(), true)?;
-    let launches = read_lines(&folder.launches(), false)?.len().max(1);
-    check_checkpoints(&cfg, run_dir, lines.last())?;
+    let metrics = read_lines(&folder.metrics(), true)?;
+    let launches = read_lines(&folder.launches(), false)?;
+    check_checkpoints(&cfg, run_dir, &counted(run_dir, metrics.lines.last()))?;
+    // Every check passed: only now is anything changed.
+    mend(&folder.metrics(), &metrics)?;
+    mend(&folder.launches(), &launches)?;
     Ok((
         cfg,
         Earlier {
-            launch: launches as u32,
-            lines,
+            launch: launches.lines.len().max(1) as u32,
+            lines: metrics.lines,
         },
     ))
 }
 
-/// The JSON lines of an append-only file. A launcher killed mid-write may
-/// have left its last line cut short: that line is cut off the file (the
-/// only change ever made to it), so appended lines start clean. Any other
-/// line that is not JSON (an object, with an `epoch` in `metrics.jsonl`)
-/// is damage, refused by line number.
-fn read_lines(path: &Path, metrics: bool) -> Result<Vec<serde_json::Value>> {
-    let Ok(bytes) = std::fs::read(path) else {
-        return Ok(Vec::new());
+/// The JSON lines of an append-only file, and how its end is to be mended
+/// before lines are appended to it.
+#[derive(Debug)]
+struct Lines {
+    lines: Vec<serde_json::Value>,
+    mend: Mend,
+}
+
+#[derive(Debug)]
+enum Mend {
+    Nothing,
+    /// A launcher killed mid-write left the last line cut short: cut the
+    /// file back to this many bytes (the only change ever made to it).
+    CutTo(u64),
+    /// The last line is whole but lacks its newline.
+    Newline,
+}
+
+/// Reads an append-only file of JSON lines (objects, with an `epoch` in
+/// `metrics.jsonl`). Any line but the last that is not one is damage,
+/// refused by line number. Changes nothing: see [`mend`].
+fn read_lines(path: &Path, metrics: bool) -> Result<Lines> {
+    let mut out = Lines {
+        lines: Vec::new(),
+        mend: Mend::Nothing,
     };
-    let mut lines = Vec::new();
+    let Ok(bytes) = std::fs::read(path) else {
+        return Ok(out);
+    };
     let mut start = 0;
     let mut number = 0;
     while start < bytes.len() {
@@ -134,20 +156,16 @@ fn read_lines(path: &Path, metrics: bool) -> Result<Vec<serde_json::Value>> {
             .filter(|v| v.is_object() && (!metrics || v["epoch"].is_u64()));
         match (parsed, end) {
             (Some(v), Some(e)) => {
-                lines.push(v);
+                out.lines.push(v);
                 start += e + 1;
             }
-            // The last line, cut short (no newline yet).
-            (_, None) => {
-                eprintln!(
-                    "{}: its last line, cut short by the end of the last launch, is dropped",
-                    path.display()
-                );
-                std::fs::OpenOptions::new()
-                    .write(true)
-                    .open(path)
-                    .and_then(|f| f.set_len(start as u64).and_then(|()| f.sync_all()))
-                    .with_context(|| format!("cannot cut {}", path.display()))?;
+            (Some(v), None) => {
+                out.lines.push(v);
+                out.mend = Mend::Newline;
+                break;
+            }
+            (None, None) => {
+                out.mend = Mend::CutTo(start as u64);
                 break;
             }
             (None, Some(_)) => bail!(
@@ -157,32 +175,46 @@ fn read_lines(path: &Path, metrics: bool) -> Result<Vec<serde_json::Value>> {
             ),
         }
     }
-    Ok(lines)
+    Ok(out)
+}
+
+/// Mends the end of a file [`read_lines`] read, so appended lines start
+/// clean: done only once every check of the resume has passed.
+fn mend(path: &Path, lines: &Lines) -> Result<()> {
+    use std::io::Write;
+    let done = match lines.mend {
+        Mend::Nothing => return Ok(()),
+        Mend::CutTo(len) => {
+            eprintln!(
+                "{}: its last line, cut short by the end of the last launch, is dropped",
+                path.display()
+            );
+            std::fs::OpenOptions::new()
+                .write(true)
+                .open(path)
+                .and_then(|f| f.set_len(len).and_then(|()| f.sync_all()))
+        }
+        Mend::Newline => std::fs::OpenOptions::new()
+            .append(true)
+            .open(path)
+            .and_then(|mut f| f.write_all(b"\n").and_then(|()| f.sync_all())),
+    };
+    done.with_context(|| format!("cannot mend the end of {}", path.display()))
 }
 
 /// The learner state and the replay snapshot, each read and checked as its
 /// process will read it, and their counters against what the actors' count
 /// allows: at most a few epochs past the last metrics line.
-fn check_checkpoints(
-    cfg: &RunConfig,
-    run_dir: &Path,
-    last: Option<&serde_json::Value>,
-) -> Result<()> {
+fn check_checkpoints(cfg: &RunConfig, run_dir: &Path, counted: &Counted) -> Result<()> {
     let folder = RunFolder(run_dir);
-    let counted = last.map_or(0, |l| {
-        ["actor_env_steps", "env_steps"]
-            .iter()
-            .filter_map(|k| l[k].as_u64())
-            .max()
-            .unwrap_or(0)
-    });
-    let in_flight = cfg.env_step_ceiling() - cfg.run.total_env_steps;
-    let allowed = counted + 3 * cfg.run.epoch_env_steps + in_flight;
+    let allowed = counted.allowed(cfg);
     let beyond = |path: &Path, steps: u64| -> Result<()> {
         if steps > allowed {
             bail!(
-                "{} claims {steps} env steps, but the run's actors had counted {counted} at its last metrics line: a forged or damaged counter",
-                path.display()
+                "{} claims {steps} env steps, but the run's actors had counted {} {}: a forged or damaged counter (or an evaluator that fell far behind)",
+                path.display(),
+                counted.steps,
+                counted.at
             );
         }
         Ok(())
@@ -228,6 +260,50 @@ fn check_checkpoints(
         }
     }
     Ok(())
+}
+
+/// The most env steps a run's records say its actors took, and where.
+struct Counted {
+    steps: u64,
+    at: &'static str,
+}
+
+impl Counted {
+    /// What a snapshot or state written after that record may count: three
+    /// epochs more (the evaluator writes a line per epoch, a little behind)
+    /// and what actors can still deliver.
+    fn allowed(&self, cfg: &RunConfig) -> u64 {
+        let in_flight = cfg.env_step_ceiling() - cfg.run.total_env_steps;
+        self.steps + 3 * cfg.run.epoch_env_steps + in_flight
+    }
+}
+
+/// The larger of the last metrics line's counts and a summary's (a run
+/// that failed, its evaluator gone, counted on after its last line).
+fn counted(run_dir: &Path, last: Option<&serde_json::Value>) -> Counted {
+    let most = |v: &serde_json::Value| {
+        ["actor_env_steps", "env_steps"]
+            .iter()
+            .filter_map(|k| v[k].as_u64())
+            .max()
+            .unwrap_or(0)
+    };
+    let line = last.map_or(0, most);
+    let summary = std::fs::read_to_string(RunFolder(run_dir).summary())
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .map_or(0, |s| most(&s));
+    if summary > line {
+        Counted {
+            steps: summary,
+            at: "by the end of its last launch",
+        }
+    } else {
+        Counted {
+            steps: line,
+            at: "at its last metrics line",
+        }
+    }
 }
 
 /// Why a resume stops at a damaged `path`, with the ways on: the copy kept
@@ -306,9 +382,20 @@ mod tests {
     fn a_cut_last_line_is_cut_off_and_the_rest_left_byte_for_byte() {
         let dir = scratch("cut");
         let path = dir.join(protocol::run_folder::METRICS);
-        std::fs::write(&path, format!("{LINES}{{\"epoch\": 4, \"env_")).unwrap();
+        let cut = format!("{LINES}{{\"epoch\": 4, \"env_");
+        std::fs::write(&path, &cut).unwrap();
         let lines = read_lines(&path, true).unwrap();
-        assert_eq!(lines.len(), 3);
+        assert_eq!(lines.lines.len(), 3);
+        // Nothing changes before every check has passed; then only the cut line goes.
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), cut);
+        mend(&path, &lines).unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), LINES);
+        // A whole last line without its newline is kept, and gets one.
+        let whole = LINES.trim_end();
+        std::fs::write(&path, whole).unwrap();
+        let lines = read_lines(&path, true).unwrap();
+        assert_eq!(lines.lines.len(), 3);
+        mend(&path, &lines).unwrap();
         assert_eq!(std::fs::read_to_string(&path).unwrap(), LINES);
         // A damaged line that is not the last is refused by number.
         std::fs::write(&path, LINES.replace("{\"epoch\":2", "{\"epXch\":2")).unwrap();
@@ -317,6 +404,32 @@ mod tests {
             e.contains("line 2 is not a line the launcher writes"),
             "{e}"
         );
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn a_count_may_run_three_epochs_past_the_actors_last_and_a_failed_runs_summary_counts() {
+        let cfg = RunConfig::load("push", &[]).unwrap();
+        let dir = scratch("counted");
+        let line: serde_json::Value =
+            serde_json::json!({"epoch": 8, "env_steps": 40_000, "actor_env_steps": 40_500});
+        let c = counted(&dir, Some(&line));
+        assert_eq!((c.steps, c.at), (40_500, "at its last metrics line"));
+        let in_flight = cfg.env_step_ceiling() - cfg.run.total_env_steps;
+        assert_eq!(
+            c.allowed(&cfg),
+            40_500 + 3 * cfg.run.epoch_env_steps + in_flight
+        );
+        // Within the budget's ceiling, but far beyond what the actors took.
+        assert!(c.allowed(&cfg) < cfg.env_step_ceiling() / 2);
+        std::fs::write(
+            dir.join(protocol::run_folder::SUMMARY),
+            "{\"outcome\": \"failed\", \"actor_env_steps\": 90000}",
+        )
+        .unwrap();
+        let c = counted(&dir, Some(&line));
+        assert_eq!((c.steps, c.at), (90_000, "by the end of its last launch"));
+        assert_eq!(counted(&scratch("none"), None).steps, 0);
         std::fs::remove_dir_all(dir).unwrap();
     }
 
@@ -361,13 +474,18 @@ mod tests {
                 bytes[i] ^= xor;
             }
             std::fs::write(&path, &bytes).unwrap();
-            let read = read_lines(&path, true);
-            let after = std::fs::read(&path).unwrap();
-            prop_assert!(bytes.starts_with(&after));
-            if let Ok(lines) = read {
-                prop_assert!(lines.iter().all(|l| l["epoch"].is_u64()));
-                prop_assert!(lines.len() <= 3);
+            if let Ok(lines) = read_lines(&path, true) {
+                prop_assert_eq!(std::fs::read(&path).unwrap(), bytes.clone());
+                mend(&path, &lines).unwrap();
+                let after = std::fs::read(&path).unwrap();
+                // Lost at most a cut last line; gained at most a newline.
+                let kept = after.strip_suffix(b"\n").unwrap_or(&after);
+                prop_assert!(bytes.starts_with(kept));
+                prop_assert!(lines.lines.iter().all(|l| l["epoch"].is_u64()));
+                prop_assert!(lines.lines.len() <= 3);
                 prop_assert!(after.is_empty() || after.ends_with(b"\n"));
+            } else {
+                prop_assert_eq!(std::fs::read(&path).unwrap(), bytes);
             }
         }
     }

@@ -410,7 +410,9 @@ impl<'a> Supervisor<'a> {
             let Some(line) = self.agg.take(s.payload()) else {
                 continue;
             };
-            writeln!(self.metrics, "{}", line.json)
+            // One write per line, so a kill cuts at most the last one.
+            self.metrics
+                .write_all(format!("{}\n", line.json).as_bytes())
                 .and_then(|()| self.metrics.flush())
                 .with_context(|| {
                     format!("cannot write {}", self.run_dir.join(METRICS).display())

@@ -176,6 +176,22 @@ fn forged_counters_in_the_snapshot_or_learner_state_stop_the_resume() {
     assert!(said.contains("forged or damaged counter"), "{said}");
     std::fs::write(&path, good).unwrap();
 
+    // Within what the budget allows, but far past what the actors had
+    // taken at the last metrics line.
+    let took = metrics(&dir.0).last().unwrap()["actor_env_steps"]
+        .as_u64()
+        .unwrap();
+    assert!(took + 100_000 < BUDGET, "room below the budget");
+    let (path, good) = forge("replay.safetensors", &|m| {
+        let (steps, episodes) = (took + 100_000, (took + 100_000) / 15 + 1);
+        m.insert("inserted_transitions".into(), steps.to_string());
+        m.insert("inserted_episodes".into(), episodes.to_string());
+    });
+    let said = refused(&["launch", "--resume", &run_dir], &dir.0);
+    assert!(said.contains("at its last metrics line"), "{said}");
+    assert!(said.contains(&path.display().to_string()), "{said}");
+    std::fs::write(&path, good).unwrap();
+
     // A flipped bit in the learner's weights: the checksum's case.
     let path = checkpoints.join("learner-state.safetensors");
     let mut bytes = std::fs::read(&path).unwrap();
@@ -313,10 +329,16 @@ fn forged_evaluations_and_a_forged_final_snapshot_are_refused() {
     let version = metrics(&dir.0).last().unwrap()["policy_version"]
         .as_u64()
         .unwrap();
-    let (header, payload) = forged_final_snapshot(&cfg, version + 20);
+    let (header, payload) = forged_final_snapshot(&cfg, version);
     let policy = domain.policy_publisher(payload.len()).unwrap();
-    for _ in 0..50 {
-        protocol::transport::send_slice(&policy, header, &payload).unwrap();
+    // Versions ahead of what the receivers hold by now, as close as the
+    // learner's next ones (the last line's may lag by an epoch).
+    for i in 0..50 {
+        let h = protocol::PolicyHeader {
+            version: version + 20 + 5 * i,
+            ..header
+        };
+        protocol::transport::send_slice(&policy, h, &payload).unwrap();
         std::thread::sleep(Duration::from_millis(20));
     }
     let status = wait_timeout(&mut child, Duration::from_secs(600)).expect("the run ended");

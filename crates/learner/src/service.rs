@@ -270,7 +270,9 @@ impl<'a> Learner<'a> {
             rejects: RejectCounter::default(),
             in_flight: 0,
             outstanding: std::collections::VecDeque::new(),
-            seq: 0,
+            // A learner started again must not take the answers to its
+            // predecessor's requests still queued at the replay for its own.
+            seq: (protocol::now_ns() ^ (std::process::id() as u64) << 32) >> 1,
             last_batch: Instant::now(),
             waited: Duration::ZERO,
             latencies: Vec::with_capacity(1024),
@@ -400,7 +402,6 @@ impl<'a> Learner<'a> {
             else {
                 break;
             };
-            got = true;
             if let Some(key) = &protocol::auth::keys().batch
                 && !protocol::auth::is_tagged(
                     sample.user_header(),
@@ -421,6 +422,9 @@ impl<'a> Learner<'a> {
                 continue;
             };
             self.outstanding.remove(at);
+            // Only an answer counts as one: a flood of others must not keep
+            // the learner from asking again (`wait`) after a replay's death.
+            got = true;
             self.in_flight = self.in_flight.saturating_sub(1);
             self.last_batch = Instant::now();
             if !self.train_on(sample.user_header(), sample.payload())? {

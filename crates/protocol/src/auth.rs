@@ -35,12 +35,25 @@ pub type Signature = [u64; 8];
 /// What a process reads on its standard input to get its keys.
 pub const KEYS_LINE: &str = "hindsight-keys-1";
 
-/// The bytes of a message header, for tagging: `T` must be `repr(C)`
-/// without padding (every header's size is pinned by a test), and the
-/// tag's own field zeroed by the caller.
-pub fn header_bytes<T: Copy>(h: &T) -> &[u8] {
-    // SAFETY: T is a plain repr(C) struct of integers without padding (the
-    // headers' sizes are asserted in tests), so every byte is initialised.
+/// A message header whose every byte is a field's: `repr(C)`, of integers
+/// (and arrays of them), without padding.
+///
+/// # Safety
+/// Implement it only for such a type; `messages.rs` pins each one's size
+/// to the sum of its fields.
+pub unsafe trait Plain: Copy {}
+
+// SAFETY: each is repr(C) of u32/u64/f64 fields and arrays of them, its
+// size pinned to the sum of its fields in `messages.rs`'s tests.
+unsafe impl Plain for crate::PolicyHeader {}
+unsafe impl Plain for crate::BatchRequest {}
+unsafe impl Plain for crate::BatchHeader {}
+unsafe impl Plain for crate::StatsMsg {}
+
+/// The bytes of a message header, for tagging (the caller zeroes the
+/// tag's own field first).
+pub fn header_bytes<T: Plain>(h: &T) -> &[u8] {
+    // SAFETY: `Plain` types have no padding, so every byte is initialised.
     unsafe { std::slice::from_raw_parts(h as *const T as *const u8, std::mem::size_of::<T>()) }
 }
 
@@ -51,7 +64,7 @@ pub fn payload_bytes(p: &[f32]) -> &[u8] {
 }
 
 /// A header that carries a tag of itself (with the tag 0) and its payload.
-pub trait Tagged: Copy {
+pub trait Tagged: Plain {
     fn tag_mut(&mut self) -> &mut Tag;
 }
 
@@ -103,6 +116,18 @@ impl Secret {
         std::fs::File::open("/dev/urandom")
             .and_then(|mut f| f.read_exact(&mut b))
             .context("no randomness for the run's keys (/dev/urandom)")?;
+        Ok(Secret(b))
+    }
+
+    /// As a run folder keeps it (`RUN/run-key`, this user's only).
+    pub fn to_hex(&self) -> String {
+        hex(&self.0)
+    }
+
+    pub fn from_hex(text: &str) -> Result<Secret> {
+        let b: [u8; 32] = unhex(text.trim())?
+            .try_into()
+            .map_err(|_| anyhow::anyhow!("a run key is 64 hex digits"))?;
         Ok(Secret(b))
     }
 

@@ -198,7 +198,9 @@ fn write_durably(path: &Path, bytes: &[u8], keep_previous: bool) -> Result<()> {
     if keep_previous && path.exists() {
         let prev = previous_of(path);
         let _ = std::fs::remove_file(&prev);
+        // A link costs no copy; a filesystem without links gets a copy.
         std::fs::hard_link(path, &prev)
+            .or_else(|_| std::fs::copy(path, &prev).map(|_| ()))
             .with_context(|| format!("cannot keep {} as {}", path.display(), prev.display()))?;
     }
     std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
