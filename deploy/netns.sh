@@ -7,7 +7,8 @@
 #   deploy/netns.sh restore NAME     # and up again
 #   deploy/netns.sh head NAME CMD…   # CMD in NAMEa
 #   deploy/netns.sh host NAME CMD…   # CMD in NAMEb, with a /dev/shm and an
-#                                    # iceoryx2 folder of its own, so that the
+#                                    # iceoryx2 folder (/tmp/hindsight-UID)
+#                                    # of its own, so that the
 #                                    # two hosts share nothing but the link;
 #                                    # with HS_SHM_REPORT=FILE it writes there
 #                                    # what CMD left in them
@@ -40,13 +41,14 @@ host)
     # A mount namespace of its own: a private /dev/shm and iceoryx2 folder.
     exec ip netns exec "$b" unshare --mount --propagation private bash -c '
         mount -t tmpfs -o mode=1777 hs-host-shm /dev/shm
-        mkdir -p /tmp/iceoryx2
-        mount -t tmpfs -o mode=1777 hs-host-iox2 /tmp/iceoryx2
+        iox=/tmp/hindsight-$(id -u)
+        mkdir -p -m 0700 "$iox"
+        mount -t tmpfs -o mode=0700 hs-host-iox2 "$iox"
         set +e
         "$@"
         rc=$?
         if [ -n "${HS_SHM_REPORT:-}" ]; then
-            (ls -A /dev/shm; find /tmp/iceoryx2 -type f) > "$HS_SHM_REPORT" 2>&1
+            (ls -A /dev/shm; find "$iox" -type f) > "$HS_SHM_REPORT" 2>&1
         fi
         exit $rc' host "$@"
     ;;

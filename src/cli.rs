@@ -48,7 +48,8 @@ enum Cmd {
         #[arg(long, default_value = "runs")]
         runs: PathBuf,
         /// Head of a run that spans hosts: listen for actor hosts on this
-        /// zenoh endpoint, e.g. `tcp/0.0.0.0:7447` (see `hindsight join`).
+        /// zenoh endpoint, e.g. `tls/10.0.0.1:7447`, the address they
+        /// connect to (see `hindsight join`).
         #[arg(long)]
         listen: Option<String>,
         /// With --listen: the actors this host runs itself, ids 0..K; the
@@ -60,6 +61,10 @@ enum Cmd {
         /// folder's link-token].
         #[arg(long, requires = "listen")]
         token: Option<String>,
+        /// With --listen: plain TCP (a tcp/ endpoint) instead of TLS:
+        /// nothing encrypted, the head not authenticated.
+        #[arg(long, requires = "listen")]
+        plain_tcp: bool,
         #[command(flatten)]
         runner: Runner,
     },
@@ -67,12 +72,20 @@ enum Cmd {
     /// the network, waits for the head if it is not there (yet), and ends
     /// with the run.
     Join {
-        /// The head's endpoint, e.g. `tcp/10.0.0.1:7447`.
+        /// The head's endpoint, e.g. `tls/10.0.0.1:7447`.
         #[arg(long)]
         head: String,
         /// The run's join token, as the head printed it (or set HINDSIGHT_TOKEN).
         #[arg(long)]
         token: Option<String>,
+        /// The SHA-256 of the head's certificate, as the head printed it:
+        /// a head with another certificate is refused.
+        #[arg(long, required_unless_present = "plain_tcp")]
+        cert_sha256: Option<String>,
+        /// Plain TCP (a tcp/ endpoint) instead of TLS: nothing encrypted,
+        /// the head not authenticated.
+        #[arg(long, conflicts_with = "cert_sha256")]
+        plain_tcp: bool,
         /// Actors to run here.
         #[arg(long)]
         actors: usize,
@@ -270,6 +283,7 @@ pub fn main() -> ExitCode {
             listen,
             local_actors,
             token,
+            plain_tcp,
             runner,
         } => {
             let opts = crate::LaunchOptions {
@@ -284,6 +298,7 @@ pub fn main() -> ExitCode {
                     listen,
                     local_actors,
                     token,
+                    plain_tcp,
                 }),
             };
             outcome(crate::launch(&opts).map(|(o, _)| o))
@@ -291,6 +306,9 @@ pub fn main() -> ExitCode {
         Cmd::Join {
             head,
             token,
+            cert_sha256,
+            // clap's: a join without --cert-sha256 is one over plain TCP.
+            plain_tcp: _,
             actors,
             first_actor,
             run_dir,
@@ -305,6 +323,7 @@ pub fn main() -> ExitCode {
             let o = crate::join::JoinOptions {
                 head,
                 token,
+                cert_sha256,
                 actors,
                 first_actor,
                 run_dir,

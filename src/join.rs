@@ -15,9 +15,11 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 pub struct JoinOptions {
-    /// The head's zenoh endpoint, `tcp/ADDR:PORT`.
+    /// The head's zenoh endpoint, `tls/ADDR:PORT` (`tcp/` with plain TCP).
     pub head: String,
     pub token: String,
+    /// The SHA-256 of the head's certificate; None: plain TCP.
+    pub cert_sha256: Option<String>,
     /// Actors to run, with ids `first_actor..first_actor + actors`.
     pub actors: usize,
     pub first_actor: usize,
@@ -25,6 +27,22 @@ pub struct JoinOptions {
     pub runs_root: PathBuf,
     pub bin_dir: Option<PathBuf>,
     pub quiet: bool,
+}
+
+/// The exit status of a link that refused the head it reached
+/// (`link::HEAD_REFUSED_EXIT`): not restarted.
+const HEAD_REFUSED_EXIT: i32 = 77;
+
+/// The last line of a log that holds `word`, without its log prefix.
+fn last_line_with(log: &Path, word: &str) -> Option<String> {
+    let text = std::fs::read_to_string(log).ok()?;
+    let line = text.lines().rev().find(|l| l.contains(word))?;
+    Some(
+        line.split_once("link: ")
+            .map_or(line, |(_, m)| m)
+            .trim()
+            .to_string(),
+    )
 }
 
 /// How often an actor host says how it stands.
@@ -62,6 +80,14 @@ impl Host {
                 continue;
             }
             let log = self.log_dir.join(format!("{}.log", r.name()));
+            if *r == Role::Link && status.code() == Some(HEAD_REFUSED_EXIT) {
+                bail!(
+                    "{} (see {})",
+                    last_line_with(&log, "refused")
+                        .unwrap_or_else(|| "the link refused the head".into()),
+                    log.display()
+                );
+            }
             let Some(delay) = p.crashed() else {
                 bail!(
                     "{} keeps failing ({status}); giving up after {MAX_RESTARTS} restarts in a row; see {}",
@@ -106,8 +132,21 @@ impl Host {
 /// Joins the run of the head at `o.head` with `o.actors` actors, until the
 /// run's final policy or a termination signal.
 pub fn join(o: &JoinOptions) -> Result<Outcome> {
-    protocol::hosts::check_endpoint("--head", &o.head)?;
+    let (ipc_dir, ipc_dir_made) = transport::choose_ipc_dir()?;
+    let result = join_in(o);
+    if ipc_dir_made {
+        let _ = std::fs::remove_dir_all(&ipc_dir);
+    }
+    result
+}
+
+fn join_in(o: &JoinOptions) -> Result<Outcome> {
+    protocol::hosts::check_endpoint("--head", &o.head, o.cert_sha256.is_none())?;
     protocol::hosts::check_token(&o.token).context("--token")?;
+    match &o.cert_sha256 {
+        Some(fp) => protocol::hosts::check_fingerprint(fp)?,
+        None => eprintln!("{}", protocol::hosts::PLAIN_TCP_WARNING),
+    }
     if o.actors == 0 {
         bail!("--actors 0: an actor host runs at least one actor");
     }
@@ -150,12 +189,19 @@ pub fn join(o: &JoinOptions) -> Result<Outcome> {
             incarnation_base: (crate::random_run_id() as u32)
                 & !(supervisor::INCARNATIONS_PER_LAUNCH - 1),
             link: Some(LinkArgs {
-                args: vec![
+                args: [
                     "--head".into(),
                     o.head.clone(),
                     "--token-file".into(),
                     token_file.display().to_string(),
-                ],
+                ]
+                .into_iter()
+                .chain(match &o.cert_sha256 {
+                    Some(fp) => ["--cert-sha256".to_string(), fp.clone()],
+                    None => ["--plain-tcp".to_string(), String::new()],
+                })
+                .filter(|a| !a.is_empty())
+                .collect(),
                 actors_remote: true,
             }),
             keys: supervisor::RunKeys {

@@ -47,13 +47,15 @@ pub struct LaunchOptions {
 
 /// A head's link to its actor hosts.
 pub struct HeadOptions {
-    /// The zenoh endpoint it listens on, `tcp/ADDR:PORT`.
+    /// The zenoh endpoint it listens on, `tls/ADDR:PORT`.
     pub listen: String,
     /// Actors this host runs itself (ids `0..local_actors`); the run's
     /// others join from actor hosts. None: all of them.
     pub local_actors: Option<usize>,
     /// The join token; None: a new random one (a resumed run keeps its own).
     pub token: Option<String>,
+    /// Plain TCP instead of TLS (`--plain-tcp`).
+    pub plain_tcp: bool,
 }
 
 /// Where a head keeps its run's join token.
@@ -86,7 +88,7 @@ fn head_link(
     run_dir: &std::path::Path,
     bin_dir: &std::path::Path,
 ) -> Result<supervisor::HeadLink> {
-    protocol::hosts::check_endpoint("--listen", &h.listen)?;
+    protocol::hosts::check_endpoint("--listen", &h.listen, h.plain_tcp)?;
     let local = h.local_actors.unwrap_or(cfg.run.actors);
     if local > cfg.run.actors {
         bail!(
@@ -108,9 +110,28 @@ fn head_link(
     };
     protocol::hosts::check_token(&token).context("--token")?;
     protocol::hosts::write_secret(&path, &token)?;
+    let mut args = vec![
+        "--listen".into(),
+        h.listen.clone(),
+        "--token-file".into(),
+        path.display().to_string(),
+    ];
+    let security = if h.plain_tcp {
+        eprintln!("{}", protocol::hosts::PLAIN_TCP_WARNING);
+        args.push("--plain-tcp".into());
+        "--plain-tcp".to_string()
+    } else {
+        let (cert, key) = (run_dir.join(CERT_FILE), run_dir.join(CERT_KEY_FILE));
+        let fp = head_certificate(bin_dir, &h.listen, &cert, &key)?;
+        for (flag, file) in [("--cert", &cert), ("--key", &key)] {
+            args.push(flag.into());
+            args.push(file.display().to_string());
+        }
+        format!("--cert-sha256 {fp}")
+    };
     if local < cfg.run.actors {
         println!(
-            "head of run {}: actors {local}..{} join from actor hosts with\n  HINDSIGHT_TOKEN={token} hindsight join --head {} --first-actor {local} --actors {}\n(the token in the environment, not on the command line, where every user of the host can read it)",
+            "head of run {}: actors {local}..{} join from actor hosts with\n  HINDSIGHT_TOKEN={token} hindsight join --head {} {security} --first-actor {local} --actors {}\n(the token in the environment, not on the command line, where every user of the host can read it)",
             cfg.domain().trim_end_matches('_'),
             cfg.run.actors,
             h.listen,
@@ -119,14 +140,41 @@ fn head_link(
     }
     Ok(supervisor::HeadLink {
         token: token.clone(),
-        args: vec![
-            "--listen".into(),
-            h.listen.clone(),
-            "--token-file".into(),
-            path.display().to_string(),
-        ],
+        args,
         local_actors: local,
     })
+}
+
+/// Where a head keeps its certificate for the link, and the key (this
+/// user's only): kept for a resume, so its fingerprint stays.
+pub const CERT_FILE: &str = "link-cert.pem";
+pub const CERT_KEY_FILE: &str = "link-key.pem";
+
+/// The fingerprint of the head's certificate for `listen`, made (or kept)
+/// by the link binary, which holds the TLS stack.
+fn head_certificate(
+    bin_dir: &std::path::Path,
+    listen: &str,
+    cert: &std::path::Path,
+    key: &std::path::Path,
+) -> Result<String> {
+    let out = std::process::Command::new(bin_dir.join("link"))
+        .args(["--make-cert", "--listen", listen])
+        .arg("--cert")
+        .arg(cert)
+        .arg("--key")
+        .arg(key)
+        .stdin(std::process::Stdio::null())
+        .output()
+        .context("cannot run the link to make the head's certificate")?;
+    let fp = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    if !out.status.success() || fp.len() != 64 {
+        bail!(
+            "cannot make the head's certificate: {}",
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+    }
+    Ok(fp)
 }
 
 fn random_run_id() -> u64 {
@@ -175,6 +223,15 @@ fn timestamp() -> String {
 
 /// Runs one training run to its end. Returns how it ended and its folder.
 pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
+    let (ipc_dir, ipc_dir_made) = transport::choose_ipc_dir()?;
+    let result = launch_in(opts);
+    if ipc_dir_made {
+        let _ = std::fs::remove_dir_all(&ipc_dir);
+    }
+    result
+}
+
+fn launch_in(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
     // A run killed outright (launcher included) could not clean up: do it now.
     for d in transport::remove_stale_domains() {
         eprintln!(

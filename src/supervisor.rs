@@ -278,6 +278,10 @@ impl Spawner {
             // over the cores: one each, learner.threads for the learner.
             .env("RAYON_NUM_THREADS", threads.to_string())
             .env("MATMUL_NUM_THREADS", "1");
+        // The iceoryx2 folder the launcher chose (`transport::choose_ipc_dir`).
+        if let Ok(d) = transport::ipc_dir() {
+            cmd.env(transport::IPC_DIR_ENV, d);
+        }
         // The child dies with us, so no process outlives the launcher, even
         // after a kill -9.
         dies_with_parent(&mut cmd, libc::SIGKILL);

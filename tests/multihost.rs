@@ -1,16 +1,18 @@
 //! A run across two hosts: the head (replay, learner, evaluator, no actor
 //! of its own) in one network namespace, an actor host with every training
 //! actor in another, with a /dev/shm of its own; they share nothing but the
-//! zenoh link over a veth pair (`deploy/netns.sh`). Mid-run the link goes
-//! down and comes back. Needs root for the namespaces; skipped, with the
-//! reason printed, where they cannot be made.
+//! zenoh link over TLS on a veth pair (`deploy/netns.sh`). Mid-run the link
+//! goes down and comes back; two more hosts try to join, one with another
+//! certificate's fingerprint, one with another token, and are refused.
+//! Needs root for the namespaces; skipped, with the reason printed, where
+//! they cannot be made.
 
 mod common;
 use common::*;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-const HEAD: &str = "tcp/10.201.0.1:7447";
+const HEAD: &str = "tls/10.201.0.1:7447";
 const TOKEN: &str = "0123456789abcdef0123456789abcdef";
 /// More than bit flipping n = 15 needs (about 30,000), so that the run is
 /// still going when the link comes back.
@@ -42,7 +44,9 @@ impl Hosts {
         }
     }
 
-    fn spawn(&self, side: &str, args: &[&str], env: &[(&str, String)]) -> Child {
+    /// `hindsight ARGS…` on one side (`head`, or `host`: an actor host of
+    /// its own, with a /dev/shm of its own), its output passed through.
+    fn command(&self, side: &str, args: &[&str]) -> Command {
         let mut cmd = Command::new(repo_root().join("deploy/netns.sh"));
         cmd.arg(side)
             .arg(&self.0)
@@ -52,6 +56,11 @@ impl Hosts {
             .stdin(Stdio::null())
             .stdout(Stdio::inherit())
             .stderr(Stdio::inherit());
+        cmd
+    }
+
+    fn spawn(&self, side: &str, args: &[&str], env: &[(&str, String)]) -> Child {
+        let mut cmd = self.command(side, args);
         for (k, v) in env {
             cmd.env(k, v);
         }
@@ -79,44 +88,55 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
     let report = host_dir.0.join("shm-left.txt");
     let budget = format!("run.total_env_steps={BUDGET}");
     let run_dir = host_dir.0.join("run");
-    let mut host = hosts.spawn(
-        "host",
-        &[
+    // The head first: the join command carries its certificate's fingerprint.
+    let mut head = hosts
+        .command(
+            "head",
+            &[
+                "launch",
+                "--preset",
+                "bitflip15",
+                "--run-dir",
+                head_dir.0.to_str().unwrap(),
+                "--listen",
+                HEAD,
+                "--local-actors",
+                "0",
+                "--token",
+                TOKEN,
+                "--quiet",
+                "--set",
+                &budget,
+            ],
+        )
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("start the head");
+    let pin = fingerprint_printed(&mut head);
+    let join = |pin: &str, token: &str, dir: &std::path::Path| -> Vec<String> {
+        [
             "join",
             "--head",
             HEAD,
             "--token",
-            TOKEN,
+            token,
+            "--cert-sha256",
+            pin,
             "--first-actor",
             "0",
             "--actors",
             "2",
             "--run-dir",
-            run_dir.to_str().unwrap(),
-        ],
+            dir.to_str().unwrap(),
+        ]
+        .map(String::from)
+        .to_vec()
+    };
+    let args = join(&pin, TOKEN, &run_dir);
+    let mut host = hosts.spawn(
+        "host",
+        &args.iter().map(String::as_str).collect::<Vec<_>>(),
         &[("HS_SHM_REPORT", report.display().to_string())],
-    );
-    // The actor host starts first and waits for its head.
-    std::thread::sleep(Duration::from_secs(3));
-    let mut head = hosts.spawn(
-        "head",
-        &[
-            "launch",
-            "--preset",
-            "bitflip15",
-            "--run-dir",
-            head_dir.0.to_str().unwrap(),
-            "--listen",
-            HEAD,
-            "--local-actors",
-            "0",
-            "--token",
-            TOKEN,
-            "--quiet",
-            "--set",
-            &budget,
-        ],
-        &[],
     );
     assert!(
         wait_for_lines(&head_dir.0, 2, Duration::from_secs(300)),
@@ -132,6 +152,47 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
         .status()
         .unwrap();
     assert!(intruder.success(), "the intruder sent its episodes");
+    // Two more hosts: one given another certificate's fingerprint (a head
+    // posing as this one, as that host sees it) is refused at once, by
+    // name; one with another token is refused by the head, and gets no
+    // configuration in the 20 s it tries.
+    let wrong_pin = host_dir.0.join("wrong-pin");
+    let args = join(&"0".repeat(64), TOKEN, &wrong_pin);
+    let pinned = hosts
+        .command("host", &args.iter().map(String::as_str).collect::<Vec<_>>())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let wrong_token = host_dir.0.join("wrong-token");
+    let mut args = vec!["-s".to_string(), "TERM".into(), "20".into()];
+    args.push(bin_dir().join("hindsight").display().to_string());
+    args.extend(join(&pin, &"f".repeat(32), &wrong_token));
+    let mut tokened = Command::new(repo_root().join("deploy/netns.sh"))
+        .args(["host", &hosts.0, "timeout"])
+        .args(&args)
+        .stdin(Stdio::null())
+        .spawn()
+        .unwrap();
+    let out = pinned.wait_with_output().unwrap();
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "a wrong fingerprint was accepted: {said}"
+    );
+    assert!(
+        said.contains("refused the head") && said.contains(&pin),
+        "the refusal names the head's certificate: {said}"
+    );
+    assert!(!wrong_pin.join("config.toml").exists());
+    let status = wait_timeout(&mut tokened, Duration::from_secs(60)).expect("timeout stops it");
+    assert!(
+        !status.success(),
+        "a wrong token's host ended well: {status}"
+    );
+    assert!(
+        !wrong_token.join("config.toml").exists(),
+        "a host with another token got the run's configuration"
+    );
     // Then the link goes down for longer than zenoh's lease (the session is
     // lost, not just delayed), and comes back.
     let before = metrics(&head_dir.0).last().cloned().unwrap();
@@ -204,6 +265,23 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
     assert_clean(&head_dir.0);
     let left = std::fs::read_to_string(&report).expect("the actor host reports its /dev/shm");
     assert!(left.trim().is_empty(), "the actor host left: {left}");
+}
+
+/// Reads the head's output until the join command it prints, and returns
+/// its certificate's fingerprint; what follows is read on, and dropped.
+fn fingerprint_printed(head: &mut Child) -> String {
+    use std::io::BufRead;
+    let out = head.stdout.take().expect("the head's stdout is piped");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+            if let Some(fp) = line.split("--cert-sha256 ").nth(1) {
+                let _ = tx.send(fp.split_whitespace().next().unwrap_or("").to_string());
+            }
+        }
+    });
+    rx.recv_timeout(Duration::from_secs(60))
+        .expect("the head prints the join command with its certificate's fingerprint")
 }
 
 /// Started by the test above on the actor host, beside its processes: three

@@ -370,3 +370,144 @@ fn forged_evaluations_and_a_forged_final_snapshot_are_refused() {
     let log = std::fs::read_to_string(dir.0.join("logs").join("evaluator.log")).unwrap();
     assert!(log.contains("not signed or tagged"), "{log}");
 }
+
+/// Runs `cmd` as user `uid` (a uid with no account: a second user needs
+/// none), with none of this process's groups.
+fn as_user(uid: u32, cmd: &Path) -> std::process::Command {
+    let mut c = std::process::Command::new("setpriv");
+    let id = uid.to_string();
+    c.args(["--reuid", &id, "--regid", &id, "--clear-groups", "--"])
+        .arg(cmd)
+        .env_remove(protocol::transport::IPC_DIR_ENV)
+        .stdin(std::process::Stdio::null());
+    c
+}
+
+/// `sh -c SCRIPT` as user `uid`: whether it succeeded, and what it said.
+fn shell_as(uid: u32, script: &str) -> (bool, String) {
+    let out = as_user(uid, Path::new("/bin/sh"))
+        .args(["-c", script])
+        .output()
+        .unwrap();
+    let said =
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    (out.status.success(), said)
+}
+
+/// A second user of the machine can neither read a run's messages, nor
+/// inject into it, nor keep its user from starting one: the run's
+/// iceoryx2 folder is its user's alone (0700), its shared memory 0600, and
+/// a folder another user took first is passed over, not used. Switching
+/// users needs root (CI has it); elsewhere the test says so and passes.
+#[test]
+fn another_user_can_neither_read_nor_inject_into_nor_block_a_run() {
+    // SAFETY: geteuid cannot fail.
+    if unsafe { libc::geteuid() } != 0 || !Path::new("/usr/bin/setpriv").exists() {
+        eprintln!("skipped: switching users needs root and setpriv");
+        return;
+    }
+    let (first, second) = (61_001u32, 61_002u32);
+    // What `transport::default_ipc_dir` is for the first user.
+    let squatted = format!("/tmp/hindsight-{first}");
+    let _ = std::fs::remove_dir_all(&squatted);
+    let dir = TempDir::new("users");
+    // What the first user runs, where it may read it.
+    let bins = dir.0.join("bin");
+    std::fs::create_dir_all(&bins).unwrap();
+    for b in ["hindsight", "replay", "learner", "actor"] {
+        std::fs::copy(bin_dir().join(b), bins.join(b)).unwrap();
+    }
+    let preset = dir.0.join("bitflip15.toml");
+    std::fs::copy(repo_root().join("deploy/presets/bitflip15.toml"), &preset).unwrap();
+    let run = dir.0.join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    std::os::unix::fs::chown(&run, Some(first), Some(first)).unwrap();
+
+    // The second user takes the first one's default folder before any run.
+    let (ok, said) = shell_as(second, &format!("mkdir -m 0777 {squatted}"));
+    assert!(ok, "{said}");
+
+    let log = dir.0.join("launcher.log");
+    let mut launcher = as_user(first, &bins.join("hindsight"))
+        .args(["launch", "--preset", &preset.display().to_string()])
+        .args(["--run-dir", &run.display().to_string(), "--quiet"])
+        .args(["--set", "run.total_env_steps=150000"])
+        .current_dir(&dir.0)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    assert!(
+        wait_for_lines(&run, 1, Duration::from_secs(120)),
+        "the first user's run did not start: {}",
+        std::fs::read_to_string(&log).unwrap_or_default()
+    );
+    let said = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        said.contains(&format!("{squatted} belongs to user id {second}")),
+        "{said}"
+    );
+    let ipc = said
+        .split("keeps its iceoryx2 files in ")
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .unwrap_or_else(|| panic!("no folder of its own named: {said}"))
+        .to_string();
+    let domain = config(&run).domain();
+    let shm = protocol::transport::domain_shm_files(&domain);
+    assert!(!shm.is_empty());
+
+    // Nothing of the run can the second user list, read or write.
+    let (ok, said) = shell_as(second, &format!("ls {ipc}"));
+    assert!(
+        !ok,
+        "the second user listed the run's iceoryx2 folder: {said}"
+    );
+    let mut script = String::from("n=0\n");
+    for f in &shm {
+        script += &format!(
+            "(: < /dev/shm/{f}) 2>/dev/null && n=$((n+1))\n(: >> /dev/shm/{f}) 2>/dev/null && n=$((n+1))\n"
+        );
+    }
+    script += "echo $n";
+    let (_, opened) = shell_as(second, &script);
+    assert_eq!(
+        opened.trim(),
+        "0",
+        "the second user opened files of the run ({} files)",
+        shm.len()
+    );
+    // An actor of the second user aimed at the run's folder is refused by
+    // name; one on its own folder opens services of its own, not the run's.
+    let out = as_user(second, &bins.join("actor"))
+        .args(["--config", &run.join("config.toml").display().to_string()])
+        .args(["--id", "0"])
+        .env(protocol::transport::IPC_DIR_ENV, &ipc)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{said}");
+    assert!(
+        said.contains(&format!("belongs to user id {first}")),
+        "{said}"
+    );
+
+    let status = wait_timeout(&mut launcher, Duration::from_secs(300)).expect("the run ends");
+    assert!(
+        status.success(),
+        "{}",
+        std::fs::read_to_string(&log).unwrap_or_default()
+    );
+    let last = metrics(&run).last().cloned().unwrap();
+    assert_eq!(last["final"], true, "{last}");
+    assert_clean(&run);
+    assert!(
+        !Path::new(&ipc).exists(),
+        "the folder made for the run outlived it"
+    );
+    // The second user's folder is left as it was: not ours to remove.
+    let squat = std::fs::symlink_metadata(&squatted).unwrap();
+    assert_eq!(std::os::unix::fs::MetadataExt::uid(&squat), second);
+    let _ = std::fs::remove_dir_all(&squatted);
+    let _ = std::fs::remove_dir_all(format!("/tmp/hindsight-{second}"));
+}

@@ -10,7 +10,11 @@
 //! opens only the endpoints it is given; and zenoh's user-password
 //! authentication refuses, before any message, a peer that does not hold
 //! the run's join token. What a peer that holds it sends is then checked
-//! like any local message.
+//! like any local message. The link runs over TLS with the head's
+//! certificate for the run, pinned by its fingerprint on every actor host
+//! (`tls`); plain TCP only when asked for by name.
+
+pub mod tls;
 
 use anyhow::{Context, Result, anyhow};
 use iceoryx2::prelude::*;
@@ -21,6 +25,8 @@ use protocol::RunConfig;
 pub use protocol::hosts::{check_endpoint, check_token, new_token};
 use protocol::transport::{self, Domain};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
@@ -35,19 +41,65 @@ const DISCOVER_EVERY: Duration = Duration::from_millis(200);
 /// Which side of a run this host is.
 #[derive(Debug, Clone)]
 pub enum Role {
-    /// The head: listens on `listen` (a zenoh endpoint, `tcp/ADDR:PORT`).
-    Head { listen: String },
+    /// The head: listens on `listen` (a zenoh endpoint, `tls/ADDR:PORT`),
+    /// with its certificate and key files (none over plain TCP).
+    Head {
+        listen: String,
+        cert: Option<(PathBuf, PathBuf)>,
+    },
     /// An actor host: connects to the head's endpoint, tries again until
-    /// it answers, and again whenever the connection is lost.
-    Join { head: String },
+    /// it answers, and again whenever the connection is lost. `pin`: the
+    /// SHA-256 of the head's certificate (none over plain TCP).
+    Join { head: String, pin: Option<String> },
 }
 
+/// The link refused the head it reached: not the run's (its certificate
+/// is another), so trying again cannot help.
+#[derive(Debug)]
+pub struct HeadRefused(pub String);
+
+impl std::fmt::Display for HeadRefused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for HeadRefused {}
+
+/// The exit status of a link that refused its head (EX_NOPERM): its
+/// launcher stops rather than restart it.
+pub const HEAD_REFUSED_EXIT: u8 = 77;
+
 /// The zenoh configuration of one host's session. `dictionary` is the file
-/// of `user:password` lines zenoh checks a peer's credentials against.
-pub fn zenoh_config(role: &Role, token: &str, dictionary: &Path) -> Result<zenoh::Config> {
+/// of `user:password` lines zenoh checks a peer's credentials against;
+/// `head_cert`, on an actor host, the head's certificate as pinned.
+pub fn zenoh_config(
+    role: &Role,
+    token: &str,
+    dictionary: &Path,
+    head_cert: Option<&Path>,
+) -> Result<zenoh::Config> {
     let (listen, connect) = match role {
-        Role::Head { listen } => (vec![listen.clone()], Vec::new()),
-        Role::Join { head } => (Vec::new(), vec![head.clone()]),
+        Role::Head { listen, .. } => (vec![listen.clone()], Vec::new()),
+        Role::Join { head, .. } => (Vec::new(), vec![head.clone()]),
+    };
+    let path = |p: &Path| p.display().to_string();
+    let tls = match (role, head_cert) {
+        (
+            Role::Head {
+                cert: Some((cert, key)),
+                ..
+            },
+            _,
+        ) => serde_json::json!({
+            "listen_certificate": path(cert),
+            "listen_private_key": path(key),
+        }),
+        (Role::Join { .. }, Some(ca)) => serde_json::json!({
+            "root_ca_certificate": path(ca),
+            "verify_name_on_connect": true,
+        }),
+        _ => serde_json::json!({}),
     };
     let text = serde_json::json!({
         "mode": "peer",
@@ -65,6 +117,7 @@ pub fn zenoh_config(role: &Role, token: &str, dictionary: &Path) -> Result<zenoh
             "gossip": { "enabled": false },
         },
         "transport": {
+            "link": { "tls": tls },
             "auth": {
                 "usrpwd": {
                     "user": USER,
@@ -103,38 +156,121 @@ pub struct Options {
     pub config: PathBuf,
 }
 
-fn open_session(o: &Options) -> Result<zenoh::Session> {
-    check_token(&o.token)?;
-    let dir = o.config.parent().unwrap_or(Path::new("."));
-    let dictionary = dir.join("link-dictionary");
+fn open_session(o: &Options, head_cert: Option<&Path>) -> Result<zenoh::Session> {
+    let dictionary = folder(o).join("link-dictionary");
     write_dictionary(&dictionary, &o.token)?;
-    let zcfg = zenoh_config(&o.role, &o.token, &dictionary)?;
+    let zcfg = zenoh_config(&o.role, &o.token, &dictionary, head_cert)?;
     zenoh::open(zcfg)
         .wait()
         .map_err(|e| anyhow!("cannot open the zenoh session: {e}"))
 }
 
+fn folder(o: &Options) -> &Path {
+    o.config.parent().unwrap_or(Path::new("."))
+}
+
+/// What an actor host knows of its links to the head: the common name
+/// the head's certificate must carry (none over plain TCP), the links
+/// that carried it, and the first that did not.
+#[derive(Default)]
+struct HeadCheck {
+    cn: Option<String>,
+    verified: AtomicU64,
+    impostor: AtomicBool,
+}
+
+impl HeadCheck {
+    /// Err once a link reached a peer without the run's certificate.
+    fn check(&self) -> Result<()> {
+        if self.impostor.load(Ordering::Relaxed) {
+            return Err(HeadRefused(
+                "a link reached a peer whose certificate is not the run head's: refused".into(),
+            )
+            .into());
+        }
+        Ok(())
+    }
+
+    /// Whether the head is known to be the run's.
+    fn trusted(&self) -> bool {
+        self.cn.is_none() || self.verified.load(Ordering::Relaxed) > 0
+    }
+}
+
 /// Runs one host's link until a termination signal.
 pub fn run(o: &Options) -> Result<()> {
-    let session = open_session(o)?;
-    log_links(&session, &o.role)?;
+    check_token(&o.token)?;
+    // A node's signal handling, before there is a run's domain to join.
+    let waiting = Domain::join(&transport::process_domain(), 0, "link-waiting")?;
+    let ca = folder(o).join("link-head-cert.pem");
+    let mut check = HeadCheck::default();
+    if let Role::Join {
+        head,
+        pin: Some(pin),
+    } = &o.role
+    {
+        match pin_head(head, pin, &ca, &waiting)? {
+            Some(cn) => check.cn = Some(cn),
+            None => return Ok(()), // stopped while waiting
+        }
+    }
+    let pinned = check.cn.is_some();
+    let check = Arc::new(check);
+    let session = open_session(o, pinned.then_some(ca.as_path()))?;
+    log_links(&session, &o.role, check.clone())?;
     let cfg = match &o.role {
-        Role::Head { listen } => {
+        Role::Head { listen, .. } => {
             let cfg = RunConfig::load(&o.config.display().to_string(), &[])?;
             tracing::info!(%listen, run = cfg.run.run_id, "head link listening");
             cfg
         }
-        Role::Join { head } => match fetch_config(&session, head, &o.config)? {
+        Role::Join { head, .. } => match fetch_config(&session, head, &o.config, &waiting, &check)?
+        {
             Some(cfg) => cfg,
             None => return Ok(()), // stopped while waiting
         },
     };
+    drop(waiting);
     // Declared on the head only; an actor host asks for it.
     let _config_reply = match &o.role {
         Role::Head { .. } => Some(serve_config(&session, cfg.to_toml())?),
         Role::Join { .. } => None,
     };
-    bridge(&session, &cfg)
+    bridge(&session, &cfg, &check)
+}
+
+/// Makes TLS handshakes with the head until one shows the certificate
+/// `pin` names, and writes it to `out` for zenoh; returns its common
+/// name. Refuses at once a head with another certificate. None when
+/// stopped first.
+fn pin_head(head: &str, pin: &str, out: &Path, waiting: &Domain) -> Result<Option<String>> {
+    let (host, port) = tls::host_port(head)?;
+    let started = Instant::now();
+    let mut said = Duration::ZERO;
+    loop {
+        match tls::fetch_pinned(&host, port, pin) {
+            tls::Fetched::Run { der, cn } => {
+                tls::write_pem(out, &der)?;
+                tracing::info!(%head, "the head's certificate is the run's");
+                return Ok(Some(cn));
+            }
+            tls::Fetched::Other(fp) => {
+                return Err(HeadRefused(format!(
+                    "refused the head at {head}: its certificate's SHA-256 is {fp}, not {pin} (--cert-sha256): it is not this run's head, or the join command is another run's"
+                ))
+                .into());
+            }
+            tls::Fetched::NoAnswer(why) => {
+                if started.elapsed() >= said {
+                    tracing::info!(%head, waited_s = started.elapsed().as_secs(), %why, "waiting for the head");
+                    said += Duration::from_secs(10);
+                }
+            }
+        }
+        if !waiting.sleep(Duration::from_millis(500)) {
+            return Ok(None);
+        }
+    }
 }
 
 /// Answers every request for the run's configuration with `toml`.
@@ -153,18 +289,31 @@ fn serve_config(session: &zenoh::Session, toml: String) -> Result<zenoh::query::
 /// Asks the head for the run's configuration until it answers; writes it
 /// to `out` and reads it back as any configuration file is read (so a bad
 /// one is refused with the key it names). None when stopped first.
-fn fetch_config(session: &zenoh::Session, head: &str, out: &Path) -> Result<Option<RunConfig>> {
-    // A node's signal handling, before there is a run's domain to join.
-    let waiting = Domain::join(&transport::process_domain(), 0, "link-waiting")?;
+fn fetch_config(
+    session: &zenoh::Session,
+    head: &str,
+    out: &Path,
+    waiting: &Domain,
+    check: &HeadCheck,
+) -> Result<Option<RunConfig>> {
     let started = Instant::now();
     let mut said = Duration::ZERO;
     loop {
+        check.check()?;
+        // Asked only of a head whose certificate was seen on a link.
+        if !check.trusted() {
+            if !waiting.sleep(Duration::from_millis(100)) {
+                return Ok(None);
+            }
+            continue;
+        }
         let replies = session
             .get(CONFIG_KEY)
             .timeout(Duration::from_secs(2))
             .wait()
             .map_err(|e| anyhow!("cannot ask for the run's configuration: {e}"))?;
         while let Ok(reply) = replies.recv() {
+            check.check()?;
             let Ok(sample) = reply.result() else { continue };
             let text = sample
                 .payload()
@@ -188,7 +337,7 @@ fn fetch_config(session: &zenoh::Session, head: &str, out: &Path) -> Result<Opti
 }
 
 /// Bridges the run's services that cross hosts until a termination signal.
-fn bridge(session: &zenoh::Session, cfg: &RunConfig) -> Result<()> {
+fn bridge(session: &zenoh::Session, cfg: &RunConfig, check: &HeadCheck) -> Result<()> {
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "link")?;
     // They exist with the run's settings before the link mirrors them.
     let _held = domain.hold_linked_services(cfg.run.actors, cfg.replay.inbox_episodes)?;
@@ -213,6 +362,9 @@ fn bridge(session: &zenoh::Session, cfg: &RunConfig) -> Result<()> {
     let mut last_discover = Instant::now() - DISCOVER_EVERY;
     let mut failures = 0u64;
     while domain.keep_running() {
+        // Nothing more crosses once a peer without the run's certificate
+        // was reached.
+        check.check()?;
         // Woken by what arrives over the network; what the local side
         // publishes is picked up within the millisecond.
         let _ = listener.timed_wait(|_| {}, Duration::from_millis(1));
@@ -240,13 +392,22 @@ fn bridge(session: &zenoh::Session, cfg: &RunConfig) -> Result<()> {
 /// joining and leaving on the head, the head lost and found again on an
 /// actor host (also after a reconnection that zenoh's peer list would not
 /// show, same peer).
-fn log_links(session: &zenoh::Session, role: &Role) -> Result<()> {
+fn log_links(session: &zenoh::Session, role: &Role, check: Arc<HeadCheck>) -> Result<()> {
     let role = role.clone();
     session
         .info()
         .link_events_listener()
+        .history(true)
         .callback(move |e| {
             let (l, up) = (e.link(), e.kind() == zenoh::sample::SampleKind::Put);
+            if let (Some(cn), true) = (&check.cn, up) {
+                if tls::is_head(l.auth_identifier(), cn) {
+                    check.verified.fetch_add(1, Ordering::Relaxed);
+                } else {
+                    check.impostor.store(true, Ordering::Relaxed);
+                    tracing::error!(to = %l.dst(), id = ?l.auth_identifier(), "a link reached a peer without the run head's certificate");
+                }
+            }
             match (&role, up) {
                 (Role::Head { .. }, true) => {
                     tracing::info!(from = %l.dst(), "an actor host joined")
@@ -254,8 +415,8 @@ fn log_links(session: &zenoh::Session, role: &Role) -> Result<()> {
                 (Role::Head { .. }, false) => {
                     tracing::warn!(from = %l.dst(), "an actor host left")
                 }
-                (Role::Join { head }, true) => tracing::info!(%head, "connected to the head"),
-                (Role::Join { head }, false) => {
+                (Role::Join { head, .. }, true) => tracing::info!(%head, "connected to the head"),
+                (Role::Join { head, .. }, false) => {
                     tracing::warn!(%head, "lost the head; waiting for it to come back")
                 }
             }
@@ -273,43 +434,74 @@ mod tests {
     fn the_session_neither_scouts_nor_listens_unasked() {
         let c = zenoh_config(
             &Role::Join {
-                head: "tcp/10.0.0.1:7447".into(),
+                head: "tls/10.0.0.1:7447".into(),
+                pin: Some("00".repeat(32)),
             },
             "0123456789abcdef",
             Path::new("/nonexistent"),
+            Some(Path::new("/nonexistent-ca")),
         )
         .unwrap();
         let get = |k: &str| c.get_json(k).unwrap();
         assert_eq!(get("mode"), "\"peer\"");
         assert_eq!(get("scouting/multicast/enabled"), "false");
         assert_eq!(get("scouting/gossip/enabled"), "false");
-        assert!(get("connect/endpoints").contains("tcp/10.0.0.1:7447"));
+        assert!(get("connect/endpoints").contains("tls/10.0.0.1:7447"));
         assert_eq!(get("listen/endpoints"), "[]");
+        assert_eq!(get("transport/link/tls/verify_name_on_connect"), "true");
+        assert!(get("transport/link/tls/root_ca_certificate").contains("nonexistent-ca"));
     }
 
-    /// Real sessions on loopback: a peer with the run's token gets in, one
-    /// with another token does not.
+    /// Real sessions over TLS on loopback: a peer that pinned the head's
+    /// certificate and holds the run's token gets in; one with another
+    /// token does not, nor does a pin of another certificate get past the
+    /// handshake; and the session's link carries the run's common name.
     #[test]
-    fn only_a_peer_with_the_token_joins() {
+    fn only_a_peer_with_the_token_and_the_pin_joins() {
         let dir = std::env::temp_dir().join(format!("hindsight-link-auth-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let port = 20_000 + std::process::id() % 20_000;
-        let listen = format!("tcp/127.0.0.1:{port}");
+        let port = 20_000 + (std::process::id() % 20_000) as u16;
+        let listen = format!("tls/127.0.0.1:{port}");
+        let (cert, key) = (dir.join("cert.pem"), dir.join("key.pem"));
+        let pin = tls::head_certificate("127.0.0.1", &cert, &key).unwrap();
         let token = new_token().unwrap();
-        let session = |role: Role, token: &str, name: &str| {
+        let session = |role: Role, token: &str, name: &str, ca: Option<&Path>| {
             let dictionary = dir.join(name);
             write_dictionary(&dictionary, token).unwrap();
-            zenoh::open(zenoh_config(&role, token, &dictionary).unwrap())
+            zenoh::open(zenoh_config(&role, token, &dictionary, ca).unwrap())
                 .wait()
                 .unwrap()
         };
         let head = session(
             Role::Head {
                 listen: listen.clone(),
+                cert: Some((cert.clone(), key.clone())),
             },
             &token,
             "head",
+            None,
         );
+        let t = Instant::now();
+        let (der, cn) = loop {
+            match tls::fetch_pinned("127.0.0.1", port, &pin) {
+                tls::Fetched::Run { der, cn } => break (der, cn),
+                other => {
+                    assert!(t.elapsed() < Duration::from_secs(10), "{other:?}");
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+            }
+        };
+        assert_eq!(tls::fingerprint(&der), pin);
+        match tls::fetch_pinned("127.0.0.1", port, &"0".repeat(64)) {
+            tls::Fetched::Other(fp) => assert_eq!(fp, pin),
+            other => panic!("a wrong pin was not refused: {other:?}"),
+        }
+        let ca = dir.join("ca.pem");
+        tls::write_pem(&ca, &der).unwrap();
+        let join = |name: &str| Role::Join {
+            head: listen.clone(),
+            pin: Some(name.into()),
+        };
         let peers = |s: &zenoh::Session| s.info().peers_zid().wait().count();
         let wait_for = |s: &zenoh::Session, n: usize| {
             let t = Instant::now();
@@ -318,19 +510,23 @@ mod tests {
             }
             peers(s)
         };
-        let stranger = session(
-            Role::Join {
-                head: listen.clone(),
-            },
-            &new_token().unwrap(),
-            "stranger",
-        );
+        let stranger = session(join("s"), &new_token().unwrap(), "stranger", Some(&ca));
         std::thread::sleep(Duration::from_secs(2));
         assert_eq!(peers(&head), 0, "a peer with another token is refused");
         assert_eq!(peers(&stranger), 0);
-        let member = session(Role::Join { head: listen }, &token, "member");
+        let member = session(join("m"), &token, "member", Some(&ca));
         assert_eq!(wait_for(&head, 1), 1, "a peer with the run's token joins");
         assert_eq!(wait_for(&member, 1), 1);
+        let ids: Vec<Option<String>> = member
+            .info()
+            .links()
+            .wait()
+            .map(|l| l.auth_identifier().map(str::to_string))
+            .collect();
+        assert!(
+            ids.iter().all(|id| tls::is_head(id.as_deref(), &cn)) && !ids.is_empty(),
+            "{ids:?} / {cn}"
+        );
         drop((stranger, member, head));
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -106,16 +106,21 @@ pub fn policy_signed(h: &crate::PolicyHeader, payload: &[f32], key: &VerifyingKe
     )
 }
 
+/// Fills `b` from the kernel's random source.
+pub fn fill_random(b: &mut [u8]) -> Result<()> {
+    use std::io::Read;
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(b))
+        .context("no randomness (/dev/urandom)")
+}
+
 /// A launch's secret: 32 random bytes, held by the launcher only.
 pub struct Secret([u8; 32]);
 
 impl Secret {
     pub fn new() -> Result<Secret> {
         let mut b = [0u8; 32];
-        use std::io::Read;
-        std::fs::File::open("/dev/urandom")
-            .and_then(|mut f| f.read_exact(&mut b))
-            .context("no randomness for the run's keys (/dev/urandom)")?;
+        fill_random(&mut b).context("no randomness for the run's keys")?;
         Ok(Secret(b))
     }
 

@@ -6,11 +6,8 @@ use anyhow::{Context, Result, bail};
 
 /// A join token: 32 hex digits from the system's random source.
 pub fn new_token() -> Result<String> {
-    use std::io::Read;
     let mut b = [0u8; 16];
-    std::fs::File::open("/dev/urandom")
-        .and_then(|mut f| f.read_exact(&mut b))
-        .context("cannot read /dev/urandom for a join token")?;
+    crate::auth::fill_random(&mut b).context("no randomness for a join token")?;
     Ok(b.iter().map(|x| format!("{x:02x}")).collect())
 }
 
@@ -25,19 +22,39 @@ pub fn check_token(token: &str) -> Result<()> {
 
 /// Refuses an endpoint that is not `tcp/HOST:PORT`, naming the flag it
 /// came from.
-pub fn check_endpoint(flag: &str, endpoint: &str) -> Result<()> {
+pub fn check_endpoint(flag: &str, endpoint: &str, plain_tcp: bool) -> Result<()> {
     let Some((proto, addr)) = endpoint.split_once('/') else {
-        bail!("{flag} {endpoint:?}: an endpoint is PROTOCOL/HOST:PORT, e.g. tcp/10.0.0.1:7447");
+        bail!("{flag} {endpoint:?}: an endpoint is tls/HOST:PORT, e.g. tls/10.0.0.1:7447");
     };
     let port_ok = addr
         .rsplit_once(':')
         .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
-    // The link is built with zenoh's TCP transport only.
-    if proto != "tcp" || !port_ok {
-        bail!("{flag} {endpoint:?}: an endpoint is tcp/HOST:PORT, e.g. tcp/10.0.0.1:7447");
+    if !port_ok {
+        bail!("{flag} {endpoint:?}: an endpoint is tls/HOST:PORT, e.g. tls/10.0.0.1:7447");
+    }
+    // The link is built with zenoh's TLS and TCP transports only.
+    match (proto, plain_tcp) {
+        ("tls", false) | ("tcp", true) => Ok(()),
+        ("tcp", false) => bail!(
+            "{flag} {endpoint:?}: plain TCP carries the run unencrypted, to a head nobody checks; use tls/{addr}, or say --plain-tcp to accept that"
+        ),
+        ("tls", true) => bail!("{flag} {endpoint:?}: --plain-tcp takes a tcp/HOST:PORT endpoint"),
+        _ => bail!("{flag} {endpoint:?}: an endpoint is tls/HOST:PORT, e.g. tls/10.0.0.1:7447"),
+    }
+}
+
+/// Refuses what is not a certificate fingerprint as the head prints it.
+pub fn check_fingerprint(fp: &str) -> Result<()> {
+    if fp.len() != 64 || !fp.chars().all(|c| c.is_ascii_hexdigit()) {
+        bail!(
+            "--cert-sha256 {fp:?}: a certificate fingerprint is 64 hex digits, as the head printed it"
+        );
     }
     Ok(())
 }
+
+/// What a launcher says when the link between hosts is plain TCP.
+pub const PLAIN_TCP_WARNING: &str = "warning: --plain-tcp: the link between hosts is neither encrypted nor is the head authenticated; anyone on the network path can read the run's episodes and policies, and pose as its head";
 
 /// Writes `text` to `path` readable by this user only (it holds a token).
 pub fn write_secret(path: &std::path::Path, text: &str) -> Result<()> {
@@ -63,16 +80,19 @@ mod tests {
 
     #[test]
     fn endpoints_and_tokens_are_checked() {
-        assert!(check_endpoint("--listen", "tcp/10.0.0.1:7447").is_ok());
-        assert!(check_endpoint("--listen", "tcp/[::]:7447").is_ok());
-        let e = check_endpoint("--head", "10.0.0.1:7447").unwrap_err();
+        assert!(check_endpoint("--listen", "tls/10.0.0.1:7447", false).is_ok());
+        assert!(check_endpoint("--listen", "tls/[::1]:7447", false).is_ok());
+        assert!(check_endpoint("--listen", "tcp/10.0.0.1:7447", true).is_ok());
+        let e = check_endpoint("--head", "10.0.0.1:7447", false).unwrap_err();
         assert!(e.to_string().contains("--head"), "{e}");
-        assert!(check_endpoint("--head", "tcp/10.0.0.1").is_err());
-        assert!(check_endpoint("--head", "udp/10.0.0.1:7447").is_err());
-        assert!(
-            check_endpoint("--head", "tls/10.0.0.1:7447").is_err(),
-            "not built in"
-        );
+        assert!(check_endpoint("--head", "tls/10.0.0.1", false).is_err());
+        assert!(check_endpoint("--head", "udp/10.0.0.1:7447", false).is_err());
+        let e = check_endpoint("--head", "tcp/10.0.0.1:7447", false).unwrap_err();
+        assert!(e.to_string().contains("--plain-tcp"), "{e}");
+        assert!(check_endpoint("--head", "tls/10.0.0.1:7447", true).is_err());
+        assert!(check_fingerprint(&"ab".repeat(32)).is_ok());
+        assert!(check_fingerprint("abc").is_err());
+        assert!(check_fingerprint(&"zz".repeat(32)).is_err());
         assert!(check_token(&new_token().unwrap()).is_ok());
         assert!(check_token("short").is_err());
         assert!(check_token("0123456789abcdef:x").is_err());

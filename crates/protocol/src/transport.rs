@@ -4,9 +4,10 @@
 
 use crate::messages::*;
 use crate::stats::StatsMsg;
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::port::{BackpressureAction, SendError};
 use iceoryx2::prelude::*;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
@@ -87,12 +88,140 @@ pub struct HeldServices {
     _events: Vec<iceoryx2::service::port_factory::event::PortFactory<Ipc>>,
 }
 
+/// Names the folder of this user's iceoryx2 files; the launcher sets it for
+/// the processes it starts, so that they all use the folder it chose.
+pub const IPC_DIR_ENV: &str = "HINDSIGHT_IPC_DIR";
+
+/// The folder this process keeps its iceoryx2 files in, once chosen.
+static IPC_DIR: std::sync::OnceLock<std::result::Result<PathBuf, String>> =
+    std::sync::OnceLock::new();
+
+fn euid() -> u32 {
+    // SAFETY: geteuid cannot fail and touches no memory.
+    unsafe { libc::geteuid() }
+}
+
+/// This user's default folder for iceoryx2's files. iceoryx2's own default
+/// (`/tmp/iceoryx2`) is one folder for every user: whoever makes it first
+/// owns it, and with it every other user's runs.
+pub fn default_ipc_dir() -> PathBuf {
+    PathBuf::from(format!("/tmp/hindsight-{}", euid()))
+}
+
+/// Refuses a folder for iceoryx2's files that is not this user's alone: not
+/// a folder (a link, say), another user's, or open to others. Another user
+/// could read or change a run's messages through such a folder, or block
+/// its services by taking their names.
+pub fn check_private_dir(dir: &Path) -> Result<()> {
+    use std::os::unix::fs::MetadataExt;
+    let m = std::fs::symlink_metadata(dir)
+        .with_context(|| format!("cannot inspect {}", dir.display()))?;
+    if !m.file_type().is_dir() {
+        bail!("{} is not a folder", dir.display());
+    }
+    if m.uid() != euid() {
+        bail!(
+            "{} belongs to user id {}, not to this user ({}): another user made it",
+            dir.display(),
+            m.uid(),
+            euid()
+        );
+    }
+    if m.mode() & 0o077 != 0 {
+        bail!(
+            "{} has mode {:o}: other users may use it (it must be 0700)",
+            dir.display(),
+            m.mode() & 0o777
+        );
+    }
+    Ok(())
+}
+
+/// Makes `dir` (mode 0700) unless it exists, then checks that it is this
+/// user's alone.
+fn make_private_dir(dir: &Path) -> Result<()> {
+    use std::os::unix::fs::DirBuilderExt;
+    match std::fs::DirBuilder::new().mode(0o700).create(dir) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+        Err(e) => return Err(e).with_context(|| format!("cannot make {}", dir.display())),
+    }
+    check_private_dir(dir)
+}
+
+/// The folder of this process's iceoryx2 files: the one `HINDSIGHT_IPC_DIR`
+/// names, or this user's default; either is refused unless it is this
+/// user's alone.
+pub fn ipc_dir() -> Result<PathBuf> {
+    IPC_DIR
+        .get_or_init(|| {
+            let r = match std::env::var_os(IPC_DIR_ENV) {
+                Some(d) => {
+                    let d = PathBuf::from(d);
+                    check_private_dir(&d).map(|()| d)
+                }
+                None => {
+                    let d = default_ipc_dir();
+                    make_private_dir(&d).map(|()| d)
+                }
+            };
+            r.map_err(|e| {
+                format!("{e:#}. Remove it, or name a folder of yours (mode 0700) in {IPC_DIR_ENV}")
+            })
+        })
+        .clone()
+        .map_err(|e| anyhow!(e))
+}
+
+/// For a launcher: the folder its run's iceoryx2 files go in, and whether
+/// it was made for this run alone (to be removed at its end). Where this
+/// user's default folder is taken by another user, a new private folder
+/// is made, so that no other user can keep this one from starting a run.
+pub fn choose_ipc_dir() -> Result<(PathBuf, bool)> {
+    if std::env::var_os(IPC_DIR_ENV).is_some() {
+        return Ok((ipc_dir()?, false));
+    }
+    let default = default_ipc_dir();
+    if let Err(e) = make_private_dir(&default) {
+        use std::os::unix::fs::DirBuilderExt;
+        let mut bytes = [0u8; 8];
+        crate::auth::fill_random(&mut bytes)?;
+        let fresh = PathBuf::from(format!(
+            "{}-{:016x}",
+            default.display(),
+            u64::from_le_bytes(bytes)
+        ));
+        // create, not create_all: it is new, so it is ours.
+        std::fs::DirBuilder::new()
+            .mode(0o700)
+            .create(&fresh)
+            .with_context(|| format!("cannot make {}", fresh.display()))?;
+        check_private_dir(&fresh)?;
+        eprintln!(
+            "warning: {e:#}; this run keeps its iceoryx2 files in {} instead",
+            fresh.display()
+        );
+        let _ = IPC_DIR.set(Ok(fresh.clone()));
+        return Ok((fresh, true));
+    }
+    let _ = IPC_DIR.set(Ok(default.clone()));
+    Ok((default, false))
+}
+
 /// The iceoryx2 configuration of a run's domain: the default one with the
-/// domain as its prefix.
-fn domain_config(domain: &str) -> Option<Config> {
+/// domain as its prefix and this user's own folder as its root.
+fn domain_config(domain: &str) -> Result<Config> {
     let mut cfg = Config::default();
-    cfg.global.prefix = FileName::new(domain.as_bytes()).ok()?;
-    Some(cfg)
+    cfg.global.prefix = FileName::new(domain.as_bytes())
+        .map_err(|e| anyhow!("invalid domain name {domain:?}: {e:?}"))?;
+    let mut root = ipc_dir()?.display().to_string();
+    if !root.ends_with('/') {
+        root.push('/');
+    }
+    let root = iceoryx2::prelude::Path::new(root.as_bytes())
+        .map_err(|e| anyhow!("{IPC_DIR_ENV}={root:?} cannot hold iceoryx2's files: {e:?}"))?;
+    cfg.global.set_root_path(&root);
+    Ok(cfg)
 }
 
 /// The nodes of a domain not known dead, and the dead ones; none when they
@@ -127,6 +256,15 @@ fn domain_files_age_s(domain: &str) -> f64 {
                 .fold(f64::INFINITY, f64::min)
         })
         .unwrap_or(f64::INFINITY)
+}
+
+/// Whether any process this one can inspect has a file of `domain` mapped.
+fn mapped_by_any(domain: &str) -> bool {
+    std::fs::read_dir("/proc").is_ok_and(|rd| {
+        rd.flatten()
+            .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+            .any(|pid| maps_domain(pid, domain))
+    })
 }
 
 /// Whether process `pid` has a shared-memory file of `domain` mapped.
@@ -172,7 +310,7 @@ fn port_error(what: impl std::fmt::Display, e: impl std::fmt::Debug) -> anyhow::
 /// `/dev/shm` (so a forged pid, or one of another pid namespace, is left
 /// alone).
 pub fn foreign_nodes(domain: &str, ours: &[u32]) -> Vec<(u32, String)> {
-    let Some(cfg) = domain_config(domain) else {
+    let Ok(cfg) = domain_config(domain) else {
         return Vec::new();
     };
     let mut found = Vec::new();
@@ -240,12 +378,13 @@ impl Drop for Domain {
 
 impl Domain {
     pub fn join(domain: &str, run_id: u64, node_name: &str) -> Result<Self> {
-        let cfg = domain_config(domain).ok_or_else(|| anyhow!("invalid domain name {domain:?}"))?;
+        let cfg = domain_config(domain)?;
         let node = NodeBuilder::new()
             .name(&NodeName::new(node_name).map_err(|e| anyhow!("bad node name: {e:?}"))?)
             .config(&cfg)
             .create::<Ipc>()
             .map_err(|e| port_error("cannot create iceoryx2 node", e))?;
+        restrict_global_segment(domain);
         Ok(Domain {
             node: Some(node),
             run_id,
@@ -620,18 +759,51 @@ pub fn wait_for(listener: &Listener, timeout: Duration) -> u64 {
     listener.timed_wait(|_| {}, timeout).unwrap_or(0)
 }
 
+/// iceoryx2 makes a domain's node counter (`…node.<version>.global_mgmt`
+/// in /dev/shm) writable by every user, for domains users share; a run's
+/// domain is its user's alone, so its own processes take that back as
+/// soon as the segment exists (each of them, so whichever made it).
+fn restrict_global_segment(domain: &str) {
+    use std::os::unix::fs::PermissionsExt;
+    let Ok(rd) = std::fs::read_dir("/dev/shm") else {
+        return;
+    };
+    for e in rd.flatten() {
+        let name = e.file_name();
+        let name = name.to_string_lossy();
+        if name.starts_with(domain)
+            && name.ends_with(".global_mgmt")
+            && let Ok(m) = e.metadata()
+            && is_ours(&m)
+            && m.permissions().mode() & 0o077 != 0
+        {
+            let _ = std::fs::set_permissions(e.path(), std::fs::Permissions::from_mode(0o600));
+        }
+    }
+}
+
+/// Whether a file is this user's: another user's files are never
+/// removed, even by root, whatever their names.
+fn is_ours(m: &std::fs::Metadata) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    m.uid() == euid()
+}
+
 /// Removes whatever a domain left in shared memory and in iceoryx2's
-/// bookkeeping folder (after a `kill -9`, say). Only files of this domain
-/// are touched; returns how many were removed.
+/// bookkeeping folder (after a `kill -9`, say). Only this user's files of
+/// this domain are touched; returns how many were removed.
 pub fn remove_domain_files(domain: &str) -> usize {
     let mut removed = 0;
-    let mut dirs = vec![std::path::PathBuf::from("/dev/shm")];
-    let root = std::path::PathBuf::from("/tmp/iceoryx2");
-    let mut stack = vec![root];
+    let mut dirs = vec![PathBuf::from("/dev/shm")];
+    let mut node_dirs = Vec::new();
+    let mut stack: Vec<PathBuf> = ipc_dir().into_iter().collect();
     while let Some(d) = stack.pop() {
         if let Ok(rd) = std::fs::read_dir(&d) {
             for e in rd.flatten() {
                 if e.file_type().map(|t| t.is_dir()).unwrap_or(false) {
+                    if d.ends_with("nodes") {
+                        node_dirs.push(e.path());
+                    }
                     stack.push(e.path());
                 }
             }
@@ -641,7 +813,9 @@ pub fn remove_domain_files(domain: &str) -> usize {
     for d in dirs {
         if let Ok(rd) = std::fs::read_dir(&d) {
             for e in rd.flatten() {
-                if e.file_name().to_string_lossy().starts_with(domain) {
+                if e.file_name().to_string_lossy().starts_with(domain)
+                    && e.metadata().is_ok_and(|m| is_ours(&m))
+                {
                     let p = e.path();
                     let ok = if p.is_dir() {
                         std::fs::remove_dir_all(&p).is_ok()
@@ -651,6 +825,16 @@ pub fn remove_domain_files(domain: &str) -> usize {
                     removed += ok as usize;
                 }
             }
+        }
+    }
+    // A node's folder is named by its id, not its domain: one left empty
+    // for a minute is no live node's (remove_dir refuses a full one).
+    for d in node_dirs {
+        let old = std::fs::metadata(&d)
+            .and_then(|m| m.modified())
+            .is_ok_and(|t| t.elapsed().is_ok_and(|e| e > Duration::from_secs(60)));
+        if old {
+            let _ = std::fs::remove_dir(&d);
         }
     }
     removed
@@ -663,6 +847,7 @@ pub fn remove_stale_domains() -> Vec<String> {
     let mut domains: Vec<String> = std::fs::read_dir("/dev/shm")
         .map(|rd| {
             rd.flatten()
+                .filter(|e| e.metadata().is_ok_and(|m| is_ours(&m)))
                 .filter_map(|e| {
                     let n = e.file_name().to_string_lossy().to_string();
                     let d = n.get(..19)?;
@@ -679,11 +864,13 @@ pub fn remove_stale_domains() -> Vec<String> {
     // Stale: every node it lists is dead (a run killed outright), or it
     // lists none and its files have not changed for a minute; a run that is
     // starting has files before its first node is listed.
+    // And no live process maps its files: a run whose iceoryx2 folder is
+    // another one (`choose_ipc_dir`) lists no node here.
     domains.retain(|d| {
-        domain_config(d).is_some_and(|cfg| match node_counts(&cfg) {
+        domain_config(d).is_ok_and(|cfg| match node_counts(&cfg) {
             Some((0, dead)) => dead > 0 || domain_files_age_s(d) > 60.0,
             _ => false,
-        })
+        }) && !mapped_by_any(d)
     });
     for d in &domains {
         remove_domain_files(d);
