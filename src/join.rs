@@ -196,6 +196,12 @@ fn join_in(o: &JoinOptions) -> Result<Outcome> {
                     token_file.display().to_string(),
                 ]
                 .into_iter()
+                .chain([
+                    "--actor-ids".to_string(),
+                    format!("{}..{}", o.first_actor, o.first_actor + o.actors),
+                    "--host-id".to_string(),
+                    format!("{:016x}", crate::random_run_id()),
+                ])
                 .chain(match &o.cert_sha256 {
                     Some(fp) => ["--cert-sha256".to_string(), fp.clone()],
                     None => ["--plain-tcp".to_string(), String::new()],

@@ -8,6 +8,7 @@ pub mod compare;
 pub mod curve;
 pub mod join;
 pub mod metrics;
+mod relay;
 pub mod resume;
 pub mod soak;
 pub mod stats;
@@ -116,6 +117,11 @@ fn head_link(
         "--token-file".into(),
         path.display().to_string(),
     ];
+    // Only the actor hosts' episodes come in: none into a local actor's inbox.
+    if local < cfg.run.actors {
+        args.push("--actor-ids".into());
+        args.push(format!("{local}..{}", cfg.run.actors));
+    }
     let security = if h.plain_tcp {
         eprintln!("{}", protocol::hosts::PLAIN_TCP_WARNING);
         args.push("--plain-tcp".into());
@@ -177,7 +183,7 @@ fn head_certificate(
     Ok(fp)
 }
 
-fn random_run_id() -> u64 {
+pub(crate) fn random_run_id() -> u64 {
     let mut b = [0u8; 8];
     if let Ok(mut f) = File::open("/dev/urandom") {
         use std::io::Read;

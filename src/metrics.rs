@@ -150,6 +150,22 @@ impl Aggregator {
             .collect()
     }
 
+    /// The remote actors that reported in this launch and whose newest
+    /// report holds a policy older than `version` (silent ones too: a link
+    /// may be down).
+    pub fn remote_behind(&self, version: u64) -> Vec<u32> {
+        let src = Source::Actor as u32;
+        self.remote
+            .clone()
+            .filter(|id| {
+                self.newest
+                    .get(&(src, *id))
+                    .and_then(|pid| self.latest.get(&(src, *id, *pid)))
+                    .is_some_and(|m| ActorStats::decode(&m.values).policy_version < version)
+            })
+            .collect()
+    }
+
     /// With every actor on other hosts and none reporting now (none
     /// joined yet, or the link is down): how many are expected.
     pub fn remote_waiting(&self) -> Option<usize> {

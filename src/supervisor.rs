@@ -30,6 +30,9 @@ const HEALTHY: Duration = Duration::from_secs(60);
 const DONE_GRACE: Duration = Duration::from_secs(30);
 /// How long after the learner finishes the evaluator may take to report.
 const FINAL_REPORT: Duration = Duration::from_secs(120);
+/// How long a finished run waits for its remote actors to report the final
+/// policy, sent to them again every second meanwhile.
+const FINAL_TO_REMOTE: Duration = Duration::from_secs(60);
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub(crate) enum Role {
@@ -383,6 +386,10 @@ struct Supervisor<'a> {
     curve: Vec<(f64, f64, Option<f64>)>,
     quiet: bool,
     learner_done: Option<Instant>,
+    /// When the run finished (learner done, final report written); it ends
+    /// once the remote actors hold the final policy.
+    finished_at: Option<Instant>,
+    relay: crate::relay::FinalRelay,
     /// The run's progress (env steps the replay took in) and when it last moved.
     progress: (f64, Instant),
     /// Foreign processes already told to leave the run's domain.
@@ -619,11 +626,26 @@ impl<'a> Supervisor<'a> {
         if !domain.sleep(Duration::from_millis(100)) {
             return Ok(Some(Outcome::Interrupted));
         }
-        if let Some(o) = self.poll_stats(stats)? {
-            return Ok(Some(o));
+        self.relay.watch();
+        if self.learner_done.is_some()
+            && let Err(e) = self.relay.resend(domain)
+            && self.relay.resent == 0
+        {
+            tracing::warn!("cannot send the final policy again: {e:#}");
         }
-        if let Some(o) = self.check_children() {
-            return Ok(Some(o));
+        let mut outcome = self.poll_stats(stats)?;
+        if outcome.is_none() {
+            outcome = self.check_children();
+        }
+        match outcome {
+            Some(Outcome::Finished) => {
+                self.finished_at.get_or_insert_with(Instant::now);
+            }
+            Some(o) => return Ok(Some(o)),
+            None => {}
+        }
+        if let Some(t) = self.finished_at {
+            return Ok(self.remote_hold_final(t).then_some(Outcome::Finished));
         }
         self.restart_due()?;
         if let Some(o) = self.watchdog() {
@@ -641,6 +663,28 @@ impl<'a> Supervisor<'a> {
         Ok(None)
     }
 
+    /// Whether the run may end: every remote actor that still reports holds
+    /// the final policy (the relay sends it until then), or `FINAL_TO_REMOTE`
+    /// has passed since the run finished. A run without remote actors ends
+    /// at once.
+    fn remote_hold_final(&self, finished: Instant) -> bool {
+        let Some(version) = self.relay.version() else {
+            return true;
+        };
+        let behind = self.agg.remote_behind(version);
+        if behind.is_empty() {
+            return true;
+        }
+        if finished.elapsed() < FINAL_TO_REMOTE {
+            return false;
+        }
+        eprintln!(
+            "remote actors {behind:?} did not report the final policy within {} s of the run's end; ending without them",
+            FINAL_TO_REMOTE.as_secs()
+        );
+        true
+    }
+
     /// Stops every process, takes their last counters, writes summary.json.
     fn finish(&mut self, outcome: Outcome, stats: &Stats) -> Result<()> {
         stop_all(&mut self.procs);
@@ -649,7 +693,8 @@ impl<'a> Supervisor<'a> {
             let Ok(Some(s)) = stats.receive() else { break };
             self.agg.take(s.payload());
         }
-        let totals = self.agg.totals(&format!("{outcome:?}").to_lowercase());
+        let mut totals = self.agg.totals(&format!("{outcome:?}").to_lowercase());
+        totals["final_policy_resent"] = self.relay.resent.into();
         if let Some(n) = totals["replay_snapshot_failures"]
             .as_u64()
             .filter(|&n| n > 0)
@@ -771,6 +816,8 @@ pub(crate) fn supervise(
             .collect(),
         quiet,
         learner_done: None,
+        finished_at: None,
+        relay: crate::relay::FinalRelay::new(&domain, cfg)?,
         progress: (0.0, Instant::now()),
         stopped_foreign: Default::default(),
     };

@@ -25,15 +25,22 @@ fn netns(args: &[&str]) -> std::io::Result<std::process::ExitStatus> {
         .status()
 }
 
-/// The two namespaces, removed (with whatever runs in them) on drop.
-struct Hosts(String);
+/// The two namespaces, removed (with whatever runs in them) on drop. One
+/// pair at a time: every pair has the same addresses.
+struct Hosts(
+    String,
+    #[allow(dead_code)] std::sync::MutexGuard<'static, ()>,
+);
+
+static ONE_PAIR: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 impl Hosts {
     fn up() -> Result<Self, String> {
+        let guard = ONE_PAIR.lock().unwrap_or_else(|e| e.into_inner());
         let name = format!("hs{}", std::process::id() % 100_000);
         let _ = netns(&["down", &name]);
         match netns(&["up", &name]) {
-            Ok(s) if s.success() => Ok(Hosts(name)),
+            Ok(s) if s.success() => Ok(Hosts(name, guard)),
             Ok(s) => {
                 let _ = netns(&["down", &name]);
                 Err(format!(
@@ -173,6 +180,24 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
         .stdin(Stdio::null())
         .spawn()
         .unwrap();
+    // A third, with the token and the pin, for actor ids the first host runs.
+    let overlap = host_dir.0.join("overlap");
+    let args = join(&pin, TOKEN, &overlap);
+    let overlapping = hosts
+        .command("host", &args.iter().map(String::as_str).collect::<Vec<_>>())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = overlapping.wait_with_output().unwrap();
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "a host for ids held already joined: {said}"
+    );
+    assert!(
+        said.contains("the head refused this host: actor 0 already runs on another actor host"),
+        "{said}"
+    );
     let out = pinned.wait_with_output().unwrap();
     let said = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -265,6 +290,107 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
     assert_clean(&head_dir.0);
     let left = std::fs::read_to_string(&report).expect("the actor host reports its /dev/shm");
     assert!(left.trim().is_empty(), "the actor host left: {left}");
+}
+
+/// The learner publishes its final policy while the link is down: the
+/// head (with one actor of its own, so that the run goes on meanwhile)
+/// sends it again until the actor host's actors report it, and the actor
+/// host ends with the run instead of waiting out its watchdog.
+#[test]
+fn the_final_policy_reaches_actors_whose_link_was_down_when_it_was_published() {
+    let hosts = match Hosts::up() {
+        Ok(h) => h,
+        Err(why) => {
+            eprintln!("skipped: {why}");
+            return;
+        }
+    };
+    let (head_dir, host_dir) = (TempDir::new("head-final"), TempDir::new("host-final"));
+    let budget = 60_000u64;
+    let mut head = hosts
+        .command(
+            "head",
+            &[
+                "launch",
+                "--preset",
+                "bitflip15",
+                "--run-dir",
+                head_dir.0.to_str().unwrap(),
+                "--listen",
+                HEAD,
+                "--local-actors",
+                "1",
+                "--token",
+                TOKEN,
+                "--quiet",
+                "--set",
+                &format!("run.total_env_steps={budget}"),
+                "--set",
+                "run.actors=3",
+            ],
+        )
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("start the head");
+    let pin = fingerprint_printed(&mut head);
+    let run_dir = host_dir.0.join("run");
+    let mut host = hosts.spawn(
+        "host",
+        &[
+            "join",
+            "--head",
+            HEAD,
+            "--token",
+            TOKEN,
+            "--cert-sha256",
+            &pin,
+            "--first-actor",
+            "1",
+            "--actors",
+            "2",
+            "--run-dir",
+            run_dir.to_str().unwrap(),
+        ],
+        &[],
+    );
+    // Halfway, the link goes down until the learner has published its
+    // final policy (the head's own actor takes the run there).
+    let t = Instant::now();
+    while metrics(&head_dir.0)
+        .last()
+        .is_none_or(|l| l["env_steps"].as_u64().unwrap_or(0) < budget / 2)
+    {
+        assert!(t.elapsed() < Duration::from_secs(300), "no progress");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(netns(&["cut", &hosts.0]).unwrap().success());
+    let learner_log = head_dir.0.join("logs").join("learner.log");
+    while !std::fs::read_to_string(&learner_log)
+        .unwrap_or_default()
+        .contains("final policy published")
+    {
+        assert!(
+            t.elapsed() < Duration::from_secs(600),
+            "the learner did not finish"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    std::thread::sleep(Duration::from_secs(3));
+    assert!(netns(&["restore", &hosts.0]).unwrap().success());
+    let head_status = wait_timeout(&mut head, Duration::from_secs(300)).expect("head finished");
+    let host_status = wait_timeout(&mut host, Duration::from_secs(120)).expect("actor host ended");
+    assert!(head_status.success(), "head launcher exit: {head_status}");
+    assert!(host_status.success(), "actor host exit: {host_status}");
+    let head_summary = summary(&head_dir.0);
+    assert!(
+        head_summary["final_policy_resent"].as_u64().unwrap() >= 1,
+        "{head_summary}"
+    );
+    let host_summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(host_summary["outcome"], "finished", "{host_summary}");
+    assert_clean(&head_dir.0);
 }
 
 /// Reads the head's output until the join command it prints, and returns

@@ -324,6 +324,23 @@ fn forged_evaluations_and_a_forged_final_snapshot_are_refused() {
         protocol::transport::send_value(&stats, m).unwrap();
         std::thread::sleep(Duration::from_millis(300));
     }
+    // Then a flood: 100,000 more as fast as they go. The launcher reads a
+    // bounded number per turn and writes nothing for any of them.
+    let flood = 100_000u64;
+    for i in 0..flood {
+        use protocol::Stats;
+        let report = protocol::EvalStats {
+            epoch: 2_000_000 + i,
+            env_steps: budget / 2,
+            success_rate: protocol::Fraction(1.0),
+            policy_version: 1,
+            episodes: 10,
+            ..Default::default()
+        };
+        let mut m = report.message(cfg.run.run_id, 0, u64::MAX - flood + i);
+        m.pid = pid;
+        let _ = protocol::transport::send_value(&stats, m);
+    }
     // A FINAL snapshot with the run's learner id, again and again, so that
     // every actor and the evaluator meet it between the learner's.
     let version = metrics(&dir.0).last().unwrap()["policy_version"]
@@ -369,6 +386,20 @@ fn forged_evaluations_and_a_forged_final_snapshot_are_refused() {
     );
     let log = std::fs::read_to_string(dir.0.join("logs").join("evaluator.log")).unwrap();
     assert!(log.contains("not signed or tagged"), "{log}");
+    // What the flood left: one metrics line per epoch (above), lines of
+    // their usual size, and logs that did not grow with it.
+    let bytes = std::fs::metadata(dir.0.join("metrics.jsonl"))
+        .unwrap()
+        .len();
+    assert!(
+        bytes < lines.len() as u64 * 4096,
+        "metrics.jsonl holds {bytes} bytes for {} lines",
+        lines.len()
+    );
+    for e in std::fs::read_dir(dir.0.join("logs")).unwrap().flatten() {
+        let size = e.metadata().unwrap().len();
+        assert!(size < 1 << 20, "{:?} grew to {size} bytes", e.file_name());
+    }
 }
 
 /// Runs `cmd` as user `uid` (a uid with no account: a second user needs

@@ -14,6 +14,7 @@
 //! certificate for the run, pinned by its fingerprint on every actor host
 //! (`tls`); plain TCP only when asked for by name.
 
+pub mod claims;
 pub mod tls;
 
 use anyhow::{Context, Result, anyhow};
@@ -25,8 +26,8 @@ use protocol::RunConfig;
 pub use protocol::hosts::{check_endpoint, check_token, new_token};
 use protocol::transport::{self, Domain};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
@@ -154,6 +155,12 @@ pub struct Options {
     /// Head: the run's configuration. Join: where to write the one the
     /// head sends.
     pub config: PathBuf,
+    /// The actors whose episodes cross: on the head those of the actor
+    /// hosts, on an actor host its own. None: every actor's.
+    pub actor_ids: Option<std::ops::Range<u32>>,
+    /// An actor host's own random id, the same across its link's restarts,
+    /// under which it claims its actor ids from the head.
+    pub host_id: String,
 }
 
 fn open_session(o: &Options, head_cert: Option<&Path>) -> Result<zenoh::Session> {
@@ -224,19 +231,30 @@ pub fn run(o: &Options) -> Result<()> {
             tracing::info!(%listen, run = cfg.run.run_id, "head link listening");
             cfg
         }
-        Role::Join { head, .. } => match fetch_config(&session, head, &o.config, &waiting, &check)?
-        {
-            Some(cfg) => cfg,
-            None => return Ok(()), // stopped while waiting
-        },
+        Role::Join { head, .. } => {
+            let ids = o.actor_ids.clone().unwrap_or(0..u32::MAX);
+            let key = format!("{CONFIG_KEY}?{}", claims::params(&ids, &o.host_id));
+            match fetch_config(&session, head, &key, &o.config, &waiting, &check)? {
+                Some(cfg) => cfg,
+                None => return Ok(()), // stopped while waiting
+            }
+        }
     };
     drop(waiting);
+    let remote = o.actor_ids.clone().unwrap_or(0..cfg.run.actors as u32);
     // Declared on the head only; an actor host asks for it.
+    let claims = Arc::new(Mutex::new(claims::Claims::default()));
     let _config_reply = match &o.role {
-        Role::Head { .. } => Some(serve_config(&session, cfg.to_toml())?),
+        Role::Head { .. } => Some(serve_config(
+            &session,
+            cfg.to_toml(),
+            claims.clone(),
+            remote.clone(),
+        )?),
         Role::Join { .. } => None,
     };
-    bridge(&session, &cfg, &check)
+    let claims = matches!(o.role, Role::Head { .. }).then_some(&*claims);
+    bridge(&session, &cfg, &check, remote, claims)
 }
 
 /// Makes TLS handshakes with the head until one shows the certificate
@@ -273,12 +291,34 @@ fn pin_head(head: &str, pin: &str, out: &Path, waiting: &Domain) -> Result<Optio
     }
 }
 
-/// Answers every request for the run's configuration with `toml`.
-fn serve_config(session: &zenoh::Session, toml: String) -> Result<zenoh::query::Queryable<()>> {
+/// Answers a request for the run's configuration with `toml`, or refuses
+/// it when the actor ids it names are not the asking host's to run
+/// (`claims`).
+fn serve_config(
+    session: &zenoh::Session,
+    toml: String,
+    claims: Arc<Mutex<claims::Claims>>,
+    remote: std::ops::Range<u32>,
+) -> Result<zenoh::query::Queryable<()>> {
     session
         .declare_queryable(CONFIG_KEY)
         .callback(move |q| {
-            if let Err(e) = q.reply(CONFIG_KEY, toml.clone()).wait() {
+            let p = q.parameters();
+            let asked = match (p.get("ids").and_then(claims::parse_ids), p.get("host")) {
+                (Some(ids), Some(host)) => claims
+                    .lock()
+                    .map_err(|_| "the head's claims are poisoned".to_string())
+                    .and_then(|mut c| c.claim(host, &ids, &remote, Instant::now())),
+                _ => Err("an actor host names its actor ids and its host id".into()),
+            };
+            let sent = match asked {
+                Ok(()) => q.reply(CONFIG_KEY, toml.clone()).wait(),
+                Err(why) => {
+                    tracing::warn!(%why, "refused an actor host");
+                    q.reply_err(why).wait()
+                }
+            };
+            if let Err(e) = sent {
                 tracing::warn!("cannot answer a request for the run's configuration: {e}");
             }
         })
@@ -292,6 +332,7 @@ fn serve_config(session: &zenoh::Session, toml: String) -> Result<zenoh::query::
 fn fetch_config(
     session: &zenoh::Session,
     head: &str,
+    key: &str,
     out: &Path,
     waiting: &Domain,
     check: &HeadCheck,
@@ -308,13 +349,24 @@ fn fetch_config(
             continue;
         }
         let replies = session
-            .get(CONFIG_KEY)
+            .get(key)
             .timeout(Duration::from_secs(2))
             .wait()
             .map_err(|e| anyhow!("cannot ask for the run's configuration: {e}"))?;
-        while let Ok(reply) = replies.recv() {
+        // One head answers: its first reply is the answer.
+        if let Ok(reply) = replies.recv() {
             check.check()?;
-            let Ok(sample) = reply.result() else { continue };
+            let sample = match reply.result() {
+                Ok(sample) => sample,
+                Err(e) => {
+                    let why = e.payload().try_to_string().map(|s| s.into_owned());
+                    return Err(HeadRefused(format!(
+                        "the head refused this host: {}",
+                        why.unwrap_or_else(|_| "(no reason given)".into())
+                    ))
+                    .into());
+                }
+            };
             let text = sample
                 .payload()
                 .try_to_string()
@@ -337,7 +389,13 @@ fn fetch_config(
 }
 
 /// Bridges the run's services that cross hosts until a termination signal.
-fn bridge(session: &zenoh::Session, cfg: &RunConfig, check: &HeadCheck) -> Result<()> {
+fn bridge(
+    session: &zenoh::Session,
+    cfg: &RunConfig,
+    check: &HeadCheck,
+    remote: std::ops::Range<u32>,
+    claims: Option<&Mutex<claims::Claims>>,
+) -> Result<()> {
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "link")?;
     // They exist with the run's settings before the link mirrors them.
     let _held = domain.hold_linked_services(cfg.run.actors, cfg.replay.inbox_episodes)?;
@@ -355,16 +413,34 @@ fn bridge(session: &zenoh::Session, cfg: &RunConfig, check: &HeadCheck) -> Resul
     let carrier = ZenohCarrier::open(session.clone())
         .map_err(|e| anyhow!("cannot open the zenoh carrier: {e}"))?;
     let mut link = Link::new(node, Tunnel::new(carrier, &config))
-        .with_filter(|name| transport::crosses_link(name.as_str()));
+        .with_filter(move |name| transport::crosses_link_for(name.as_str(), &remote));
     let listener = link
         .listener()
         .map_err(|e| anyhow!("cannot create the link's wake listener: {e}"))?;
+    // On the head: which actors report, for the claims of actor hosts.
+    let stats = match claims {
+        Some(_) => Some(domain.stats_subscriber()?),
+        None => None,
+    };
     let mut last_discover = Instant::now() - DISCOVER_EVERY;
     let mut failures = 0u64;
     while domain.keep_running() {
         // Nothing more crosses once a peer without the run's certificate
         // was reached.
         check.check()?;
+        if let (Some(stats), Some(claims)) = (&stats, claims) {
+            let now = Instant::now();
+            for _ in 0..256 {
+                let Ok(Some(s)) = stats.receive() else { break };
+                let m = s.payload();
+                if protocol::validate_stats(m, cfg.run.run_id).is_ok()
+                    && m.source == protocol::Source::Actor as u32
+                    && let Ok(mut c) = claims.lock()
+                {
+                    c.active(m.source_id, now);
+                }
+            }
+        }
         // Woken by what arrives over the network; what the local side
         // publishes is picked up within the millisecond.
         let _ = listener.timed_wait(|_| {}, Duration::from_millis(1));

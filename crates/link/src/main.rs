@@ -29,10 +29,27 @@ struct Args {
     /// Plain TCP: nothing encrypted, the head not authenticated.
     #[arg(long, conflicts_with_all = ["cert", "cert_sha256"])]
     plain_tcp: bool,
+    /// The actors whose episodes this link carries, FIRST..END: on the
+    /// head the actor hosts', on an actor host its own [default: all].
+    #[arg(long, value_parser = actor_ids)]
+    actor_ids: Option<std::ops::Range<u32>>,
+    /// Actor host: its own id, under which it claims its actor ids from
+    /// the head (its launcher keeps it across the link's restarts).
+    #[arg(long, default_value = "")]
+    host_id: String,
     /// Head: make (or keep) the certificate for --listen in --cert and
     /// --key, print its fingerprint, and exit.
     #[arg(long, requires_all = ["listen", "cert"])]
     make_cert: bool,
+}
+
+fn actor_ids(s: &str) -> Result<std::ops::Range<u32>, String> {
+    let (a, b) = s.split_once("..").ok_or("FIRST..END, e.g. 2..4")?;
+    let (a, b) = (a.parse::<u32>(), b.parse::<u32>());
+    match (a, b) {
+        (Ok(a), Ok(b)) if a < b => Ok(a..b),
+        _ => Err("FIRST..END with FIRST < END, e.g. 2..4".into()),
+    }
 }
 
 fn main() -> std::process::ExitCode {
@@ -84,6 +101,8 @@ fn main() -> std::process::ExitCode {
             role,
             token,
             config: args.config.unwrap_or_default(),
+            actor_ids: args.actor_ids,
+            host_id: args.host_id,
         })
     })();
     if let Err(e) = &result

@@ -67,9 +67,17 @@ const ACK_INBOX: usize = 64;
 /// receive. Batches and their requests stay on the head, with the replay
 /// and the learner.
 pub fn crosses_link(name: &str) -> bool {
+    crosses_link_for(name, &(0..u32::MAX))
+}
+
+/// Whether a service crosses a link that carries the episodes of the
+/// actors `remote` only (those on the far side, for a head; its own, for
+/// an actor host): no episode can cross into another actor's inbox.
+pub fn crosses_link_for(name: &str, remote: &std::ops::Range<u32>) -> bool {
     name.strip_prefix(EPISODES).is_some_and(|id| {
         id.strip_prefix('/')
-            .is_some_and(|id| id.parse::<u32>().is_ok())
+            .and_then(|id| id.parse::<u32>().ok())
+            .is_some_and(|id| remote.contains(&id))
     }) || [POLICY, STATS, EPISODE_ACKS, REPLAY_WAKE, ACTOR_WAKE].contains(&name)
 }
 
@@ -917,5 +925,10 @@ mod tests {
         ] {
             assert!(!crosses_link(n), "{n}");
         }
+        let remote = 2..4;
+        assert!(!crosses_link_for("hindsight/episodes/1", &remote));
+        assert!(crosses_link_for("hindsight/episodes/2", &remote));
+        assert!(!crosses_link_for("hindsight/episodes/4", &remote));
+        assert!(crosses_link_for(POLICY, &remote));
     }
 }
