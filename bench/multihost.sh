@@ -18,21 +18,21 @@ deploy/netns.sh up "$name"
 trap 'deploy/netns.sh down "$name"' EXIT
 mkdir -p "$out"
 
-# remote LABEL PRESET ACTORS tls|tcp [--set …]: every actor on the other
-# host, the link over TLS (the head's fingerprint passed on as the head
-# prints it) or plain TCP.
+# remote LABEL PRESET ACTORS quic|tcp [--set …]: every actor on the other
+# host, the link over QUIC (TLS 1.3; the head's fingerprint passed on as
+# the head prints it) or plain TCP.
 remote() {
     local label=$1 preset=$2 actors=$3 kind=$4
     shift 4
     local ep=$kind/10.201.0.1:7447 said="$out/$label-$kind.head.txt" sec=(--plain-tcp)
     local plain=(--plain-tcp)
-    [ "$kind" = tls ] && plain=()
+    [ "$kind" = quic ] && plain=()
     echo "== $label: every actor on the other host, over $kind"
     deploy/netns.sh head "$name" "$bin/hindsight" launch --preset "$preset" \
         --run-dir "$out/$label-remote-$kind" --quiet --listen "$ep" "${plain[@]}" \
         --local-actors 0 --token "$token" "$@" > "$said" &
     local head=$!
-    if [ "$kind" = tls ]; then
+    if [ "$kind" = quic ]; then
         local fp=
         for _ in $(seq 300); do
             fp=$(grep -o -- '--cert-sha256 [0-9a-f]*' "$said" | cut -d' ' -f2 || true)
@@ -46,15 +46,15 @@ remote() {
     wait "$head"
 }
 
-# pair LABEL PRESET ACTORS [--set …]: on one host, then remote over TLS
-# (and over plain TCP with TCP=1, for what TLS costs).
+# pair LABEL PRESET ACTORS [--set …]: on one host, then remote over QUIC
+# (and over plain TCP with TCP=1, for what encryption costs).
 pair() {
     local label=$1 preset=$2 actors=$3
     shift 3
     case " ${PAIRS:-$label} " in *" $label "*) ;; *) return 0 ;; esac
     echo "== $label: actors on the head's host"
     "$bin/hindsight" launch --preset "$preset" --run-dir "$out/$label-local" --quiet "$@"
-    remote "$label" "$preset" "$actors" tls "$@"
+    remote "$label" "$preset" "$actors" quic "$@"
     if [ -n "${TCP:-}" ]; then remote "$label" "$preset" "$actors" tcp "$@"; fi
 }
 

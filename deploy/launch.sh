@@ -4,8 +4,8 @@
 #   deploy/launch.sh --preset push
 #   deploy/launch.sh --preset bitflip15 --set env.bits=30 --set run.total_env_steps=300000
 # A run over several machines (README, "Running on several machines"):
-#   deploy/launch.sh --preset reach --listen tls/HEAD:7447 --local-actors 0   # the head
-#   HINDSIGHT_TOKEN=T deploy/launch.sh join --head tls/HEAD:7447 --cert-sha256 F \
+#   deploy/launch.sh --preset reach --listen quic/HEAD:7447 --local-actors 0   # the head
+#   HINDSIGHT_TOKEN=T deploy/launch.sh join --head quic/HEAD:7447 --cert-sha256 F \
 #       --first-actor 0 --actors 2                                          # each actor host
 # Ctrl-C stops every process; the run folder (runs/NAME-DATE-TIME) keeps
 # config.toml, metrics.jsonl, summary.json and logs/.

@@ -366,5 +366,23 @@ fn auth_bench() -> Result<()> {
     let mut m = protocol::StatsMsg::default();
     let stats = median_us(2_000, || auth::tag(&mut m, &[], &key));
     println!("| stats tag | one message | {stats:.2} µs |");
+    let steps = d.max_steps;
+    let episode: Vec<f32> = (0..protocol::episode_len(&d, steps))
+        .map(|i| i as f32)
+        .collect();
+    let mut eh = protocol::EpisodeHeader::new(&d, 1, steps);
+    let ep_tag = median_us(2_000, || {
+        auth::tag(&mut eh, &[auth::payload_bytes(&episode)], &key)
+    });
+    let ep_check = median_us(2_000, || {
+        assert!(auth::is_tagged(&eh, &[auth::payload_bytes(&episode)], &key));
+    });
+    println!(
+        "| episode tag, made by the actor / checked by the replay | Push, {steps} steps ({} floats) | {ep_tag:.1} µs / {ep_check:.1} µs |",
+        episode.len()
+    );
+    let mut ack = protocol::InboxAck::new(1, 0, 1);
+    let ack_tag = median_us(2_000, || auth::tag(&mut ack, &[], &key));
+    println!("| acknowledgement tag | one message | {ack_tag:.2} µs |");
     Ok(())
 }

@@ -48,7 +48,7 @@ enum Cmd {
         #[arg(long, default_value = "runs")]
         runs: PathBuf,
         /// Head of a run that spans hosts: listen for actor hosts on this
-        /// zenoh endpoint, e.g. `tls/10.0.0.1:7447`, the address they
+        /// zenoh endpoint, e.g. `quic/10.0.0.1:7447`, the address they
         /// connect to (see `hindsight join`).
         #[arg(long)]
         listen: Option<String>,
@@ -72,7 +72,7 @@ enum Cmd {
     /// the network, waits for the head if it is not there (yet), and ends
     /// with the run.
     Join {
-        /// The head's endpoint, e.g. `tls/10.0.0.1:7447`.
+        /// The head's endpoint, e.g. `quic/10.0.0.1:7447`.
         #[arg(long)]
         head: String,
         /// The run's join token, as the head printed it (or set HINDSIGHT_TOKEN).

@@ -215,6 +215,9 @@ fn join_in(o: &JoinOptions) -> Result<Outcome> {
                 // replay; its actors' stats keys come from the token.
                 secret: protocol::auth::Secret::new()?,
                 token: Some(protocol::auth::Secret::from_bytes(o.token.as_bytes())),
+                // This host starts actors only, each behind the link.
+                actors: 0,
+                remote: 0..0,
             },
         },
         procs: HashMap::new(),

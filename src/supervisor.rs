@@ -130,9 +130,25 @@ pub(crate) struct RunKeys {
     /// For the stats of actors behind a link: the key both the head and
     /// the actor host derive from the join token.
     pub token: Option<protocol::auth::Secret>,
+    /// The run's actors, and those of them behind a link (on the head: the
+    /// actor hosts'; on an actor host, every one it starts is).
+    pub actors: u32,
+    pub remote: std::ops::Range<u32>,
 }
 
 impl RunKeys {
+    /// The key of actor `id`'s channel (its episodes and their
+    /// acknowledgements): from the join token for an actor behind a link,
+    /// which the actor host derives too.
+    fn channel(&self, id: u32, behind_link: bool) -> Option<protocol::auth::MacKey> {
+        let purpose = format!("channel/actor-{id}");
+        if behind_link {
+            self.token.as_ref().map(|t| t.derive(&purpose))
+        } else {
+            Some(self.secret.derive(&purpose))
+        }
+    }
+
     /// The key the stats of `role` are tagged with.
     fn stats(&self, role: Role, behind_link: bool) -> Option<protocol::auth::MacKey> {
         let purpose = format!("stats/{}", role.name());
@@ -152,14 +168,23 @@ impl RunKeys {
             Role::Replay => protocol::auth::Keys {
                 batch: batch(),
                 stats,
+                channels: (0..self.actors)
+                    .filter_map(|i| Some((i, self.channel(i, self.remote.contains(&i))?)))
+                    .collect(),
                 ..Default::default()
             },
             Role::Learner => protocol::auth::Keys {
                 policy_signing: Some(self.secret.policy_signing()),
                 batch: batch(),
                 stats,
+                ..Default::default()
             },
-            Role::Actor(_) | Role::Evaluator => protocol::auth::Keys {
+            Role::Actor(i) => protocol::auth::Keys {
+                stats,
+                channel: self.channel(i, behind_link),
+                ..Default::default()
+            },
+            Role::Evaluator => protocol::auth::Keys {
                 stats,
                 ..Default::default()
             },
@@ -764,13 +789,15 @@ pub(crate) fn supervise(
     if head.is_some() {
         roles.push(Role::Link);
     }
+    let remote = local_actors as u32..cfg.run.actors as u32;
     let keys = RunKeys {
         secret,
         token: head
             .as_ref()
             .map(|h| protocol::auth::Secret::from_bytes(h.token.as_bytes())),
+        actors: cfg.run.actors as u32,
+        remote: remote.clone(),
     };
-    let remote = local_actors as u32..cfg.run.actors as u32;
     let mut agg = Aggregator::new(cfg);
     agg.remote_actors(remote.clone());
     agg.require_tags(keys.stats_keys(cfg.run.actors as u32, remote));

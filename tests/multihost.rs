@@ -1,7 +1,7 @@
 //! A run across two hosts: the head (replay, learner, evaluator, no actor
 //! of its own) in one network namespace, an actor host with every training
 //! actor in another, with a /dev/shm of its own; they share nothing but the
-//! zenoh link over TLS on a veth pair (`deploy/netns.sh`). Mid-run the link
+//! zenoh link over QUIC (TLS 1.3) on a veth pair (`deploy/netns.sh`). Mid-run the link
 //! goes down and comes back; two more hosts try to join, one with another
 //! certificate's fingerprint, one with another token, and are refused.
 //! Needs root for the namespaces; skipped, with the reason printed, where
@@ -12,11 +12,11 @@ use common::*;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-const HEAD: &str = "tls/10.201.0.1:7447";
+const HEAD: &str = "quic/10.201.0.1:7447";
 const TOKEN: &str = "0123456789abcdef0123456789abcdef";
 /// More than bit flipping n = 15 needs (about 30,000), so that the run is
 /// still going when the link comes back.
-const BUDGET: u64 = 150_000;
+const BUDGET: u64 = 300_000;
 
 fn netns(args: &[&str]) -> std::io::Result<std::process::ExitStatus> {
     Command::new(repo_root().join("deploy/netns.sh"))
@@ -162,7 +162,7 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
     // Two more hosts: one given another certificate's fingerprint (a head
     // posing as this one, as that host sees it) is refused at once, by
     // name; one with another token is refused by the head, and gets no
-    // configuration in the 20 s it tries.
+    // configuration in the 12 s it tries.
     let wrong_pin = host_dir.0.join("wrong-pin");
     let args = join(&"0".repeat(64), TOKEN, &wrong_pin);
     let pinned = hosts
@@ -171,7 +171,7 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
         .spawn()
         .unwrap();
     let wrong_token = host_dir.0.join("wrong-token");
-    let mut args = vec!["-s".to_string(), "TERM".into(), "20".into()];
+    let mut args = vec!["-s".to_string(), "TERM".into(), "12".into()];
     args.push(bin_dir().join("hindsight").display().to_string());
     args.extend(join(&pin, &"f".repeat(32), &wrong_token));
     let mut tokened = Command::new(repo_root().join("deploy/netns.sh"))
@@ -267,10 +267,11 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
     eprintln!("head's last line: {last}");
     assert_eq!(summary["outcome"], "finished");
     // The forged FINAL snapshot: refused by the actors beside it (the
-    // run went to its budget, above, so none took it at the head either).
+    // run went to its budget, above, so none took it at the head either);
+    // and the 20 forged acknowledgements, each refused by actor 1.
     assert!(
-        summary["rejected"].as_u64().unwrap() >= 1,
-        "the actors refused the forged snapshot: {summary}"
+        summary["rejected"].as_u64().unwrap() >= 1 + 20,
+        "the actors refused the forged snapshot and acknowledgements: {summary}"
     );
     // Every episode the actor host published reached the replay, but for
     // those still in flight when the run ended: unacknowledged, or taken
@@ -470,6 +471,14 @@ fn remote_intruder() {
     let policy = domain.policy_publisher(payload.len()).unwrap();
     for _ in 0..50 {
         protocol::transport::send_slice(&policy, h, &payload).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Acknowledgements of every episode actor 1 will ever send, untagged:
+    // taken, they would let it drop what the replay never got.
+    let acks = domain.ack_publisher().unwrap();
+    for _ in 0..20 {
+        let ack = protocol::InboxAck::new(cfg.run.run_id, 1, u64::MAX / 2);
+        protocol::transport::send_value(&acks, ack).unwrap();
         std::thread::sleep(Duration::from_millis(20));
     }
     // The link takes them from this publisher's memory: keep it a moment.

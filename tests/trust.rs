@@ -290,7 +290,7 @@ fn batches_answering_none_of_the_learners_requests_are_all_refused() {
 }
 
 #[test]
-fn forged_evaluations_and_a_forged_final_snapshot_are_refused() {
+fn forged_evaluations_episodes_and_a_forged_final_snapshot_are_refused() {
     let dir = TempDir::new("forgedcontrol");
     let budget = 400_000u64;
     let mut child = launch(
@@ -324,6 +324,28 @@ fn forged_evaluations_and_a_forged_final_snapshot_are_refused() {
         protocol::transport::send_value(&stats, m).unwrap();
         std::thread::sleep(Duration::from_millis(300));
     }
+    // Plausible episodes in actor 0's inbox, which only actor 0's channel
+    // key could have tagged.
+    let protocol::RunShape { dims, .. } = cfg.shape();
+    let episodes = domain
+        .episode_publisher(0, cfg.replay.inbox_episodes, 4096)
+        .unwrap();
+    let steps = 3;
+    let data = vec![0.0f32; protocol::episode_len(&dims, steps)];
+    let mut sent = 0;
+    for i in 0..200u64 {
+        let h = protocol::EpisodeHeader {
+            episode_id: 1_000_000 + i,
+            ..protocol::EpisodeHeader::new(&dims, cfg.run.run_id, steps)
+        };
+        if let Ok(protocol::transport::Delivery::Delivered(_)) =
+            protocol::transport::send_slice(&episodes, h, &data)
+        {
+            sent += 1;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(sent >= 20, "the inbox took only {sent} episodes");
     // Then a flood: 100,000 more as fast as they go. The launcher reads a
     // bounded number per turn and writes nothing for any of them.
     let flood = 100_000u64;
@@ -360,7 +382,7 @@ fn forged_evaluations_and_a_forged_final_snapshot_are_refused() {
     }
     let status = wait_timeout(&mut child, Duration::from_secs(600)).expect("the run ended");
     assert!(status.success());
-    drop((stats, policy, domain));
+    drop((stats, policy, episodes, domain));
     assert_clean(&dir.0);
     let lines = metrics(&dir.0);
     assert_one_line_per_epoch(&lines);
@@ -377,6 +399,10 @@ fn forged_evaluations_and_a_forged_final_snapshot_are_refused() {
     assert!(
         summary["rejected_by"]["launcher"].as_f64().unwrap() >= 5.0,
         "the forged evaluations were refused and counted: {summary}"
+    );
+    assert!(
+        summary["rejected_by"]["replay"].as_f64().unwrap() >= sent as f64,
+        "the {sent} untagged episodes were refused and counted: {summary}"
     );
     assert!(
         summary["rejected_by"]["actors"].as_f64().unwrap()

@@ -106,8 +106,20 @@ impl AckWindow {
                 break;
             };
             let a = s.payload();
-            match protocol::validate_ack(a, cfg.run.run_id, cfg.run.actors) {
-                Ok(()) if a.actor_id == id => newest = newest.max(Some(a.episode_id)),
+            let ours = a.actor_id == id;
+            let checked =
+                protocol::validate_ack(a, cfg.run.run_id, cfg.run.actors).and_then(|()| {
+                    // Another actor's is its own to check; ours must bear our
+                    // channel's tag: a forged one would let episodes go unsent.
+                    match &protocol::auth::keys().channel {
+                        Some(key) if ours && !protocol::auth::is_tagged(a, &[], key) => {
+                            Err(protocol::Reject::Unauthenticated)
+                        }
+                        _ => Ok(()),
+                    }
+                });
+            match checked {
+                Ok(()) if ours => newest = newest.max(Some(a.episode_id)),
                 Ok(()) => {}
                 Err(r) => rejects.record("episode acknowledgement", r),
             }
@@ -281,9 +293,16 @@ impl<'a> Actor<'a> {
             &mut self.finished,
             true,
         );
-        for f in self.finished.drain(..) {
+        for mut f in self.finished.drain(..) {
             self.episodes += 1;
             self.successes += f.success as u64;
+            if let Some(key) = &protocol::auth::keys().channel {
+                protocol::auth::tag(
+                    &mut f.header,
+                    &[protocol::auth::payload_bytes(&f.payload)],
+                    key,
+                );
+            }
             self.pending.push_back(f);
         }
         Ok(())

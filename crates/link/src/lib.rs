@@ -10,9 +10,9 @@
 //! opens only the endpoints it is given; and zenoh's user-password
 //! authentication refuses, before any message, a peer that does not hold
 //! the run's join token. What a peer that holds it sends is then checked
-//! like any local message. The link runs over TLS with the head's
-//! certificate for the run, pinned by its fingerprint on every actor host
-//! (`tls`); plain TCP only when asked for by name.
+//! like any local message. The link runs over QUIC (TLS 1.3) with the
+//! head's certificate for the run, pinned by its fingerprint on every actor
+//! host (`tls`); plain TCP only when asked for by name.
 
 pub mod claims;
 pub mod tls;
@@ -42,7 +42,7 @@ const DISCOVER_EVERY: Duration = Duration::from_millis(200);
 /// Which side of a run this host is.
 #[derive(Debug, Clone)]
 pub enum Role {
-    /// The head: listens on `listen` (a zenoh endpoint, `tls/ADDR:PORT`),
+    /// The head: listens on `listen` (a zenoh endpoint, `quic/ADDR:PORT`),
     /// with its certificate and key files (none over plain TCP).
     Head {
         listen: String,
@@ -220,6 +220,16 @@ pub fn run(o: &Options) -> Result<()> {
             Some(cn) => check.cn = Some(cn),
             None => return Ok(()), // stopped while waiting
         }
+    }
+    // The head shows its certificate on TCP, for actor hosts to pin it
+    // before zenoh's session opens.
+    if let Role::Head {
+        listen,
+        cert: Some((cert, key)),
+    } = &o.role
+    {
+        let (host, port) = tls::host_port(listen)?;
+        tls::serve_certificate(&host, port, cert, key)?;
     }
     let pinned = check.cn.is_some();
     let check = Arc::new(check);
@@ -510,7 +520,7 @@ mod tests {
     fn the_session_neither_scouts_nor_listens_unasked() {
         let c = zenoh_config(
             &Role::Join {
-                head: "tls/10.0.0.1:7447".into(),
+                head: "quic/10.0.0.1:7447".into(),
                 pin: Some("00".repeat(32)),
             },
             "0123456789abcdef",
@@ -522,13 +532,13 @@ mod tests {
         assert_eq!(get("mode"), "\"peer\"");
         assert_eq!(get("scouting/multicast/enabled"), "false");
         assert_eq!(get("scouting/gossip/enabled"), "false");
-        assert!(get("connect/endpoints").contains("tls/10.0.0.1:7447"));
+        assert!(get("connect/endpoints").contains("quic/10.0.0.1:7447"));
         assert_eq!(get("listen/endpoints"), "[]");
         assert_eq!(get("transport/link/tls/verify_name_on_connect"), "true");
         assert!(get("transport/link/tls/root_ca_certificate").contains("nonexistent-ca"));
     }
 
-    /// Real sessions over TLS on loopback: a peer that pinned the head's
+    /// Real sessions over QUIC on loopback: a peer that pinned the head's
     /// certificate and holds the run's token gets in; one with another
     /// token does not, nor does a pin of another certificate get past the
     /// handshake; and the session's link carries the run's common name.
@@ -537,9 +547,10 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("hindsight-link-auth-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let port = 20_000 + (std::process::id() % 20_000) as u16;
-        let listen = format!("tls/127.0.0.1:{port}");
+        let listen = format!("quic/127.0.0.1:{port}");
         let (cert, key) = (dir.join("cert.pem"), dir.join("key.pem"));
         let pin = tls::head_certificate("127.0.0.1", &cert, &key).unwrap();
+        tls::serve_certificate("127.0.0.1", port, &cert, &key).unwrap();
         let token = new_token().unwrap();
         let session = |role: Role, token: &str, name: &str, ca: Option<&Path>| {
             let dictionary = dir.join(name);

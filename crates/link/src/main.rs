@@ -5,10 +5,10 @@ use std::path::PathBuf;
 /// `hindsight launch --listen` on the head, `hindsight join` on an actor host).
 #[derive(Parser)]
 struct Args {
-    /// Head: the endpoint to listen on, e.g. tls/10.0.0.1:7447.
+    /// Head: the endpoint to listen on, e.g. quic/10.0.0.1:7447.
     #[arg(long, conflicts_with = "head", required_unless_present = "head")]
     listen: Option<String>,
-    /// Actor host: the head's endpoint, e.g. tls/10.0.0.1:7447.
+    /// Actor host: the head's endpoint, e.g. quic/10.0.0.1:7447.
     #[arg(long)]
     head: Option<String>,
     /// A file holding the run's join token.
@@ -74,7 +74,7 @@ fn main() -> std::process::ExitCode {
                 link::check_endpoint("--listen", &listen, args.plain_tcp)?;
                 let cert = args.cert.zip(args.key);
                 if cert.is_none() && !args.plain_tcp {
-                    anyhow::bail!("--listen over TLS needs --cert and --key");
+                    anyhow::bail!("--listen over QUIC needs --cert and --key");
                 }
                 link::Role::Head { listen, cert }
             }
@@ -83,7 +83,7 @@ fn main() -> std::process::ExitCode {
                 if let Some(pin) = &args.cert_sha256 {
                     protocol::hosts::check_fingerprint(pin)?;
                 } else if !args.plain_tcp {
-                    anyhow::bail!("--head over TLS needs --cert-sha256");
+                    anyhow::bail!("--head over QUIC needs --cert-sha256");
                 }
                 link::Role::Join {
                     head,

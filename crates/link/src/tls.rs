@@ -1,16 +1,22 @@
-//! The link's TLS. The head makes a certificate for the run (self-signed,
-//! its listen address as the subject's name) and prints its SHA-256
-//! fingerprint in the join command; an actor host trusts that certificate
-//! only, pinned by the fingerprint.
+//! The link's TLS. The link runs over QUIC (TLS 1.3 inside, on UDP): zenoh's
+//! TLS-over-TCP link reads and writes one rustls stream from two tasks at
+//! once, which rustls does not allow (zenoh issue 2557), and under load its
+//! links dropped every two seconds until the process aborted (measured in
+//! docs/BENCHMARKS.md). The head makes a certificate for the run
+//! (self-signed, its listen address as the subject's name) and prints its
+//! SHA-256 fingerprint in the join command; an actor host trusts that
+//! certificate only, pinned by the fingerprint.
 //!
 //! zenoh takes trust anchors from a file and adds the public web PKI's
 //! roots to them, so pinning is done twice: before its session opens, an
-//! actor host makes a TLS handshake of its own with the head that accepts
-//! only a certificate of that fingerprint, and hands zenoh that
-//! certificate (with name checking on); then, on every link the session
-//! opens, it checks that the head's certificate carries the run's common
-//! name, which no public authority would issue, so a certificate of the
-//! web PKI for the head's address is refused too.
+//! actor host makes a TLS handshake of its own with the head (on the TCP
+//! port of the same number, where the head's link presents the same
+//! certificate, `serve_certificate`) that accepts only a certificate of
+//! that fingerprint, and hands zenoh that certificate (with name checking
+//! on); then, on every link the session opens, it checks that the head's
+//! certificate carries the run's common name, which no public authority
+//! would issue, so a certificate of the web PKI for the head's address is
+//! refused too.
 
 use anyhow::{Context, Result, anyhow, bail};
 use rustls::client::danger::{HandshakeSignatureValid, ServerCertVerified, ServerCertVerifier};
@@ -33,7 +39,7 @@ pub fn fingerprint(der: &[u8]) -> String {
         .collect()
 }
 
-/// HOST and PORT of a `tls/HOST:PORT` (or `tcp/…`) endpoint; HOST without
+/// HOST and PORT of a `quic/HOST:PORT` (or `tcp/…`) endpoint; HOST without
 /// an IPv6 address's brackets.
 pub fn host_port(endpoint: &str) -> Result<(String, u16)> {
     let addr = endpoint
@@ -95,7 +101,7 @@ pub fn head_certificate(host: &str, cert: &Path, key: &Path) -> Result<String> {
     }
     if host.is_empty() || host == "0.0.0.0" || host == "::" {
         bail!(
-            "--listen {host:?}: over TLS the head listens on the address actor hosts connect to (its certificate names it), not on every address"
+            "--listen {host:?}: over QUIC the head listens on the address actor hosts connect to (its certificate names it), not on every address"
         );
     }
     let mut params = rcgen::CertificateParams::new(vec![host.to_string()])
@@ -241,6 +247,51 @@ pub fn fetch_pinned(host: &str, port: u16, pin: &str) -> Fetched {
     }
 }
 
+/// On the head: answers TLS handshakes on TCP `host:port` with the run's
+/// certificate (from `cert` and `key`, PEM), one at a time, each given a
+/// few seconds, then closes them; nothing else is read or sent. So an
+/// actor host can check the certificate against its pin before zenoh's
+/// session (QUIC, on UDP) opens. Runs in a thread of its own for the
+/// link's life.
+pub fn serve_certificate(host: &str, port: u16, cert: &Path, key: &Path) -> Result<()> {
+    let certs = pem::parse_many(std::fs::read(cert)?)?
+        .into_iter()
+        .map(|p| CertificateDer::from(p.into_contents()))
+        .collect::<Vec<_>>();
+    let key = pem::parse(std::fs::read(key)?)?;
+    let key = rustls::pki_types::PrivateKeyDer::Pkcs8(key.into_contents().into());
+    #[allow(deprecated)] // ring, as above
+    let provider = Arc::new(rustls::crypto::ring::default_provider());
+    let config = Arc::new(
+        rustls::ServerConfig::builder_with_provider(provider)
+            .with_safe_default_protocol_versions()?
+            .with_no_client_auth()
+            .with_single_cert(certs, key)
+            .context("the head's certificate and key do not fit")?,
+    );
+    let listener = std::net::TcpListener::bind((host, port))
+        .with_context(|| format!("cannot listen on TCP {host}:{port} for the certificate check"))?;
+    std::thread::Builder::new()
+        .name("certificate".into())
+        .spawn(move || {
+            for sock in listener.incoming() {
+                let Ok(mut sock) = sock else { continue };
+                let _ = sock.set_read_timeout(Some(Duration::from_secs(3)));
+                let _ = sock.set_write_timeout(Some(Duration::from_secs(3)));
+                if let Ok(mut conn) = rustls::ServerConnection::new(config.clone()) {
+                    while conn.is_handshaking() {
+                        if conn.complete_io(&mut sock).is_err() {
+                            break;
+                        }
+                    }
+                    conn.send_close_notify();
+                    let _ = conn.complete_io(&mut sock);
+                }
+            }
+        })?;
+    Ok(())
+}
+
 /// Writes a certificate (DER) as the PEM file zenoh reads trust anchors from.
 pub fn write_pem(path: &Path, der: &[u8]) -> Result<()> {
     protocol::tensorfile::write_atomic(
@@ -279,9 +330,9 @@ mod tests {
     #[test]
     fn endpoints_split() {
         assert_eq!(
-            host_port("tls/10.0.0.1:7447").unwrap(),
+            host_port("quic/10.0.0.1:7447").unwrap(),
             ("10.0.0.1".into(), 7447)
         );
-        assert_eq!(host_port("tls/[::1]:7447").unwrap(), ("::1".into(), 7447));
+        assert_eq!(host_port("quic/[::1]:7447").unwrap(), ("::1".into(), 7447));
     }
 }

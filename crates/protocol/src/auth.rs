@@ -14,7 +14,10 @@
 //! - **batch requests and batches** carry an HMAC-SHA-256 tag (128 bits)
 //!   under the key that replay and learner alone share;
 //! - a **stats message** carries a tag under its sender's own key, which
-//!   only that process and the launcher hold.
+//!   only that process and the launcher hold;
+//! - an **episode**, and the replay's **acknowledgement** of it, carry a
+//!   tag under the key of that actor's channel, which only the actor and
+//!   the replay hold.
 //!
 //! A piece started by hand gets no keys: it neither tags nor checks, as
 //! before keys existed.
@@ -49,6 +52,8 @@ unsafe impl Plain for crate::PolicyHeader {}
 unsafe impl Plain for crate::BatchRequest {}
 unsafe impl Plain for crate::BatchHeader {}
 unsafe impl Plain for crate::StatsMsg {}
+unsafe impl Plain for crate::EpisodeHeader {}
+unsafe impl Plain for crate::InboxAck {}
 
 /// The bytes of a message header, for tagging (the caller zeroes the
 /// tag's own field first).
@@ -252,6 +257,10 @@ pub struct Keys {
     pub batch: Option<MacKey>,
     /// This process's own, for its stats messages.
     pub stats: Option<MacKey>,
+    /// An actor's: its channel's, for its episodes and their acknowledgements.
+    pub channel: Option<MacKey>,
+    /// The replay's: every actor's channel key, by actor id.
+    pub channels: Vec<(u32, MacKey)>,
 }
 
 impl Keys {
@@ -267,7 +276,18 @@ impl Keys {
         if let Some(k) = &self.stats {
             line += &format!(" stats={}", hex(&k.0));
         }
+        if let Some(k) = &self.channel {
+            line += &format!(" channel={}", hex(&k.0));
+        }
+        for (id, k) in &self.channels {
+            line += &format!(" channel.{id}={}", hex(&k.0));
+        }
         line + "\n"
+    }
+
+    /// The key of actor `id`'s channel, as the replay holds it.
+    pub fn channel_of(&self, id: u32) -> Option<&MacKey> {
+        self.channels.iter().find(|(i, _)| *i == id).map(|(_, k)| k)
     }
 
     pub fn from_line(line: &str) -> Result<Keys> {
@@ -285,7 +305,11 @@ impl Keys {
                 "policy_signing" => keys.policy_signing = Some(SigningKey::from_bytes(&b)),
                 "batch" => keys.batch = Some(MacKey(b)),
                 "stats" => keys.stats = Some(MacKey(b)),
-                _ => bail!("unknown key {name:?}"),
+                "channel" => keys.channel = Some(MacKey(b)),
+                _ => match name.strip_prefix("channel.").map(str::parse::<u32>) {
+                    Some(Ok(id)) => keys.channels.push((id, MacKey(b))),
+                    _ => bail!("unknown key {name:?}"),
+                },
             }
         }
         Ok(keys)
@@ -351,10 +375,19 @@ mod tests {
             policy_signing: Some(s.policy_signing()),
             batch: Some(s.derive("batch")),
             stats: Some(s.derive("stats/learner")),
+            channel: Some(s.derive("channel/actor-0")),
+            channels: vec![
+                (0, s.derive("channel/actor-0")),
+                (7, s.derive("channel/actor-7")),
+            ],
         };
         let back = Keys::from_line(&keys.to_line()).unwrap();
         assert_eq!(back.batch, keys.batch);
         assert_eq!(back.stats, keys.stats);
+        assert_eq!(back.channel, keys.channel);
+        assert_eq!(back.channel_of(7), keys.channel_of(7));
+        assert!(back.channel_of(7).is_some() && back.channel_of(3).is_none());
+        assert!(Keys::from_line("hindsight-keys-1 channel.x=00").is_err());
         assert_eq!(
             back.policy_signing.unwrap().to_bytes(),
             s.policy_signing().to_bytes()

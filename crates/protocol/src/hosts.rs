@@ -24,22 +24,25 @@ pub fn check_token(token: &str) -> Result<()> {
 /// came from.
 pub fn check_endpoint(flag: &str, endpoint: &str, plain_tcp: bool) -> Result<()> {
     let Some((proto, addr)) = endpoint.split_once('/') else {
-        bail!("{flag} {endpoint:?}: an endpoint is tls/HOST:PORT, e.g. tls/10.0.0.1:7447");
+        bail!("{flag} {endpoint:?}: an endpoint is quic/HOST:PORT, e.g. quic/10.0.0.1:7447");
     };
     let port_ok = addr
         .rsplit_once(':')
         .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
     if !port_ok {
-        bail!("{flag} {endpoint:?}: an endpoint is tls/HOST:PORT, e.g. tls/10.0.0.1:7447");
+        bail!("{flag} {endpoint:?}: an endpoint is quic/HOST:PORT, e.g. quic/10.0.0.1:7447");
     }
-    // The link is built with zenoh's TLS and TCP transports only.
+    // The link is built with zenoh's QUIC (TLS 1.3) and TCP transports only.
     match (proto, plain_tcp) {
-        ("tls", false) | ("tcp", true) => Ok(()),
+        ("quic", false) | ("tcp", true) => Ok(()),
         ("tcp", false) => bail!(
-            "{flag} {endpoint:?}: plain TCP carries the run unencrypted, to a head nobody checks; use tls/{addr}, or say --plain-tcp to accept that"
+            "{flag} {endpoint:?}: plain TCP carries the run unencrypted, to a head nobody checks; use quic/{addr} (TLS 1.3), or say --plain-tcp to accept that"
         ),
-        ("tls", true) => bail!("{flag} {endpoint:?}: --plain-tcp takes a tcp/HOST:PORT endpoint"),
-        _ => bail!("{flag} {endpoint:?}: an endpoint is tls/HOST:PORT, e.g. tls/10.0.0.1:7447"),
+        ("quic", true) => bail!("{flag} {endpoint:?}: --plain-tcp takes a tcp/HOST:PORT endpoint"),
+        ("tls", _) => bail!(
+            "{flag} {endpoint:?}: the link runs TLS inside QUIC, quic/{addr} (zenoh's TLS-over-TCP link is unsound under load)"
+        ),
+        _ => bail!("{flag} {endpoint:?}: an endpoint is quic/HOST:PORT, e.g. quic/10.0.0.1:7447"),
     }
 }
 
@@ -80,16 +83,17 @@ mod tests {
 
     #[test]
     fn endpoints_and_tokens_are_checked() {
-        assert!(check_endpoint("--listen", "tls/10.0.0.1:7447", false).is_ok());
-        assert!(check_endpoint("--listen", "tls/[::1]:7447", false).is_ok());
+        assert!(check_endpoint("--listen", "quic/10.0.0.1:7447", false).is_ok());
+        assert!(check_endpoint("--listen", "quic/[::1]:7447", false).is_ok());
+        assert!(check_endpoint("--listen", "tls/10.0.0.1:7447", false).is_err());
         assert!(check_endpoint("--listen", "tcp/10.0.0.1:7447", true).is_ok());
         let e = check_endpoint("--head", "10.0.0.1:7447", false).unwrap_err();
         assert!(e.to_string().contains("--head"), "{e}");
-        assert!(check_endpoint("--head", "tls/10.0.0.1", false).is_err());
+        assert!(check_endpoint("--head", "quic/10.0.0.1", false).is_err());
         assert!(check_endpoint("--head", "udp/10.0.0.1:7447", false).is_err());
         let e = check_endpoint("--head", "tcp/10.0.0.1:7447", false).unwrap_err();
         assert!(e.to_string().contains("--plain-tcp"), "{e}");
-        assert!(check_endpoint("--head", "tls/10.0.0.1:7447", true).is_err());
+        assert!(check_endpoint("--head", "quic/10.0.0.1:7447", true).is_err());
         assert!(check_fingerprint(&"ab".repeat(32)).is_ok());
         assert!(check_fingerprint("abc").is_err());
         assert!(check_fingerprint(&"zz".repeat(32)).is_err());

@@ -38,6 +38,10 @@ pub struct EpisodeHeader {
     /// 1 when the episode's final step is a success.
     pub success: u32,
     pub payload_len: u32,
+    /// Tag of this header (with this field 0) and the payload, under the
+    /// key of this actor's channel, which it and the replay alone hold
+    /// ([`crate::auth`]).
+    pub tag: crate::auth::Tag,
 }
 
 impl EpisodeHeader {
@@ -178,6 +182,9 @@ pub struct InboxAck {
     pub actor_id: u32,
     pub run_id: u64,
     pub episode_id: u64,
+    /// Tag of this acknowledgement (with this field 0) under the key of the
+    /// actor's channel, as its episodes carry.
+    pub tag: crate::auth::Tag,
 }
 
 impl InboxAck {
@@ -187,7 +194,20 @@ impl InboxAck {
             actor_id,
             run_id,
             episode_id,
+            tag: [0; 2],
         }
+    }
+}
+
+impl crate::auth::Tagged for EpisodeHeader {
+    fn tag_mut(&mut self) -> &mut crate::auth::Tag {
+        &mut self.tag
+    }
+}
+
+impl crate::auth::Tagged for InboxAck {
+    fn tag_mut(&mut self) -> &mut crate::auth::Tag {
+        &mut self.tag
     }
 }
 
@@ -696,6 +716,7 @@ mod tests {
                 act_dim: 1,
                 success: 0,
                 payload_len: len as u32,
+                tag: [0; 2],
             },
             (0..len).map(|i| i as f32).collect(),
         )
@@ -996,6 +1017,7 @@ mod tests {
         assert_eq!(size_of::<BatchRequest>(), 8 + 4 * 8 + 16);
         assert_eq!(size_of::<BatchHeader>(), 8 + 6 * 8 + 4 * 4 + 16);
         assert_eq!(size_of::<StatsMsg>(), 8 + 8 + 8 + 8 + 8 * STATS_VALUES + 16);
-        assert_eq!(size_of::<EpisodeHeader>() % 8, 0);
+        assert_eq!(size_of::<EpisodeHeader>(), 8 + 8 + 8 + 8 + 8 + 6 * 4 + 16);
+        assert_eq!(size_of::<InboxAck>(), 8 + 8 + 8 + 16);
     }
 }

@@ -287,6 +287,17 @@ impl<'a> Replay<'a> {
                     .and_then(|view| {
                         protocol::validate_actions(view.actions, self.spec.discrete_actions)?;
                         protocol::validate_values(&view, self.spec.value_bound)?;
+                        // Started by the launcher, the replay holds every
+                        // actor's channel key: an episode in actor i's inbox
+                        // counts only under actor i's.
+                        let keys = protocol::auth::keys();
+                        if !keys.channels.is_empty() {
+                            let payload = [protocol::auth::payload_bytes(sample.payload())];
+                            match keys.channel_of(i as u32) {
+                                Some(key) if protocol::auth::is_tagged(h, &payload, key) => {}
+                                _ => return Err(protocol::Reject::Unauthenticated),
+                            }
+                        }
                         Ok(view)
                     });
             match checked {
@@ -310,7 +321,10 @@ impl<'a> Replay<'a> {
     /// Tells actor `i` the newest episode taken from its inbox.
     fn ack(&mut self, i: usize) {
         if let Some(id) = self.newest_taken[i] {
-            let ack = protocol::InboxAck::new(self.cfg.run.run_id, i as u32, id);
+            let mut ack = protocol::InboxAck::new(self.cfg.run.run_id, i as u32, id);
+            if let Some(key) = protocol::auth::keys().channel_of(i as u32) {
+                protocol::auth::tag(&mut ack, &[], key);
+            }
             let _ = transport::send_value(&self.ports.acks, ack);
             self.acked_at[i] = Instant::now();
         }
