@@ -270,7 +270,7 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
     // run went to its budget, above, so none took it at the head either);
     // and the 20 forged acknowledgements, each refused by actor 1.
     assert!(
-        summary["rejected"].as_u64().unwrap() >= 1 + 20,
+        summary["rejected"].as_u64().unwrap() > 20,
         "the actors refused the forged snapshot and acknowledgements: {summary}"
     );
     // Every episode the actor host published reached the replay, but for
