@@ -141,27 +141,28 @@ impl Aggregator {
                     .get(&(src, *id))
                     .is_some_and(|p| p.2.elapsed() <= self.silent_after)
             })
-            .filter_map(|id| {
-                let pid = self.newest.get(&(src, id))?;
-                self.latest
-                    .get(&(src, id, *pid))
-                    .map(|m| ActorStats::decode(&m.values))
-            })
+            .filter_map(|id| self.newest_actor(id))
             .collect()
+    }
+
+    /// The counters of actor `id`'s newest process's newest report.
+    fn newest_actor(&self, id: u32) -> Option<ActorStats> {
+        let src = Source::Actor as u32;
+        let pid = self.newest.get(&(src, id))?;
+        self.latest
+            .get(&(src, id, *pid))
+            .map(|m| ActorStats::decode(&m.values))
     }
 
     /// The remote actors that reported in this launch and whose newest
     /// report holds a policy older than `version` (silent ones too: a link
     /// may be down).
     pub fn remote_behind(&self, version: u64) -> Vec<u32> {
-        let src = Source::Actor as u32;
         self.remote
             .clone()
             .filter(|id| {
-                self.newest
-                    .get(&(src, *id))
-                    .and_then(|pid| self.latest.get(&(src, *id, *pid)))
-                    .is_some_and(|m| ActorStats::decode(&m.values).policy_version < version)
+                self.newest_actor(*id)
+                    .is_some_and(|a| a.policy_version < version)
             })
             .collect()
     }

@@ -96,30 +96,7 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
     let budget = format!("run.total_env_steps={BUDGET}");
     let run_dir = host_dir.0.join("run");
     // The head first: the join command carries its certificate's fingerprint.
-    let mut head = hosts
-        .command(
-            "head",
-            &[
-                "launch",
-                "--preset",
-                "bitflip15",
-                "--run-dir",
-                head_dir.0.to_str().unwrap(),
-                "--listen",
-                HEAD,
-                "--local-actors",
-                "0",
-                "--token",
-                TOKEN,
-                "--quiet",
-                "--set",
-                &budget,
-            ],
-        )
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("start the head");
-    let pin = fingerprint_printed(&mut head);
+    let (mut head, pin) = start_head(&hosts, &head_dir.0, "0", &[&budget]);
     let join = |pin: &str, token: &str, dir: &std::path::Path| -> Vec<String> {
         [
             "join",
@@ -308,32 +285,8 @@ fn the_final_policy_reaches_actors_whose_link_was_down_when_it_was_published() {
     };
     let (head_dir, host_dir) = (TempDir::new("head-final"), TempDir::new("host-final"));
     let budget = 60_000u64;
-    let mut head = hosts
-        .command(
-            "head",
-            &[
-                "launch",
-                "--preset",
-                "bitflip15",
-                "--run-dir",
-                head_dir.0.to_str().unwrap(),
-                "--listen",
-                HEAD,
-                "--local-actors",
-                "1",
-                "--token",
-                TOKEN,
-                "--quiet",
-                "--set",
-                &format!("run.total_env_steps={budget}"),
-                "--set",
-                "run.actors=3",
-            ],
-        )
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("start the head");
-    let pin = fingerprint_printed(&mut head);
+    let total = format!("run.total_env_steps={budget}");
+    let (mut head, pin) = start_head(&hosts, &head_dir.0, "1", &[&total, "run.actors=3"]);
     let run_dir = host_dir.0.join("run");
     let mut host = hosts.spawn(
         "host",
@@ -392,6 +345,36 @@ fn the_final_policy_reaches_actors_whose_link_was_down_when_it_was_published() {
             .unwrap();
     assert_eq!(host_summary["outcome"], "finished", "{host_summary}");
     assert_clean(&head_dir.0);
+}
+
+/// Starts a head for bit flipping n = 15 that listens for actor hosts and
+/// runs actors `0..local` itself; returns it with its certificate's
+/// fingerprint, as it printed it.
+fn start_head(hosts: &Hosts, dir: &std::path::Path, local: &str, sets: &[&str]) -> (Child, String) {
+    let mut args = vec![
+        "launch",
+        "--preset",
+        "bitflip15",
+        "--run-dir",
+        dir.to_str().unwrap(),
+        "--listen",
+        HEAD,
+        "--local-actors",
+        local,
+        "--token",
+        TOKEN,
+        "--quiet",
+    ];
+    for s in sets {
+        args.extend(["--set", s]);
+    }
+    let mut head = hosts
+        .command("head", &args)
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("start the head");
+    let pin = fingerprint_printed(&mut head);
+    (head, pin)
 }
 
 /// Reads the head's output until the join command it prints, and returns
