@@ -309,19 +309,22 @@ fn forged_evaluations_episodes_and_a_forged_final_snapshot_are_refused() {
     // epoch 1,000,001, every test episode a success.
     let stats = domain.stats_publisher().unwrap();
     let pid = pid_of(&dir.0, "evaluator") as u32;
-    for i in 0..5u64 {
+    let forged = |epoch: u64, seq: u64| {
         use protocol::Stats;
         let report = protocol::EvalStats {
-            epoch: 1_000_001 + i,
+            epoch,
             env_steps: budget / 2,
             success_rate: protocol::Fraction(1.0),
             policy_version: 1,
             episodes: 10,
             ..Default::default()
         };
-        let mut m = report.message(cfg.run.run_id, 0, u64::MAX - 10 + i);
+        let mut m = report.message(cfg.run.run_id, 0, seq);
         m.pid = pid;
-        protocol::transport::send_value(&stats, m).unwrap();
+        m
+    };
+    for i in 0..5u64 {
+        protocol::transport::send_value(&stats, forged(1_000_001 + i, u64::MAX - 10 + i)).unwrap();
         std::thread::sleep(Duration::from_millis(300));
     }
     // Plausible episodes in actor 0's inbox, which only actor 0's channel
@@ -350,18 +353,8 @@ fn forged_evaluations_episodes_and_a_forged_final_snapshot_are_refused() {
     // bounded number per turn and writes nothing for any of them.
     let flood = 100_000u64;
     for i in 0..flood {
-        use protocol::Stats;
-        let report = protocol::EvalStats {
-            epoch: 2_000_000 + i,
-            env_steps: budget / 2,
-            success_rate: protocol::Fraction(1.0),
-            policy_version: 1,
-            episodes: 10,
-            ..Default::default()
-        };
-        let mut m = report.message(cfg.run.run_id, 0, u64::MAX - flood + i);
-        m.pid = pid;
-        let _ = protocol::transport::send_value(&stats, m);
+        let _ =
+            protocol::transport::send_value(&stats, forged(2_000_000 + i, u64::MAX - flood + i));
     }
     // A FINAL snapshot with the run's learner id, again and again, so that
     // every actor and the evaluator meet it between the learner's.
