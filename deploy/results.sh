@@ -42,7 +42,7 @@ declare -A ROWS=(
     # without held starts learns to lift (seed 3: see NOTES).
     [pick_and_place-3m]="--preset pick_and_place --seeds 3,1 --set run.total_env_steps=3000000"
     # Both seeds of the row above, one million env steps further (see NOTES).
-    [pick_and_place-4m]="--preset pick_and_place --seeds 3,1 --set run.total_env_steps=4000000"
+    [pick_and_place-4m]="--preset pick_and_place --seeds 3,1,2 --set run.total_env_steps=4000000"
     # The HER paper's aid: half the training episodes start with the cube held.
     [pick_and_place-grasped]="--preset pick_and_place --seeds 1,2 --set env.grasped_start=0.5"
     [bitflip15]="--preset bitflip15 --seeds 1,2,3,4,5 --axis replay.strategy=future,none"
@@ -59,7 +59,7 @@ declare -A NOTES=(
     [slide]="seeds 1 and 2 ran on 2026-12-18 on a 2-core AMD EPYC (family 25, model 1) as this command with --seeds 1,2, and were put in runs/results/slide/base/seed-N for the sweep to skip; seed 3 ran on 2026-12-23 on the same kind of machine"
     [bitflip50-4m]="seeds 1, 2 and 3 ran on 2026-12-16 on a 2-core AMD EPYC (family 25, model 1) as this command with --seeds 1,2,3, and were put in runs/results/bitflip50-4m/base/seed-N for the sweep to skip; seeds 4 and 5 ran on 2026-12-23 on the same kind of machine"
     [pick_and_place-3m]="seed 3 is seed 3 of deploy/results.sh pick_and_place resumed with \`hindsight launch --resume RUN --set run.total_env_steps=N\` to 2,000,000 (docs/results/pick_and_place-2m-seed-3) and then 3,000,000 env steps, and put in runs/results/pick_and_place-3m/base/seed-3 for the sweep to skip; its launches.jsonl records the three sittings"
-    [pick_and_place-4m]="both seeds are copies of the runs of deploy/results.sh pick_and_place-3m resumed with \`hindsight launch --resume RUN --set run.total_env_steps=4000000\` and put in runs/results/pick_and_place-4m/base/seed-N for the sweep to skip; each run's launches.jsonl records its sittings"
+    [pick_and_place-4m]="seeds 3 and 1 are copies of the runs of deploy/results.sh pick_and_place-3m resumed with \`hindsight launch --resume RUN --set run.total_env_steps=4000000\` and put in runs/results/pick_and_place-4m/base/seed-N for the sweep to skip; each run's launches.jsonl records its sittings; seed 2 ran from scratch as this command from 2026-12-24 on a 2-core AMD EPYC (family 25, model 1), over sittings (resumed by the sweep; its launches.jsonl records them)"
 )
 
 # A finished run's final checkpoint, scored on fresh test episodes
