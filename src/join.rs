@@ -29,6 +29,22 @@ pub struct JoinOptions {
     pub quiet: bool,
 }
 
+/// This actor host's id for claiming its actor ids from the head: kept in
+/// its folder, so that a join started again in the same folder (its
+/// actors' last reports still fresh at the head) claims them as before.
+fn host_id(run_dir: &Path) -> Result<String> {
+    let path = run_dir.join("host-id");
+    if let Ok(id) = std::fs::read_to_string(&path)
+        && id.trim().len() == 16
+        && id.trim().chars().all(|c| c.is_ascii_hexdigit())
+    {
+        return Ok(id.trim().to_string());
+    }
+    let id = format!("{:016x}", crate::random_run_id());
+    protocol::tensorfile::write_atomic(&path, id.as_bytes())?;
+    Ok(id)
+}
+
 /// The exit status of a link that refused the head it reached
 /// (`link::HEAD_REFUSED_EXIT`): not restarted.
 const HEAD_REFUSED_EXIT: i32 = 77;
@@ -200,7 +216,7 @@ fn join_in(o: &JoinOptions) -> Result<Outcome> {
                     "--actor-ids".to_string(),
                     format!("{}..{}", o.first_actor, o.first_actor + o.actors),
                     "--host-id".to_string(),
-                    format!("{:016x}", crate::random_run_id()),
+                    host_id(&run_dir)?,
                 ])
                 .chain(match &o.cert_sha256 {
                     Some(fp) => ["--cert-sha256".to_string(), fp.clone()],

@@ -36,6 +36,9 @@ impl Claims {
         remote: &Range<u32>,
         now: Instant,
     ) -> Result<(), String> {
+        if host.is_empty() {
+            return Err("an actor host names a host id of its own".into());
+        }
         if ids.is_empty() || ids.start < remote.start || ids.end > remote.end {
             return Err(format!(
                 "actor ids {}..{} are not the actor hosts' to run: they run {}..{} (the head runs 0..{} itself)",
@@ -53,9 +56,12 @@ impl Claims {
                 ));
             }
         }
+        // A claim counts as its actors' word until they report: a second
+        // host for the same ids is refused before they have started.
         for id in ids.clone() {
             let e = self.ids.entry(id).or_insert_with(|| (String::new(), None));
             e.0 = host.to_string();
+            e.1 = Some(e.1.map_or(now, |seen| seen.max(now)));
         }
         Ok(())
     }
@@ -83,6 +89,10 @@ mod tests {
         assert!(c.claim("a", &(0..2), &remote, t).is_err(), "the head's own");
         assert!(c.claim("a", &(4..7), &remote, t).is_err(), "past the run's");
         c.claim("a", &(2..4), &remote, t).unwrap();
+        // Refused before a's actors have reported at all.
+        let e = c.claim("b", &(3..4), &remote, t).unwrap_err();
+        assert!(e.contains("actor 3 already runs"), "{e}");
+        assert!(c.claim("", &(4..5), &remote, t).is_err(), "no host id");
         c.active(2, t);
         let e = c.claim("b", &(2..3), &remote, t).unwrap_err();
         assert!(e.contains("actor 2 already runs"), "{e}");

@@ -353,6 +353,10 @@ fn fetch_config(
         check.check()?;
         // Asked only of a head whose certificate was seen on a link.
         if !check.trusted() {
+            if started.elapsed() >= said {
+                tracing::info!(%head, waited_s = started.elapsed().as_secs(), "the head's certificate is the run's; waiting for its QUIC link (UDP, same port)");
+                said += Duration::from_secs(10);
+            }
             if !waiting.sleep(Duration::from_millis(100)) {
                 return Ok(None);
             }
@@ -422,8 +426,10 @@ fn bridge(
         .map_err(|e| anyhow!("cannot create the link's node: {e:?}"))?;
     let carrier = ZenohCarrier::open(session.clone())
         .map_err(|e| anyhow!("cannot open the zenoh carrier: {e}"))?;
-    let mut link = Link::new(node, Tunnel::new(carrier, &config))
-        .with_filter(move |name| transport::crosses_link_for(name.as_str(), &remote));
+    let mut link = Link::new(node, Tunnel::new(carrier, &config)).with_filter({
+        let remote = remote.clone();
+        move |name| transport::crosses_link_for(name.as_str(), &remote)
+    });
     let listener = link
         .listener()
         .map_err(|e| anyhow!("cannot create the link's wake listener: {e}"))?;
@@ -445,6 +451,7 @@ fn bridge(
                 let m = s.payload();
                 if protocol::validate_stats(m, cfg.run.run_id).is_ok()
                     && m.source == protocol::Source::Actor as u32
+                    && remote.contains(&m.source_id)
                     && let Ok(mut c) = claims.lock()
                 {
                     c.active(m.source_id, now);
@@ -546,7 +553,8 @@ mod tests {
     fn only_a_peer_with_the_token_and_the_pin_joins() {
         let dir = std::env::temp_dir().join(format!("hindsight-link-auth-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let port = 20_000 + (std::process::id() % 20_000) as u16;
+        // Below Linux's ephemeral ports (32768 up), which connections take.
+        let port = 20_000 + (std::process::id() % 12_000) as u16;
         let listen = format!("quic/127.0.0.1:{port}");
         let (cert, key) = (dir.join("cert.pem"), dir.join("key.pem"));
         let pin = tls::head_certificate("127.0.0.1", &cert, &key).unwrap();

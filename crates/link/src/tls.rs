@@ -271,25 +271,60 @@ pub fn serve_certificate(host: &str, port: u16, cert: &Path, key: &Path) -> Resu
     );
     let listener = std::net::TcpListener::bind((host, port))
         .with_context(|| format!("cannot listen on TCP {host}:{port} for the certificate check"))?;
+    // Up to this many handshakes at once, each with a deadline: a peer
+    // that opens connections and sends nothing holds one of them for
+    // `HANDSHAKE_DEADLINE` at most.
+    const AT_ONCE: usize = 16;
+    let busy = Arc::new(std::sync::atomic::AtomicUsize::new(0));
     std::thread::Builder::new()
         .name("certificate".into())
         .spawn(move || {
             for sock in listener.incoming() {
-                let Ok(mut sock) = sock else { continue };
-                let _ = sock.set_read_timeout(Some(Duration::from_secs(3)));
-                let _ = sock.set_write_timeout(Some(Duration::from_secs(3)));
-                if let Ok(mut conn) = rustls::ServerConnection::new(config.clone()) {
-                    while conn.is_handshaking() {
-                        if conn.complete_io(&mut sock).is_err() {
-                            break;
-                        }
-                    }
-                    conn.send_close_notify();
-                    let _ = conn.complete_io(&mut sock);
+                let Ok(sock) = sock else { continue };
+                if busy.load(std::sync::atomic::Ordering::Relaxed) >= AT_ONCE {
+                    continue; // dropped: the peer tries again
+                }
+                busy.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let (config, done) = (config.clone(), busy.clone());
+                let spawned = std::thread::Builder::new()
+                    .name("certificate-handshake".into())
+                    .spawn(move || {
+                        show_certificate(sock, config);
+                        done.fetch_sub(1, std::sync::atomic::Ordering::Relaxed);
+                    });
+                if spawned.is_err() {
+                    busy.fetch_sub(1, std::sync::atomic::Ordering::Relaxed);
                 }
             }
         })?;
     Ok(())
+}
+
+/// How long one peer may take over the handshake that shows it the
+/// certificate.
+const HANDSHAKE_DEADLINE: Duration = Duration::from_secs(5);
+
+/// One handshake, within `HANDSHAKE_DEADLINE`, then the connection closes.
+fn show_certificate(mut sock: TcpStream, config: Arc<rustls::ServerConfig>) {
+    let Ok(mut conn) = rustls::ServerConnection::new(config) else {
+        return;
+    };
+    let start = std::time::Instant::now();
+    while conn.is_handshaking() {
+        let Some(left) = HANDSHAKE_DEADLINE
+            .checked_sub(start.elapsed())
+            .filter(|d| !d.is_zero())
+        else {
+            return;
+        };
+        let _ = sock.set_read_timeout(Some(left));
+        let _ = sock.set_write_timeout(Some(left));
+        if conn.complete_io(&mut sock).is_err() {
+            return;
+        }
+    }
+    conn.send_close_notify();
+    let _ = conn.complete_io(&mut sock);
 }
 
 /// Writes a certificate (DER) as the PEM file zenoh reads trust anchors from.

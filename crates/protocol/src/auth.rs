@@ -17,7 +17,8 @@
 //!   only that process and the launcher hold;
 //! - an **episode**, and the replay's **acknowledgement** of it, carry a
 //!   tag under the key of that actor's channel, which only the actor and
-//!   the replay hold.
+//!   the replay hold (for an actor behind a link, derived from the join
+//!   token: every holder of the token can make it).
 //!
 //! A piece started by hand gets no keys: it neither tags nor checks, as
 //! before keys existed.

@@ -40,7 +40,7 @@ pub struct EpisodeHeader {
     pub payload_len: u32,
     /// Tag of this header (with this field 0) and the payload, under the
     /// key of this actor's channel, which it and the replay alone hold
-    /// ([`crate::auth`]).
+    /// (from the join token, for an actor behind a link: [`crate::auth`]).
     pub tag: crate::auth::Tag,
 }
 

@@ -357,9 +357,16 @@ pub enum Delivery {
 /// finds it): for a process that waits for signals before it knows its
 /// run, such as an actor host's link asking the head for the run.
 pub fn process_domain() -> String {
+    // Random, not the pid: another user cannot make its files first.
+    static ID: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
+    let id = ID.get_or_init(|| {
+        let mut b = [0u8; 8];
+        let _ = crate::auth::fill_random(&mut b);
+        u64::from_le_bytes(b) ^ std::process::id() as u64
+    });
     format!(
         "hs{:016x}_",
-        (std::process::id() as u64) | 0x7e00_0000_0000_0000
+        (id & 0x00ff_ffff_ffff_ffff) | 0x7e00_0000_0000_0000
     )
 }
 
