@@ -414,7 +414,9 @@ struct Supervisor<'a> {
     /// When the run finished (learner done, final report written); it ends
     /// once the remote actors hold the final policy.
     finished_at: Option<Instant>,
-    relay: crate::relay::FinalRelay,
+    /// With actors behind a link only: a local actor takes the final
+    /// snapshot from the learner itself.
+    relay: Option<crate::relay::FinalRelay>,
     /// The run's progress (env steps the replay took in) and when it last moved.
     progress: (f64, Instant),
     /// Foreign processes already told to leave the run's domain.
@@ -651,12 +653,14 @@ impl<'a> Supervisor<'a> {
         if !domain.sleep(Duration::from_millis(100)) {
             return Ok(Some(Outcome::Interrupted));
         }
-        self.relay.watch();
-        if self.learner_done.is_some()
-            && let Err(e) = self.relay.resend(domain)
-            && self.relay.resent == 0
-        {
-            tracing::warn!("cannot send the final policy again: {e:#}");
+        if let Some(relay) = &mut self.relay {
+            relay.watch();
+            if self.learner_done.is_some()
+                && let Err(e) = relay.resend(domain)
+                && relay.resent == 0
+            {
+                tracing::warn!("cannot send the final policy again: {e:#}");
+            }
         }
         let mut outcome = self.poll_stats(stats)?;
         if outcome.is_none() {
@@ -693,7 +697,7 @@ impl<'a> Supervisor<'a> {
     /// has passed since the run finished. A run without remote actors ends
     /// at once.
     fn remote_hold_final(&self, finished: Instant) -> bool {
-        let Some(version) = self.relay.version() else {
+        let Some(version) = self.relay.as_ref().and_then(|r| r.version()) else {
             return true;
         };
         let behind = self.agg.remote_behind(version);
@@ -719,7 +723,7 @@ impl<'a> Supervisor<'a> {
             self.agg.take(s.payload());
         }
         let mut totals = self.agg.totals(&format!("{outcome:?}").to_lowercase());
-        totals["final_policy_resent"] = self.relay.resent.into();
+        totals["final_policy_resent"] = self.relay.as_ref().map_or(0, |r| r.resent).into();
         if let Some(n) = totals["replay_snapshot_failures"]
             .as_u64()
             .filter(|&n| n > 0)
@@ -844,7 +848,9 @@ pub(crate) fn supervise(
         quiet,
         learner_done: None,
         finished_at: None,
-        relay: crate::relay::FinalRelay::new(&domain, cfg)?,
+        relay: (local_actors < cfg.run.actors)
+            .then(|| crate::relay::FinalRelay::new(&domain, cfg))
+            .transpose()?,
         progress: (0.0, Instant::now()),
         stopped_foreign: Default::default(),
     };

@@ -44,12 +44,9 @@ struct Args {
 }
 
 fn actor_ids(s: &str) -> Result<std::ops::Range<u32>, String> {
-    let (a, b) = s.split_once("..").ok_or("FIRST..END, e.g. 2..4")?;
-    let (a, b) = (a.parse::<u32>(), b.parse::<u32>());
-    match (a, b) {
-        (Ok(a), Ok(b)) if a < b => Ok(a..b),
-        _ => Err("FIRST..END with FIRST < END, e.g. 2..4".into()),
-    }
+    link::claims::parse_ids(s)
+        .filter(|r| !r.is_empty())
+        .ok_or_else(|| "FIRST..END with FIRST < END, e.g. 2..4".into())
 }
 
 fn main() -> std::process::ExitCode {
