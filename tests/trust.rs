@@ -111,7 +111,7 @@ fn a_new_run_into_a_folder_that_holds_one_is_refused_and_touches_nothing() {
 #[test]
 fn a_truncated_replay_snapshot_stops_the_resume_at_once_by_name() {
     let dir = TempDir::new("cutsnapshot");
-    interrupted_run(&dir.0, BUDGET, 0.5, 4);
+    interrupted_run_holding(&dir.0, BUDGET, 0.5, 4, &["replay.prev.safetensors"]);
     let snapshot = dir.0.join("checkpoints").join("replay.safetensors");
     let bytes = std::fs::read(&snapshot).unwrap();
     std::fs::write(&snapshot, &bytes[..bytes.len() * 2 / 3]).unwrap();
@@ -121,7 +121,7 @@ fn a_truncated_replay_snapshot_stops_the_resume_at_once_by_name() {
     assert!(said.contains("the replay snapshot is damaged"), "{said}");
     assert!(said.contains(&snapshot.display().to_string()), "{said}");
     assert!(said.contains("no process was started"), "{said}");
-    // Snapshots every half second: the one before was kept, whole.
+    // The one before was kept, whole.
     let prev = dir.0.join("checkpoints").join("replay.prev.safetensors");
     assert!(
         said.contains(&format!("mv {} {}", prev.display(), snapshot.display())),

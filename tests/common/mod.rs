@@ -231,14 +231,30 @@ pub fn hindsight(args: &[&str]) -> Command {
 /// once it has saved a replay snapshot, a learner state and `lines`
 /// metrics lines; returns when every process of it is gone.
 pub fn interrupted_run(run_dir: &Path, budget: u64, snapshot_every_s: f64, lines: usize) {
+    interrupted_run_holding(run_dir, budget, snapshot_every_s, lines, &[]);
+}
+
+/// As [`interrupted_run`], killed only once `checkpoints/` also holds each
+/// of `files` (for example the kept copy before the newest snapshot, which
+/// a slow machine may not have written by the time the first one is there).
+pub fn interrupted_run_holding(
+    run_dir: &Path,
+    budget: u64,
+    snapshot_every_s: f64,
+    lines: usize,
+    files: &[&str],
+) {
     let total = format!("run.total_env_steps={budget}");
     let every = format!("replay.snapshot_every_s={snapshot_every_s}");
     let mut child = launch(run_dir, "bitflip15", &[total.as_str(), every.as_str()]);
     let checkpoints = run_dir.join("checkpoints");
-    let snapshot = checkpoints.join("replay.safetensors");
-    let state = checkpoints.join("learner-state.safetensors");
+    let saved = |name: &str| checkpoints.join(name).exists();
     let t = Instant::now();
-    while !(snapshot.exists() && state.exists() && metrics(run_dir).len() >= lines) {
+    while !(saved("replay.safetensors")
+        && saved("learner-state.safetensors")
+        && files.iter().all(|f| saved(f))
+        && metrics(run_dir).len() >= lines)
+    {
         assert!(t.elapsed() < Duration::from_secs(300), "no state saved");
         assert!(
             child.try_wait().unwrap().is_none(),
