@@ -10,6 +10,10 @@ use std::time::Duration;
 /// The Python with `tensorboard` installed: `deploy/test.sh` sets it.
 fn python() -> Option<String> {
     let p = std::env::var("HINDSIGHT_TEST_PYTHON").ok();
+    if let Ok(why) = std::env::var("HINDSIGHT_TEST_PYTHON_SKIPPED") {
+        eprintln!("skipped: no test Python ({why})");
+        return None;
+    }
     if p.is_none() {
         // CI runs deploy/test.sh, which always sets it: there, a missing
         // reader is a failure, not a skip.

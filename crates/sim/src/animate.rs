@@ -398,6 +398,40 @@ impl Caption {
     }
 }
 
+/// A task's camera, framed once on its table and its arm at the start:
+/// the GIFs and Gymnasium's `render()` draw every frame through it.
+pub struct Renderer {
+    task: Task,
+    cam: Camera,
+}
+
+impl Renderer {
+    pub fn new(task: Task) -> Renderer {
+        let start = Fetch::new(task).snapshot();
+        Renderer {
+            task,
+            cam: Camera::framing(&Camera::fit_points(task, &start)),
+        }
+    }
+
+    /// The scene as RGB pixels, row by row, [`SIZE`] of them, captioned with
+    /// `title`, the step and whether the goal is reached.
+    pub fn frame(
+        &self,
+        s: &Snapshot,
+        title: &str,
+        step: usize,
+        success: bool,
+    ) -> anyhow::Result<Vec<u8>> {
+        let caption = Caption {
+            title: title.to_string(),
+            step,
+            success,
+        };
+        plot::frame(SIZE, |c| draw_frame(c, self.task, &self.cam, s, &caption))
+    }
+}
+
 /// Plays one episode of `task` from each of `seeds` with actions from
 /// `policy` and writes them, one after another, as a looping GIF to `out`;
 /// returns whether each episode ended in success (its last step's, as the
@@ -409,39 +443,71 @@ pub fn animate_episodes(
     mut policy: impl FnMut(&Obs) -> [f32; 4],
 ) -> anyhow::Result<Vec<bool>> {
     let mut env = Fetch::new(task);
-    let cam = Camera::framing(&Camera::fit_points(task, &env.snapshot()));
+    let renderer = Renderer::new(task);
     let mut frames = Vec::new();
     let mut outcomes = Vec::new();
     for (k, &seed) in seeds.iter().enumerate() {
         let mut obs = env.reset(seed).clone();
         let title = format!("{}, episode {} of {}", task.name(), k + 1, seeds.len());
-        let mut caption = Caption {
-            title,
-            step: 0,
-            success: false,
-        };
-        let mut shot = |s: &Snapshot, caption: &Caption, ms: u32| -> anyhow::Result<()> {
-            let px = plot::frame(SIZE, |c| draw_frame(c, task, &cam, s, caption))?;
-            frames.push((px, ms));
-            Ok(())
-        };
-        shot(&env.snapshot(), &caption, STEP_MS)?;
+        frames.push((renderer.frame(&env.snapshot(), &title, 0, false)?, STEP_MS));
+        let mut success = false;
         for t in 1..=crate::arm::MAX_STEPS {
             let a = policy(&obs);
-            caption.success = env.step(&a).is_success;
-            caption.step = t;
+            success = env.step(&a).is_success;
             obs.clone_from(env.obs());
             let ms = if t == crate::arm::MAX_STEPS {
                 END_MS
             } else {
                 STEP_MS
             };
-            shot(&env.snapshot(), &caption, ms)?;
+            frames.push((renderer.frame(&env.snapshot(), &title, t, success)?, ms));
         }
-        outcomes.push(caption.success);
+        outcomes.push(success);
     }
     plot::gif_file(out, SIZE, &frames)?;
     Ok(outcomes)
+}
+
+/// Bit flipping as a picture: one row of squares for the state and one for
+/// the goal, a bit that already matches drawn in the goal's colour.
+pub fn bitflip_frame(obs: &Obs, step: usize) -> anyhow::Result<Vec<u8>> {
+    let n = obs.observation.len().max(1);
+    plot::frame(SIZE, |c| {
+        let font = (FONT, 15).into_font().color(&BLACK);
+        let matched = obs.observation == obs.desired_goal;
+        let title = format!(
+            "bit flipping, n = {n}, step {step}{}",
+            if matched { ", goal reached" } else { "" }
+        );
+        c.draw(&Text::new(title, (12, 12), font.clone()))
+            .map_err(err)?;
+        let cell = ((SIZE.0 as i32 - 24) / n as i32).clamp(2, 60);
+        for (row, (label, bits)) in [("state", &obs.observation), ("goal", &obs.desired_goal)]
+            .into_iter()
+            .enumerate()
+        {
+            let y = 80 + row as i32 * (cell + 50);
+            c.draw(&Text::new(label, (12, y - 22), font.clone()))
+                .map_err(err)?;
+            for (i, &b) in bits.iter().enumerate() {
+                let x = 12 + i as i32 * cell;
+                let on = b > 0.5;
+                let same = obs.observation.get(i) == obs.desired_goal.get(i);
+                let col = match (on, same) {
+                    (true, true) => rgb(GOAL),
+                    (true, false) => RGBColor(60, 60, 60),
+                    (false, _) => RGBColor(235, 235, 235),
+                };
+                let inset = (cell / 10).max(1);
+                c.draw(&Rectangle::new(
+                    [(x + inset, y), (x + cell - inset, y + cell - 2 * inset)],
+                    col.filled(),
+                ))
+                .map_err(err)?;
+            }
+        }
+        Ok(())
+    })
 }
 
 #[cfg(test)]
@@ -479,6 +545,24 @@ mod tests {
             let high = cam.px([centre[0], centre[1], TABLE_TOP + 0.2]);
             assert!(high.1 < low.1);
         }
+    }
+
+    #[test]
+    fn frames_are_rgb_pictures_that_change_with_the_scene() {
+        let (w, h) = SIZE;
+        let mut env = Fetch::new(Task::Push);
+        let renderer = Renderer::new(Task::Push);
+        env.reset(1);
+        let a = renderer.frame(&env.snapshot(), "push", 0, false).unwrap();
+        env.reset(2);
+        let b = renderer.frame(&env.snapshot(), "push", 0, false).unwrap();
+        assert_eq!(a.len(), (w * h * 3) as usize);
+        assert_ne!(a, b, "another goal and object, another picture");
+        let mut bits = crate::BitFlip::new(8);
+        let obs = bits.reset(3).clone();
+        let px = bitflip_frame(&obs, 0).unwrap();
+        assert_eq!(px.len(), (w * h * 3) as usize);
+        assert!(px.iter().any(|&v| v < 100), "the bits are drawn");
     }
 
     #[test]
