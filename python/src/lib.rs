@@ -415,8 +415,41 @@ impl VecEnv {
     }
 }
 
+/// A declared reward (JSON, as a run's configuration holds it) on goals of
+/// shape `(..., goal_dim)`: what the replay computes when it relabels.
+#[pyfunction]
+fn reward_of<'py>(
+    py: Python<'py>,
+    reward: &str,
+    achieved: PyReadonlyArrayDyn<'py, f32>,
+    desired: PyReadonlyArrayDyn<'py, f32>,
+) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    let reward: sim::Reward = serde_json::from_str(reward)
+        .map_err(|e| PyValueError::new_err(format!("not a reward: {reward}: {e}")))?;
+    let shape = achieved.shape().to_vec();
+    let g = *shape.last().unwrap_or(&0);
+    if shape != desired.shape() || g == 0 {
+        return Err(PyValueError::new_err(format!(
+            "achieved {shape:?} and desired {:?} must be (..., goal_dim) alike",
+            desired.shape()
+        )));
+    }
+    let a: Vec<f32> = achieved.as_array().iter().copied().collect();
+    let d: Vec<f32> = desired.as_array().iter().copied().collect();
+    let out: Vec<f32> = a
+        .chunks_exact(g)
+        .zip(d.chunks_exact(g))
+        .map(|(a, d)| reward.of(a, d))
+        .collect();
+    let lead = IxDyn(&shape[..shape.len() - 1]);
+    let arr =
+        ArrayD::from_shape_vec(lead, out).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(arr.into_pyarray(py))
+}
+
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(reward_of, m)?)?;
     m.add_class::<Env>()?;
     m.add_class::<VecEnv>()?;
     m.add("ARM_MAX_STEPS", sim::arm::MAX_STEPS)?;

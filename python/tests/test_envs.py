@@ -140,3 +140,16 @@ def test_bad_input_is_refused_with_a_reason():
     # After refusals the env still steps.
     obs, *_ = env.step(np.zeros(4, dtype=np.float32))
     assert np.isfinite(obs["observation"]).all()
+
+
+def test_a_declared_reward_computes_what_the_env_does():
+    env = gym.make("hindsight/Slide-v0").unwrapped
+    rng = np.random.default_rng(1)
+    desired = rng.uniform(-1, 1, size=(500, 3)).astype(np.float32)
+    achieved = desired + rng.uniform(-0.06, 0.06, size=(500, 3)).astype(np.float32)
+    declared = '{"kind": "within_distance", "threshold": 0.05}'
+    ours = hindsight._native.reward_of(declared, achieved, desired)
+    np.testing.assert_array_equal(ours, env.compute_reward(achieved, desired, None))
+    assert 0 < (ours == 0).sum() < 500, "both outcomes drawn"
+    with pytest.raises(ValueError, match="not a reward"):
+        hindsight._native.reward_of('{"kind": "dense"}', achieved, desired)

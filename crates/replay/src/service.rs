@@ -101,7 +101,6 @@ struct Replay<'a> {
     cfg: &'a RunConfig,
     spec: sim::EnvSpec,
     dims: Dims,
-    env: Box<dyn sim::GoalEnv>,
     ports: Ports,
     store: Store,
     limiter: RateLimiter,
@@ -172,7 +171,6 @@ impl<'a> Replay<'a> {
             cfg,
             spec,
             dims,
-            env: cfg.env.kind.make(cfg.env.bits),
             domain,
             ports,
             store: Store::new(dims, rp.capacity),
@@ -421,8 +419,8 @@ impl<'a> Replay<'a> {
             stored: self.store.len() as u64,
             ..BatchHeader::answering(req, &d)
         };
-        let env = &self.env;
-        let reward = |a: &[f32], g: &[f32]| env.compute_reward(a, g);
+        let goal_reward = self.spec.reward;
+        let reward = |a: &[f32], g: &[f32]| goal_reward.of(a, g);
         let (store, rng, relabel, norm) = (&self.store, &mut self.rng, &self.relabel, &self.norm);
         transport::send_slice_sealed(
             &self.ports.batches,

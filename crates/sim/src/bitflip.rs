@@ -1,7 +1,7 @@
 //! Bit flipping (HER paper §3.1): state and goal in {0,1}^n, an action flips
 //! one bit, reward `-[s != g]`, at most n steps.
 
-use crate::{EnvSpec, GoalEnv, Obs, StepInfo};
+use crate::{EnvSpec, GoalEnv, Obs, Reward, StepInfo};
 use rand::{Rng, SeedableRng, rngs::SmallRng};
 
 pub struct BitFlip {
@@ -25,6 +25,7 @@ impl BitFlip {
             value_bound: 1.0,
             // Sparse: 0 on reaching the goal, -1 otherwise.
             reward_range: (-1.0, 0.0),
+            reward: Reward::Equal,
         }
     }
 
@@ -81,10 +82,6 @@ impl GoalEnv for BitFlip {
 
     fn obs(&self) -> &Obs {
         &self.obs
-    }
-
-    fn compute_reward(&self, achieved: &[f32], desired: &[f32]) -> f32 {
-        if achieved == desired { 0.0 } else { -1.0 }
     }
 }
 

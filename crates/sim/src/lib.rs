@@ -9,8 +9,10 @@ pub mod render;
 pub use arm::{Fetch, Task};
 pub use bitflip::BitFlip;
 
-/// Sizes of an environment's vectors.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Sizes of an environment's vectors. Serialised as a run's `env.spec`
+/// when the environment is not the simulator's.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct EnvSpec {
     pub obs_dim: usize,
     pub goal_dim: usize,
@@ -28,6 +30,39 @@ pub struct EnvSpec {
     pub value_bound: f32,
     /// Every reward `compute_reward` gives lies in this closed range.
     pub reward_range: (f32, f32),
+    /// What `compute_reward` computes, as data.
+    pub reward: Reward,
+}
+
+/// A sparse goal reward as data, so that a process that never steps the
+/// environment (the replay, relabelling goals) computes the very reward the
+/// environment gives: 0 on reaching the goal, -1 otherwise.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Reward {
+    /// `-(‖achieved − desired‖ > threshold)`, the Euclidean distance in f32:
+    /// Fetch's.
+    WithinDistance { threshold: f32 },
+    /// `-(achieved ≠ desired)`: bit flipping's.
+    Equal,
+}
+
+impl Reward {
+    #[inline]
+    pub fn of(&self, achieved: &[f32], desired: &[f32]) -> f32 {
+        let missed = match *self {
+            Reward::WithinDistance { threshold } => {
+                let d2: f32 = achieved
+                    .iter()
+                    .zip(desired)
+                    .map(|(x, y)| (x - y) * (x - y))
+                    .sum();
+                d2.sqrt() > threshold
+            }
+            Reward::Equal => achieved != desired,
+        };
+        -(missed as u8 as f32)
+    }
 }
 
 /// What the agent sees.
@@ -53,9 +88,12 @@ pub trait GoalEnv: Send {
     /// Applies one action; the new observation is available from [`GoalEnv::obs`].
     fn step(&mut self, action: &[f32]) -> StepInfo;
     fn obs(&self) -> &Obs;
-    /// Sparse reward of one (achieved, desired) pair. Pure: depends on its
-    /// arguments only, so the replay service can call it on relabeled goals.
-    fn compute_reward(&self, achieved: &[f32], desired: &[f32]) -> f32;
+    /// Sparse reward of one (achieved, desired) pair: the spec's
+    /// [`Reward`]. Pure, so the replay service computes it on relabelled
+    /// goals from the spec alone.
+    fn compute_reward(&self, achieved: &[f32], desired: &[f32]) -> f32 {
+        self.spec().reward.of(achieved, desired)
+    }
     fn is_success(&self, achieved: &[f32], desired: &[f32]) -> bool {
         self.compute_reward(achieved, desired) == 0.0
     }
@@ -153,6 +191,26 @@ impl std::fmt::Display for EnvKind {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_declared_reward_is_the_one_its_environment_gives() {
+        let r = Reward::WithinDistance { threshold: 0.05 };
+        assert_eq!(r.of(&[0.0, 0.0, 0.0], &[0.0, 0.03, 0.04]), 0.0);
+        assert_eq!(r.of(&[0.0, 0.0, 0.0], &[0.0, 0.0, 0.0501]), -1.0);
+        assert_eq!(Reward::Equal.of(&[1.0, 0.0], &[1.0, 0.0]), 0.0);
+        assert_eq!(Reward::Equal.of(&[1.0, 0.0], &[1.0, 1.0]), -1.0);
+        for kind in EnvKind::ALL {
+            let mut env = kind.make(8);
+            let spec = env.spec();
+            let o = env.reset(4).clone();
+            let (a, d) = (&o.achieved_goal, &o.desired_goal);
+            assert_eq!(env.compute_reward(a, d), spec.reward.of(a, d), "{kind}");
+            assert_eq!(env.compute_reward(a, a), 0.0, "{kind}");
+        }
+        // As a run's configuration spells it.
+        let text = r#"{"kind":"within_distance","threshold":0.05}"#;
+        assert_eq!(serde_json::from_str::<Reward>(text).unwrap(), r);
+    }
 
     #[test]
     fn training_envs_start_held_only_where_asked_and_test_envs_never() {

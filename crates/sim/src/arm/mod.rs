@@ -14,7 +14,7 @@ pub mod fingers;
 pub mod kinematics;
 pub mod scripted;
 
-use crate::{EnvSpec, GoalEnv, Obs, StepInfo};
+use crate::{EnvSpec, GoalEnv, Obs, Reward, StepInfo};
 use fingers::FingerModel;
 use kinematics::{Q, fk, ik};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -170,6 +170,9 @@ impl Task {
             value_bound: 100.0,
             // Sparse: 0 on reaching the goal, -1 otherwise.
             reward_range: (-1.0, 0.0),
+            reward: Reward::WithinDistance {
+                threshold: DISTANCE_THRESHOLD,
+            },
         }
     }
 
@@ -799,14 +802,6 @@ pub fn reach(t: Vector3<f32>) -> Vector3<f32> {
     Vector3::new(r.x as f32, r.y as f32, r.z as f32)
 }
 
-fn distance(a: &[f32], b: &[f32]) -> f32 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y) * (x - y))
-        .sum::<f32>()
-        .sqrt()
-}
-
 impl GoalEnv for Fetch {
     fn spec(&self) -> EnvSpec {
         self.task.spec()
@@ -851,10 +846,6 @@ impl GoalEnv for Fetch {
 
     fn obs(&self) -> &Obs {
         &self.obs
-    }
-
-    fn compute_reward(&self, achieved: &[f32], desired: &[f32]) -> f32 {
-        -((distance(achieved, desired) > DISTANCE_THRESHOLD) as u8 as f32)
     }
 }
 
