@@ -18,6 +18,7 @@ pub fn describe(cfg: &RunConfig) -> String {
             "pick_and_place, cube held at {} of training starts",
             cfg.env.grasped_start
         ),
+        EnvKind::Gymnasium => cfg.env.id.clone(),
         kind => kind.to_string(),
     };
     let her = match cfg.replay.strategy {

@@ -235,6 +235,8 @@ fn join_in(o: &JoinOptions) -> Result<Outcome> {
                 actors: 0,
                 remote: 0..0,
             },
+            // Known once the head's configuration is here (run_actors).
+            python: None,
         },
         procs: HashMap::new(),
         log_dir: RunFolder(&run_dir).logs(),
@@ -322,6 +324,9 @@ fn run_actors(
     cfg: &RunConfig,
     run_dir: &Path,
 ) -> Result<Outcome> {
+    // A gymnasium run's actors step its env under this host's Python.
+    host.spawner.python =
+        (cfg.env.kind == protocol::config::EnvKind::Gymnasium).then(|| cfg.env.python.clone());
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "launcher")?;
     refuse_the_heads_machine(host, cfg)?;
     let stats = domain.stats_subscriber()?;

@@ -6,6 +6,7 @@ pub mod bench;
 pub mod cli;
 pub mod compare;
 pub mod curve;
+pub mod gymnasium;
 pub mod join;
 pub mod metrics;
 mod relay;
@@ -254,6 +255,12 @@ fn launch_in(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
         (cfg, run_dir, earlier)
     } else {
         let mut cfg = RunConfig::load(&opts.preset, &opts.overrides)?;
+        if cfg.env.kind == protocol::config::EnvKind::Gymnasium && cfg.env.spec.is_none() {
+            // Before anything is written or started: a bad env is refused here.
+            cfg.env.spec = Some(gymnasium::probe(&cfg)?);
+            cfg.validate()
+                .with_context(|| format!("the probed spec of {}", cfg.env.id))?;
+        }
         cfg.run.run_id = random_run_id();
         // The learner this run's actors take snapshots from (see PolicyHeader).
         cfg.run.learner_id = random_run_id() | 1;

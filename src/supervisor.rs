@@ -224,6 +224,9 @@ pub(crate) struct Spawner {
     pub link: Option<LinkArgs>,
     /// Handed out on each process's standard input.
     pub keys: RunKeys,
+    /// A `gymnasium` run's interpreter: its actors and evaluator run as
+    /// `PYTHON -m hindsight.actor` with the `actor` binary's arguments.
+    pub python: Option<String>,
 }
 
 pub(crate) struct LinkArgs {
@@ -279,6 +282,7 @@ impl Spawner {
             ),
         };
         let exe = self.bin_dir.join(bin);
+        let python = self.python.as_ref().filter(|_| bin == "actor");
         let log = OpenOptions::new()
             .create(true)
             .append(true)
@@ -290,7 +294,14 @@ impl Spawner {
         };
         let behind_link = self.link.as_ref().is_some_and(|l| l.actors_remote);
         let keys = self.keys.for_role(role, behind_link);
-        let mut cmd = Command::new(&exe);
+        let mut cmd = match python {
+            Some(p) => {
+                let mut c = Command::new(p);
+                c.args(["-m", "hindsight.actor"]);
+                c
+            }
+            None => Command::new(&exe),
+        };
         cmd.arg("--config")
             .arg(&self.config)
             .args(&extra)
@@ -313,9 +324,10 @@ impl Spawner {
         // The child dies with us, so no process outlives the launcher, even
         // after a kill -9.
         dies_with_parent(&mut cmd, libc::SIGKILL);
-        let mut child = cmd
-            .spawn()
-            .with_context(|| format!("cannot start {}", exe.display()))?;
+        let mut child = cmd.spawn().with_context(|| match python {
+            Some(p) => format!("cannot start {p} -m hindsight.actor"),
+            None => format!("cannot start {}", exe.display()),
+        })?;
         if let (Some(keys), Some(mut stdin)) = (keys, child.stdin.take()) {
             // A pipe, never a file or an argument: no other process sees it.
             // One that died at once cannot read it; its exit says why.
@@ -819,6 +831,8 @@ pub(crate) fn supervise(
                 actors_remote: false,
             }),
             keys,
+            python: (cfg.env.kind == protocol::config::EnvKind::Gymnasium)
+                .then(|| cfg.env.python.clone()),
         },
         roles,
         procs: HashMap::new(),

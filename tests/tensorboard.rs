@@ -7,28 +7,9 @@ use common::*;
 use std::process::Command;
 use std::time::Duration;
 
-/// The Python with `tensorboard` installed: `deploy/test.sh` sets it.
-fn python() -> Option<String> {
-    let p = std::env::var("HINDSIGHT_TEST_PYTHON").ok();
-    if let Ok(why) = std::env::var("HINDSIGHT_TEST_PYTHON_SKIPPED") {
-        eprintln!("skipped: no test Python ({why})");
-        return None;
-    }
-    if p.is_none() {
-        // CI runs deploy/test.sh, which always sets it: there, a missing
-        // reader is a failure, not a skip.
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "HINDSIGHT_TEST_PYTHON is not set: run the tests with deploy/test.sh"
-        );
-        eprintln!("skipped: HINDSIGHT_TEST_PYTHON is not set (deploy/test.sh sets it)");
-    }
-    p
-}
-
 #[test]
 fn a_runs_event_files_hold_its_metrics_lines() {
-    let Some(python) = python() else { return };
+    let Some(python) = test_python() else { return };
     let dir = TempDir::new("tensorboard");
     let mut child = launch(
         &dir.0,

@@ -3,6 +3,8 @@
 //! pictures stay the Rust ones, so a task behaves the same whether the
 //! launcher or a Python library steps it.
 
+mod gym;
+
 use numpy::ndarray::{Array1, Array2, Array3, ArrayD, IxDyn};
 use numpy::{
     IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDyn, PyReadonlyArray1, PyReadonlyArray2,
@@ -450,6 +452,8 @@ fn reward_of<'py>(
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(reward_of, m)?)?;
+    m.add_function(wrap_pyfunction!(gym::run_actor, m)?)?;
+    m.add_function(wrap_pyfunction!(gym::bridge_step_seconds, m)?)?;
     m.add_class::<Env>()?;
     m.add_class::<VecEnv>()?;
     m.add("ARM_MAX_STEPS", sim::arm::MAX_STEPS)?;

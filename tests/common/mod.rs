@@ -323,3 +323,24 @@ pub fn summary(run_dir: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(run_dir.join("summary.json")).expect("summary.json");
     serde_json::from_str(&text).expect("summary is JSON")
 }
+
+/// The test virtual environment's Python (TensorBoard, Gymnasium,
+/// Gymnasium-Robotics with MuJoCo, and this repository's package):
+/// `deploy/test.sh` makes it and sets it.
+pub fn test_python() -> Option<String> {
+    let p = std::env::var("HINDSIGHT_TEST_PYTHON").ok();
+    if let Ok(why) = std::env::var("HINDSIGHT_TEST_PYTHON_SKIPPED") {
+        eprintln!("skipped: no test Python ({why})");
+        return None;
+    }
+    if p.is_none() {
+        // CI runs deploy/test.sh, which always sets it: there, a missing
+        // reader is a failure, not a skip.
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "HINDSIGHT_TEST_PYTHON is not set: run the tests with deploy/test.sh"
+        );
+        eprintln!("skipped: HINDSIGHT_TEST_PYTHON is not set (deploy/test.sh sets it)");
+    }
+    p
+}

@@ -157,7 +157,8 @@ fn evaluate_without_arm(
     episodes: usize,
 ) -> Result<Evaluation> {
     let mut net = crate::trained::load_net(cfg, checkpoint)?;
-    let mut stepper = crate::service::test_stepper(cfg, cfg.shape().dims);
+    let make = |training| crate::service::native_env(cfg, training);
+    let mut stepper = crate::service::test_stepper(cfg, cfg.shape().dims, &make)?;
     let seeds =
         (0..episodes as u64).map(|i| crate::seeds::checkpoint_test_episode(cfg.run.seed, i));
     let wins = crate::service::greedy_wins(&mut stepper, &mut net, 0, seeds);

@@ -2,6 +2,7 @@
 //! episodes; in test mode (the evaluator) they score deterministic episodes
 //! at every epoch and never store them.
 
+pub mod cli;
 pub mod evaluate;
 pub mod render;
 pub mod seeds;

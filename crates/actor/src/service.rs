@@ -1,7 +1,7 @@
 //! The actor and evaluator processes.
 
 use crate::stepper::{Explore, Finished, Stepper};
-use anyhow::Result;
+use anyhow::{Context, Result};
 use policy::snapshot::PolicyIn;
 use protocol::transport::{self, Delivery, Domain, Listener, Notifier, Publisher, Subscriber};
 use protocol::transport::{SlicePublisher, SliceSubscriber};
@@ -22,11 +22,28 @@ fn setup(
     Ok((domain, dims, PolicyIn::new(net, cfg), sub))
 }
 
-fn training_envs(cfg: &RunConfig, n: usize) -> Vec<Box<dyn sim::GoalEnv>> {
-    let e = &cfg.env;
-    (0..n)
-        .map(|_| e.kind.make_training(e.bits, e.grasped_start))
-        .collect()
+/// Makes an actor's environments: a training actor's (`true`) or a test
+/// one (`false`). The simulator's are [`native_env`]; the Python bridge
+/// brings Gymnasium's.
+pub type MakeEnv<'a> = &'a dyn Fn(bool) -> Result<Box<dyn sim::GoalEnv>>;
+
+/// The simulator's environment of the run's kind.
+pub fn native_env(cfg: &RunConfig, training: bool) -> Result<Box<dyn sim::GoalEnv>> {
+    let env = if training {
+        cfg.env.make_native_training()
+    } else {
+        cfg.env.make_native()
+    };
+    env.with_context(|| {
+        format!(
+            "env.kind \"{}\" is stepped through Python: its actors run as `{} -m hindsight.actor`",
+            cfg.env.kind, cfg.env.python
+        )
+    })
+}
+
+fn training_envs(n: usize, make: MakeEnv) -> Result<Vec<Box<dyn sim::GoalEnv>>> {
+    (0..n).map(|_| make(true)).collect()
 }
 
 /// A training actor's ports, stepper and counters.
@@ -156,7 +173,20 @@ impl AckWindow {
 /// full. `incarnation` counts the launcher's restarts of this actor;
 /// `remote`: it is behind a link (see `AckWindow`).
 pub fn run_actor(cfg: &RunConfig, id: u32, incarnation: u32, remote: bool) -> Result<()> {
-    let mut actor = Actor::start(cfg, id, incarnation, remote)?;
+    run_actor_with(cfg, id, incarnation, remote, &|training| {
+        native_env(cfg, training)
+    })
+}
+
+/// [`run_actor`] over the environments `make` makes.
+pub fn run_actor_with(
+    cfg: &RunConfig,
+    id: u32,
+    incarnation: u32,
+    remote: bool,
+    make: MakeEnv,
+) -> Result<()> {
+    let mut actor = Actor::start(cfg, id, incarnation, remote, make)?;
     let mut running = true;
     while running {
         actor
@@ -180,7 +210,13 @@ pub fn run_actor(cfg: &RunConfig, id: u32, incarnation: u32, remote: bool) -> Re
 }
 
 impl<'a> Actor<'a> {
-    fn start(cfg: &'a RunConfig, id: u32, incarnation: u32, remote: bool) -> Result<Self> {
+    fn start(
+        cfg: &'a RunConfig,
+        id: u32,
+        incarnation: u32,
+        remote: bool,
+        make: MakeEnv,
+    ) -> Result<Self> {
         let (domain, dims, cur, policy_sub) = setup(cfg, &format!("actor-{id}"))?;
         if id as usize >= cfg.run.actors {
             anyhow::bail!(
@@ -195,7 +231,7 @@ impl<'a> Actor<'a> {
             protocol::episode_len(&dims, dims.max_steps),
         )?;
         let seed = crate::seeds::training_stream(cfg.run.seed, id, incarnation);
-        let envs = training_envs(cfg, cfg.run.envs_per_actor);
+        let envs = training_envs(cfg.run.envs_per_actor, make)?;
         let stepper = Stepper::new(envs, dims, cfg.run.run_id, id, seed, false);
         tracing::info!(
             id,
@@ -341,10 +377,15 @@ impl<'a> Actor<'a> {
 /// the test seeds, and reports the share whose final step is a success.
 /// Exits after the final policy.
 pub fn run_evaluator(cfg: &RunConfig) -> Result<()> {
+    run_evaluator_with(cfg, &|training| native_env(cfg, training))
+}
+
+/// [`run_evaluator`] over the environment `make` makes.
+pub fn run_evaluator_with(cfg: &RunConfig, make: MakeEnv) -> Result<()> {
     let (domain, dims, mut cur, policy_sub) = setup(cfg, "evaluator")?;
     let stats_out = domain.stats_publisher()?;
     let wake = domain.listener(transport::ACTOR_WAKE)?;
-    let mut stepper = test_stepper(cfg, dims);
+    let mut stepper = test_stepper(cfg, dims, make)?;
     let mut rejects = RejectCounter::default();
     let mut next_epoch = 1u64;
     let mut seq = 0u64;
@@ -415,15 +456,15 @@ fn play_test_episodes(
 
 /// One environment of the run's task in test mode: what the evaluator and
 /// `hindsight evaluate` play on.
-pub(crate) fn test_stepper(cfg: &RunConfig, dims: Dims) -> Stepper {
-    Stepper::new(
-        vec![cfg.env.kind.make(cfg.env.bits)],
+pub(crate) fn test_stepper(cfg: &RunConfig, dims: Dims, make: MakeEnv) -> Result<Stepper> {
+    Ok(Stepper::new(
+        vec![make(false)?],
         dims,
         cfg.run.run_id,
         u32::MAX,
         cfg.run.seed,
         true,
-    )
+    ))
 }
 
 /// Plays one greedy episode from each seed; how many ended in success.

@@ -234,7 +234,7 @@ mod tests {
             env!("CARGO_MANIFEST_DIR")
         );
         let cfg = protocol::RunConfig::load(&path, &["env.bits=4".into()]).unwrap();
-        let env = cfg.env.kind.make(cfg.env.bits);
+        let env = cfg.env.make_native().unwrap();
         let (head, n_out) = policy::policy_shape(&cfg).unwrap();
         let dims = cfg.shape().dims;
         let net = PolicyNet::new(

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 use crate::messages::Dims;
-pub use sim::{EnvKind, EnvSpec};
+pub use sim::{EnvSpec, Reward};
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -57,6 +57,52 @@ pub struct RunSection {
     pub policy_key: String,
 }
 
+/// `env.kind`: the simulator's environments (`bitflip`, `reach`, `push`,
+/// `slide`, `pick_and_place`), or `gymnasium`: a registered Gymnasium goal
+/// environment (`env.id`) that the actors step through Python.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EnvKind {
+    Bitflip,
+    Reach,
+    Push,
+    Slide,
+    PickAndPlace,
+    Gymnasium,
+}
+
+impl EnvKind {
+    /// The simulator's environment of this kind; None for `gymnasium`.
+    pub fn native(self) -> Option<sim::EnvKind> {
+        Some(match self {
+            EnvKind::Bitflip => sim::EnvKind::Bitflip,
+            EnvKind::Reach => sim::EnvKind::Reach,
+            EnvKind::Push => sim::EnvKind::Push,
+            EnvKind::Slide => sim::EnvKind::Slide,
+            EnvKind::PickAndPlace => sim::EnvKind::PickAndPlace,
+            EnvKind::Gymnasium => return None,
+        })
+    }
+
+    /// The simulator's arm task of this kind.
+    pub fn task(self) -> Option<sim::Task> {
+        self.native()?.task()
+    }
+
+    pub fn name(self) -> &'static str {
+        match self.native() {
+            Some(k) => k.name(),
+            None => "gymnasium",
+        }
+    }
+}
+
+impl std::fmt::Display for EnvKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct EnvSection {
@@ -68,6 +114,49 @@ pub struct EnvSection {
     /// exploration); test episodes always start as Fetch's do.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub grasped_start: f64,
+    /// `kind = "gymnasium"`: the registered id, `module:Name-vN` to import
+    /// the module that registers it (`gymnasium_robotics:FetchPush-v4`).
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub id: String,
+    /// `kind = "gymnasium"`: the Python interpreter that runs the actors,
+    /// with Gymnasium, the env's package and `hindsight` (`pip install
+    /// ./python`) installed.
+    #[serde(default = "default_python")]
+    pub python: String,
+    /// `kind = "gymnasium"`: the env's spec as the launcher's probe read it
+    /// (sizes, time limit, the declared reward checked against the env's
+    /// own), written into the run's `config.toml` at its first launch.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spec: Option<EnvSpec>,
+}
+
+fn default_python() -> String {
+    "python3".into()
+}
+
+impl EnvSection {
+    /// The environment's spec: the simulator's for its kinds, the probed one
+    /// for `gymnasium` (None before the probe).
+    pub fn spec(&self) -> Option<EnvSpec> {
+        match self.kind.native() {
+            Some(k) => Some(k.spec(self.bits)),
+            None => self.spec,
+        }
+    }
+
+    /// A test environment of a simulator kind (None for `gymnasium`).
+    pub fn make_native(&self) -> Option<Box<dyn sim::GoalEnv>> {
+        Some(self.kind.native()?.make(self.bits))
+    }
+
+    /// A training actor's environment of a simulator kind.
+    pub fn make_native_training(&self) -> Option<Box<dyn sim::GoalEnv>> {
+        Some(
+            self.kind
+                .native()?
+                .make_training(self.bits, self.grasped_start),
+        )
+    }
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -453,7 +542,11 @@ impl RunConfig {
                 self.env.kind
             );
         }
-        let fits = Algo::fitting(&self.shape().spec);
+        self.validate_gymnasium()?;
+        // A gymnasium run before its probe has no spec yet: what depends on
+        // it is checked once the launcher has probed the env.
+        let spec = self.env.spec();
+        let fits = spec.as_ref().map_or(l.algo, Algo::fitting);
         if l.algo != fits {
             let actions = if fits == Algo::Dqn {
                 "discrete"
@@ -496,7 +589,7 @@ impl RunConfig {
             Closed(0.1),
             Closed(86_400.0),
         )?;
-        let max_episode = self.max_episode_steps() as f64;
+        let max_episode = spec.map_or(0, |s| s.max_steps) as f64;
         let need = l.batch_size as f64 + max_episode * rp.samples_per_insert;
         if rp.error_band < need {
             bail!(
@@ -586,14 +679,81 @@ impl RunConfig {
         Ok(())
     }
 
+    /// `env.id`, `env.python` and a probed `env.spec` for `gymnasium`, and
+    /// none of them for the simulator's kinds.
+    fn validate_gymnasium(&self) -> Result<()> {
+        let e = &self.env;
+        if e.kind != EnvKind::Gymnasium {
+            if !e.id.is_empty() || e.spec.is_some() {
+                bail!(
+                    "env.id and env.spec are for env.kind \"gymnasium\", not \"{}\"",
+                    e.kind
+                );
+            }
+            return Ok(());
+        }
+        let id_ok = |c: char| c.is_ascii_alphanumeric() || "_-:/.".contains(c);
+        if e.id.is_empty() || e.id.len() > 200 || !e.id.chars().all(id_ok) {
+            bail!(
+                "env.id must name a registered Gymnasium environment (such as \"gymnasium_robotics:FetchPush-v4\"), not {:?}",
+                e.id
+            );
+        }
+        if e.python.is_empty() || e.python.chars().any(char::is_control) {
+            bail!(
+                "env.python must name a Python interpreter, not {:?}",
+                e.python
+            );
+        }
+        if e.grasped_start > 0.0 {
+            bail!("env.grasped_start is for env.kind \"pick_and_place\" only");
+        }
+        let Some(s) = &e.spec else { return Ok(()) };
+        int("env.spec.obs_dim", s.obs_dim, 1, 4096)?;
+        int("env.spec.goal_dim", s.goal_dim, 1, 1024)?;
+        int("env.spec.max_steps", s.max_steps, 1, 100_000)?;
+        match s.discrete_actions {
+            Some(n) => {
+                int("env.spec.discrete_actions", n, 2, 4096)?;
+                int("env.spec.act_dim", s.act_dim, 1, 1)?;
+            }
+            None => int("env.spec.act_dim", s.act_dim, 1, 256)?,
+        }
+        real(
+            "env.spec.value_bound",
+            s.value_bound as f64,
+            Open(0.0),
+            Closed(1e9),
+        )?;
+        if s.reward_range != (-1.0, 0.0) {
+            bail!(
+                "env.spec.reward_range must be [-1, 0], the sparse goal reward's, not {:?}",
+                s.reward_range
+            );
+        }
+        if let Reward::WithinDistance { threshold } = s.reward {
+            real(
+                "env.spec.reward.threshold",
+                threshold as f64,
+                Open(0.0),
+                Closed(1e6),
+            )?;
+        }
+        Ok(())
+    }
+
     /// The longest episode the environment produces (its time limit).
     pub fn max_episode_steps(&self) -> usize {
         self.shape().spec.max_steps
     }
 
-    /// The environment's spec and the run's message dimensions.
+    /// The environment's spec and the run's message dimensions. A
+    /// `gymnasium` run's spec is probed before its processes start, and
+    /// every process reads it from `config.toml`.
     pub fn shape(&self) -> RunShape {
-        let spec = self.env.kind.spec(self.env.bits);
+        let spec = self.env.spec().expect(
+            "a gymnasium run's env.spec is probed by the launcher before any process reads it",
+        );
         RunShape {
             spec,
             dims: Dims {
@@ -947,16 +1107,22 @@ impl ProcessArgs {
 /// a body stopped by SIGINT or SIGTERM exits 130, since 0 tells the
 /// launcher that the process's work is done.
 pub fn exit_with(name: &str, result: Result<()>) -> std::process::ExitCode {
+    std::process::ExitCode::from(exit_code(name, result))
+}
+
+/// [`exit_with`]'s status as a number, for a body run inside another
+/// program (the Python bridge's actor); the error is printed the same way.
+pub fn exit_code(name: &str, result: Result<()>) -> u8 {
     match result {
-        Ok(()) if crate::transport::signalled() => std::process::ExitCode::from(130),
-        Ok(()) => std::process::ExitCode::SUCCESS,
+        Ok(()) if crate::transport::signalled() => 130,
+        Ok(()) => 0,
         Err(e) => {
             eprintln!("{name}: {e:#}");
             if e.chain().any(|c| c.is::<crate::transport::PortsTaken>()) {
                 // The launcher then stops whoever holds the run's ports.
-                std::process::ExitCode::from(crate::transport::PORTS_TAKEN_EXIT)
+                crate::transport::PORTS_TAKEN_EXIT
             } else {
-                std::process::ExitCode::FAILURE
+                1
             }
         }
     }
