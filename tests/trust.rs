@@ -280,11 +280,15 @@ fn batches_answering_none_of_the_learners_requests_are_all_refused() {
         summary["updates"].as_u64().unwrap() <= served,
         "an update trained on a batch the replay never served: {summary}"
     );
-    // The run went to its whole budget, counted by what the actors took.
+    // The run went to its whole budget, counted by what the actors took
+    // (whose last report may trail the replay's count by the episodes of
+    // its final moments: 1 % of the budget allows for them, far below what
+    // a forged count would claim).
     let last = metrics(&dir.0).last().cloned().unwrap();
     assert!(last["env_steps"].as_u64().unwrap() >= budget, "{last}");
     assert!(
-        last["env_steps"].as_u64().unwrap() <= last["actor_env_steps"].as_u64().unwrap(),
+        last["env_steps"].as_u64().unwrap()
+            <= last["actor_env_steps"].as_u64().unwrap() + budget / 100,
         "{last}"
     );
 }
