@@ -77,16 +77,17 @@ fn checked_action<'a>(spec: &EnvSpec, action: &'a [f32]) -> PyResult<&'a [f32]> 
     Ok(action)
 }
 
-/// Rewards of `achieved` against `desired`, both `(..., goal_dim)`, in the
-/// leading shape: as Gymnasium's `compute_reward`, and as
+/// `reward` of `achieved` against `desired`, both `(..., goal_dim)`, in
+/// the leading shape: as Gymnasium's `compute_reward`, and as
 /// Stable-Baselines3's `HerReplayBuffer` calls it on whole batches.
+/// `goal_dim`: the environment's, or None to take the arrays' own.
 fn rewards<'py>(
     py: Python<'py>,
-    env: &dyn GoalEnv,
+    goal_dim: Option<usize>,
+    reward: sim::Reward,
     achieved: PyReadonlyArrayDyn<'py, f32>,
     desired: PyReadonlyArrayDyn<'py, f32>,
 ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-    let g = env.spec().goal_dim;
     let shape = achieved.shape().to_vec();
     if shape != desired.shape() {
         return Err(PyValueError::new_err(format!(
@@ -95,18 +96,20 @@ fn rewards<'py>(
             desired.shape()
         )));
     }
-    if shape.last() != Some(&g) {
+    let g = goal_dim.or(shape.last().copied()).unwrap_or(0);
+    if g == 0 || shape.last() != Some(&g) {
         return Err(PyValueError::new_err(format!(
             "goals are arrays of shape (..., {g}), not {shape:?}"
         )));
     }
-    let a = achieved.as_array();
-    let d = desired.as_array();
     // Row by row from a contiguous copy: any strides numpy hands over.
-    let a: Vec<f32> = a.iter().copied().collect();
-    let d: Vec<f32> = d.iter().copied().collect();
-    let mut out = vec![0.0f32; a.len() / g];
-    env.compute_rewards(&a, &d, &mut out);
+    let a: Vec<f32> = achieved.as_array().iter().copied().collect();
+    let d: Vec<f32> = desired.as_array().iter().copied().collect();
+    let out: Vec<f32> = a
+        .chunks_exact(g)
+        .zip(d.chunks_exact(g))
+        .map(|(a, d)| reward.of(a, d))
+        .collect();
     let lead = IxDyn(&shape[..shape.len() - 1]);
     let arr =
         ArrayD::from_shape_vec(lead, out).map_err(|e| PyValueError::new_err(e.to_string()))?;
@@ -230,7 +233,8 @@ impl Env {
         achieved: PyReadonlyArrayDyn<'py, f32>,
         desired: PyReadonlyArrayDyn<'py, f32>,
     ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-        rewards(py, self.scene.env(), achieved, desired)
+        let spec = self.scene.env().spec();
+        rewards(py, Some(spec.goal_dim), spec.reward, achieved, desired)
     }
 
     /// The scene now as an RGB picture, (height, width, 3) bytes.
@@ -413,7 +417,13 @@ impl VecEnv {
         achieved: PyReadonlyArrayDyn<'py, f32>,
         desired: PyReadonlyArrayDyn<'py, f32>,
     ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-        rewards(py, self.envs[0].env(), achieved, desired)
+        rewards(
+            py,
+            Some(self.spec.goal_dim),
+            self.spec.reward,
+            achieved,
+            desired,
+        )
     }
 }
 
@@ -428,25 +438,7 @@ fn reward_of<'py>(
 ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
     let reward: sim::Reward = serde_json::from_str(reward)
         .map_err(|e| PyValueError::new_err(format!("not a reward: {reward}: {e}")))?;
-    let shape = achieved.shape().to_vec();
-    let g = *shape.last().unwrap_or(&0);
-    if shape != desired.shape() || g == 0 {
-        return Err(PyValueError::new_err(format!(
-            "achieved {shape:?} and desired {:?} must be (..., goal_dim) alike",
-            desired.shape()
-        )));
-    }
-    let a: Vec<f32> = achieved.as_array().iter().copied().collect();
-    let d: Vec<f32> = desired.as_array().iter().copied().collect();
-    let out: Vec<f32> = a
-        .chunks_exact(g)
-        .zip(d.chunks_exact(g))
-        .map(|(a, d)| reward.of(a, d))
-        .collect();
-    let lead = IxDyn(&shape[..shape.len() - 1]);
-    let arr =
-        ArrayD::from_shape_vec(lead, out).map_err(|e| PyValueError::new_err(e.to_string()))?;
-    Ok(arr.into_pyarray(py))
+    rewards(py, None, reward, achieved, desired)
 }
 
 #[pymodule]
