@@ -4,7 +4,7 @@
 use crate::{Outcome, compare, sweep};
 use clap::{Parser, Subcommand};
 use protocol::run_folder::RunFolder;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 /// hindsight: distributed Hindsight Experience Replay.
@@ -497,9 +497,7 @@ pub fn main() -> ExitCode {
             episodes,
         } => {
             let ck = checkpoint.unwrap_or_else(|| RunFolder(&run_dir).final_policy());
-            let r = actor::evaluate::evaluate_policy(&RunFolder(&run_dir).config(), &ck, episodes)
-                .map(|e| println!("{}", serde_json::to_string_pretty(&e).unwrap_or_default()));
-            report(r)
+            report(evaluate(&RunFolder(&run_dir).config(), &ck, episodes))
         }
         Cmd::Tensorboard { dir } => report(crate::tensorboard::from_metrics(&dir).map(|files| {
             for f in &files {
@@ -587,4 +585,16 @@ fn report(r: anyhow::Result<()>) -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// `hindsight evaluate`: our tasks in this process, a Gymnasium run's
+/// through its Python.
+fn evaluate(config: &Path, checkpoint: &Path, episodes: usize) -> anyhow::Result<()> {
+    let cfg = actor::trained::run_config(config)?;
+    if cfg.env.kind == protocol::config::EnvKind::Gymnasium {
+        return crate::gymnasium::evaluate(&cfg, config, checkpoint, episodes);
+    }
+    let e = actor::evaluate::evaluate_policy(config, checkpoint, episodes)?;
+    println!("{}", serde_json::to_string_pretty(&e)?);
+    Ok(())
 }

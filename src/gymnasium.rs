@@ -6,6 +6,7 @@ use anyhow::{Context, Result, bail};
 use protocol::RunConfig;
 use protocol::config::EnvSpec;
 use std::io::Read;
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -83,4 +84,24 @@ pub fn probe(cfg: &RunConfig) -> Result<EnvSpec> {
     let line = out.lines().rev().find(|l| l.starts_with('{')).unwrap_or("");
     serde_json::from_str(line)
         .with_context(|| format!("the probe of {id} answered no spec: {:?}", out.trim()))
+}
+
+/// `hindsight evaluate` on a Gymnasium run: the run's Python plays the
+/// episodes (`PYTHON -m hindsight.actor --evaluate`, the same scoring as
+/// for our tasks) and prints the JSON.
+pub fn evaluate(cfg: &RunConfig, config: &Path, checkpoint: &Path, episodes: usize) -> Result<()> {
+    let python = &cfg.env.python;
+    let status = Command::new(python)
+        .args(["-m", "hindsight.actor", "--config"])
+        .arg(config)
+        .arg("--evaluate")
+        .arg(checkpoint)
+        .args(["--episodes", &episodes.to_string()])
+        .stdin(Stdio::null())
+        .status()
+        .with_context(|| format!("env.python {python:?} cannot be run"))?;
+    if !status.success() {
+        bail!("{python} -m hindsight.actor --evaluate failed ({status})");
+    }
+    Ok(())
 }

@@ -126,6 +126,17 @@ fn hindsight_solves_mujoco_fetch_reach_through_the_bridge_and_a_killed_python_ac
         "FetchReach-v4 not solved (5 epochs averaging 0.9) within 6,000 env steps: {s}"
     );
     assert_eq!(metrics(&dir.0).last().unwrap()["rejected"], 0);
+    // Its final policy scored after the run through the run's Python, on
+    // fresh test episodes, as the evaluator saw it do.
+    let e = evaluate(&dir.0, 100, None);
+    assert_eq!(e["task"], "gymnasium_robotics:FetchReach-v4", "{e}");
+    assert_eq!(e["all"]["episodes"], 100, "{e}");
+    let rate = e["all"]["success"].as_f64().unwrap();
+    assert!(
+        rate >= 0.8,
+        "final FetchReach policy on 100 fresh episodes: {e}"
+    );
+    assert!(e["by_goal_distance"].is_null(), "Reach has no object: {e}");
 }
 
 #[test]

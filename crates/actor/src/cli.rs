@@ -26,11 +26,25 @@ pub struct Args {
     /// Evaluator mode: deterministic policy, episodes scored, never stored.
     #[arg(long)]
     pub test: bool,
+    /// Scores this checkpoint's policy on `--episodes` fresh test episodes
+    /// and prints the result as JSON (what `hindsight evaluate` shows),
+    /// instead of joining a run.
+    #[arg(long, value_name = "CHECKPOINT", conflicts_with = "test")]
+    pub evaluate: Option<std::path::PathBuf>,
+    /// Episodes for `--evaluate`.
+    #[arg(long, default_value_t = 1000, requires = "evaluate")]
+    pub episodes: usize,
 }
 
 impl Args {
     pub fn role(&self) -> &'static str {
-        if self.test { "evaluator" } else { "actor" }
+        if self.evaluate.is_some() {
+            "evaluate"
+        } else if self.test {
+            "evaluator"
+        } else {
+            "actor"
+        }
     }
 }
 
@@ -41,7 +55,11 @@ pub fn run(args: &Args, make: &dyn Fn(&RunConfig) -> MakeEnvOwned) -> u8 {
     let result = args.common.load().and_then(|cfg| {
         let envs = make(&cfg);
         let make: MakeEnv = &*envs;
-        if args.test {
+        if let Some(checkpoint) = &args.evaluate {
+            let e = crate::evaluate::evaluate_policy_with(&cfg, checkpoint, args.episodes, make)?;
+            println!("{}", serde_json::to_string_pretty(&e)?);
+            Ok(())
+        } else if args.test {
             crate::service::run_evaluator_with(&cfg, make)
         } else {
             crate::service::run_actor_with(&cfg, args.id, args.incarnation, args.remote, make)

@@ -4,10 +4,9 @@
 //! every object task, split by how far the goal starts from the object,
 //! which tells a short push or strike from a long one.
 
-use crate::trained::TrainedArmPolicy;
 use anyhow::{Result, bail};
+use protocol::config::EnvKind;
 use serde::Serialize;
-use sim::{Fetch, GoalEnv};
 use std::path::Path;
 
 /// Successes among some episodes, with a 95 % interval for the rate.
@@ -45,7 +44,8 @@ impl Share {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct Evaluation {
-    pub task: &'static str,
+    /// The task's name, or a Gymnasium run's env id.
+    pub task: String,
     pub run_seed: u64,
     pub all: Share,
     /// Present when some goals lay on the table and some in the air.
@@ -99,33 +99,38 @@ fn distance_bins(counts: &[(usize, usize)]) -> Vec<DistanceBin> {
 /// epoch's test episodes); an episode counts as a success when its final
 /// step is one, as in the evaluator.
 pub fn evaluate_policy(config: &Path, checkpoint: &Path, episodes: usize) -> Result<Evaluation> {
+    let cfg = crate::trained::run_config(config)?;
+    evaluate_policy_with(&cfg, checkpoint, episodes, &|training| {
+        crate::service::native_env(&cfg, training)
+    })
+}
+
+/// [`evaluate_policy`] over the environments `make` makes: the simulator's,
+/// or a Gymnasium env's through the Python bridge (`python -m
+/// hindsight.actor --evaluate`). Played as the evaluator plays (greedy
+/// actions, one episode at a time).
+pub fn evaluate_policy_with(
+    cfg: &protocol::RunConfig,
+    checkpoint: &Path,
+    episodes: usize,
+    make: crate::service::MakeEnv,
+) -> Result<Evaluation> {
     if episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    let cfg = crate::trained::run_config(config)?;
-    if cfg.env.kind.task().is_none() {
-        return evaluate_without_arm(&cfg, checkpoint, episodes);
-    }
-    let mut policy = TrainedArmPolicy::load(config, checkpoint)?;
-    let task = policy.task;
-    let run_seed = policy.cfg.run.seed;
-    let mut env = Fetch::new(task);
+    let mut net = crate::trained::load_net(cfg, checkpoint)?;
+    let mut stepper = crate::service::test_stepper(cfg, cfg.shape().dims, make)?;
+    let splits = has_object(cfg);
     // (episodes, successes) with the goal on the table, then in the air.
     let mut by_goal = [(0usize, 0usize); 2];
     let mut by_distance: Vec<(usize, usize)> = Vec::new();
     for i in 0..episodes as u64 {
-        let mut obs = env
-            .reset(crate::seeds::checkpoint_test_episode(run_seed, i))
-            .clone();
-        let side = &mut by_goal[task.goal_in_the_air(&obs) as usize];
-        // At reset: where the goal starts from the object.
-        let bin = task.has_object().then(|| distance_bin(goal_distance(&obs)));
-        let mut success = false;
-        for _ in 0..sim::arm::MAX_STEPS {
-            let a = policy.act(&obs);
-            success = env.step(&a).is_success;
-            obs.clone_from(env.obs());
-        }
+        let seed = crate::seeds::checkpoint_test_episode(cfg.run.seed, i);
+        stepper.reset_all(&[seed]);
+        let at_reset = stepper.obs(0);
+        let side = &mut by_goal[(splits && goal_in_the_air(at_reset)) as usize];
+        let bin = splits.then(|| distance_bin(goal_distance(at_reset)));
+        let success = crate::service::play_greedy(&mut stepper, &mut net, 0);
         side.0 += 1;
         side.1 += success as usize;
         if let Some(bin) = bin {
@@ -139,37 +144,36 @@ pub fn evaluate_policy(config: &Path, checkpoint: &Path, episodes: usize) -> Res
     let [table, air] = by_goal;
     let split = table.0 > 0 && air.0 > 0;
     Ok(Evaluation {
-        task: task.name(),
-        run_seed,
+        task: match cfg.env.kind.task() {
+            Some(task) => task.name().to_string(),
+            None if cfg.env.kind == EnvKind::Gymnasium => cfg.env.id.clone(),
+            None => cfg.env.kind.to_string(),
+        },
+        run_seed: cfg.run.seed,
         all: Share::of(table.1 + air.1, episodes),
         goal_on_the_table: split.then(|| Share::of(table.1, table.0)),
         goal_in_the_air: split.then(|| Share::of(air.1, air.0)),
-        by_goal_distance: task.has_object().then(|| distance_bins(&by_distance)),
+        by_goal_distance: splits.then(|| distance_bins(&by_distance)),
     })
 }
 
-/// A task without an arm (bit flipping): the share of `episodes` fresh
-/// test episodes whose final step is a success, played as the evaluator
-/// plays them (greedy actions, one episode at a time).
-fn evaluate_without_arm(
-    cfg: &protocol::RunConfig,
-    checkpoint: &Path,
-    episodes: usize,
-) -> Result<Evaluation> {
-    let mut net = crate::trained::load_net(cfg, checkpoint)?;
-    let make = |training| crate::service::native_env(cfg, training);
-    let mut stepper = crate::service::test_stepper(cfg, cfg.shape().dims, &make)?;
-    let seeds =
-        (0..episodes as u64).map(|i| crate::seeds::checkpoint_test_episode(cfg.run.seed, i));
-    let wins = crate::service::greedy_wins(&mut stepper, &mut net, 0, seeds);
-    Ok(Evaluation {
-        task: "bitflip",
-        run_seed: cfg.run.seed,
-        all: Share::of(wins, episodes),
-        goal_on_the_table: None,
-        goal_in_the_air: None,
-        by_goal_distance: None,
-    })
+/// Whether the goal is an object's position, which the splits are about:
+/// our object tasks, and a Gymnasium env with 3-D goals and more to observe
+/// than the gripper (Fetch's Push, Slide and PickAndPlace, not Reach).
+fn has_object(cfg: &protocol::RunConfig) -> bool {
+    match (cfg.env.kind.task(), cfg.env.spec) {
+        (Some(task), _) => task.has_object(),
+        (None, Some(spec)) => {
+            cfg.env.kind == EnvKind::Gymnasium && spec.goal_dim == 3 && spec.obs_dim > 10
+        }
+        (None, None) => false,
+    }
+}
+
+/// The goal above the object as it rests at reset (the achieved goal of
+/// an object task is the object's position).
+fn goal_in_the_air(obs: &sim::Obs) -> bool {
+    obs.desired_goal[2] > obs.achieved_goal[2] + 0.001
 }
 
 #[cfg(test)]

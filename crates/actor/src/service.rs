@@ -475,14 +475,23 @@ pub(crate) fn greedy_wins(
     seeds: impl Iterator<Item = u64>,
 ) -> usize {
     let mut wins = 0;
-    let mut done = Vec::new();
     for seed in seeds {
         stepper.reset_all(&[seed]);
-        done.clear();
-        while done.is_empty() {
-            stepper.step(net, version, Explore::NONE, &mut done, false);
-        }
-        wins += done[0].success as usize;
+        wins += play_greedy(stepper, net, version) as usize;
     }
     wins
+}
+
+/// Plays the stepper's (single) environment greedily from where it is to
+/// its episode's end; whether the final step was a success.
+pub(crate) fn play_greedy(
+    stepper: &mut Stepper,
+    net: &mut policy::PolicyNet,
+    version: u64,
+) -> bool {
+    let mut done = Vec::new();
+    while done.is_empty() {
+        stepper.step(net, version, Explore::NONE, &mut done, false);
+    }
+    done[0].success
 }

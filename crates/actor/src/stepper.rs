@@ -116,6 +116,11 @@ impl Stepper {
         }
     }
 
+    /// Environment `i`'s observation now.
+    pub fn obs(&self, i: usize) -> &sim::Obs {
+        self.envs[i].obs()
+    }
+
     /// One step of every environment; finished episodes go to `done`.
     /// Inference runs once for all environments.
     pub fn step(
