@@ -20,13 +20,21 @@ py=.venv-peer/bin/python
 [ -x "$py" ] || { echo "no $py: make the scratch venv first (bench/peer/README.md)" >&2; exit 2; }
 
 # name -> Fetch env, env-step budget, seeds, extra flags (our preset's schedule)
-NAMES="reach push slide pick_and_place"
-declare -A ENV=([reach]=FetchReach-v4 [push]=FetchPush-v4 [slide]=FetchSlide-v4 [pick_and_place]=FetchPickAndPlace-v4)
-declare -A BUDGET=([reach]=10000 [push]=400000 [slide]=1000000 [pick_and_place]=1000000)
-declare -A SEEDS=([reach]="1 2 3" [push]="1 2" [slide]="1 2" [pick_and_place]="1 2")
+# push-1m: the Push budget of the real-Fetch table (push ran 400,000 before).
+# pick_and_place-hindsight: the reference algorithm on our rapier
+# PickAndPlace, through the Python package (pip install ./python): one cell
+# of docs/results/pick_and_place-2x2.
+NAMES="reach push push-1m slide pick_and_place pick_and_place-hindsight"
+declare -A ENV=([reach]=FetchReach-v4 [push]=FetchPush-v4 [push-1m]=FetchPush-v4 [slide]=FetchSlide-v4
+    [pick_and_place]=FetchPickAndPlace-v4 [pick_and_place-hindsight]=hindsight:hindsight/PickAndPlace-v0)
+declare -A BUDGET=([reach]=10000 [push]=400000 [push-1m]=1000000 [slide]=1000000 [pick_and_place]=1000000
+    [pick_and_place-hindsight]=1000000)
+declare -A SEEDS=([reach]="1 2 3" [push]="1 2" [push-1m]="1 2 3" [slide]="1 2" [pick_and_place]="1 2"
+    [pick_and_place-hindsight]="1 2")
 # Reach's preset evaluates every 1,000 env steps: 10 cycles of 2 episodes.
 # (Expanded unquoted below on purpose: "--cycles 10" is two words, "" none.)
-declare -A EXTRA=([reach]="--cycles 10" [push]="" [slide]="" [pick_and_place]="")
+declare -A EXTRA=([reach]="--cycles 10" [push]="" [push-1m]="" [slide]="" [pick_and_place]=""
+    [pick_and_place-hindsight]="")
 
 [ $# -gt 0 ] || { echo "usage: $0 NAME... (names: $NAMES)" >&2; exit 2; }
 for name in "$@"; do
