@@ -15,6 +15,7 @@
 #                                       # the tools as they are now
 # With HINDSIGHT_BIN_DIR set, the binaries there run the sweep and nothing is
 # built: a copy of target/release keeps a sweep of hours safe from rebuilds.
+# The fetch_* rows also need HINDSIGHT_PYTHON (see below).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export RAYON_NUM_THREADS="${RAYON_NUM_THREADS:-1}"
@@ -49,7 +50,20 @@ declare -A ROWS=(
     [bitflip30]="--preset bitflip15 --seeds 1,2,3 --set env.bits=30 --set run.total_env_steps=300000 --set run.epoch_env_steps=15000"
     [bitflip50]="--preset bitflip15 --seeds 1,2,3 --set env.bits=50 --set run.total_env_steps=1500000 --set run.epoch_env_steps=50000"
     [bitflip50-4m]="--preset bitflip15 --seeds 1,2,3,4,5 --set env.bits=50 --set run.total_env_steps=4000000 --set run.epoch_env_steps=100000"
+    # Gymnasium-Robotics' MuJoCo Fetch tasks themselves, our presets' schedules
+    # (beside the reference in docs/results/fetch-her-baselines): their actors step the env in HINDSIGHT_PYTHON.
+    [fetch_reach]="--preset fetch_reach --seeds 1,2,3"
+    [fetch_push]="--preset fetch_push --seeds 1,2,3"
+    [fetch_slide]="--preset fetch_slide --seeds 1,2"
+    [fetch_pick_and_place]="--preset fetch_pick_and_place --seeds 1,2"
 )
+# The interpreter of the fetch_* rows: one with gymnasium-robotics, mujoco
+# and this repository's package (pip install ./python), such as the test
+# venv deploy/test.sh makes.
+python=${HINDSIGHT_PYTHON:-python3}
+for name in fetch_reach fetch_push fetch_slide fetch_pick_and_place; do
+    ROWS[$name]+=" --set env.python=$python"
+done
 # What a row's COMMAND must say beside its command: runs that came into its
 # folder another way.
 declare -A NOTES=(
@@ -110,7 +124,7 @@ animate_first() { # sweep folder
         run=$(dirname "$s")
         if grep -q '"outcome": "finished"' "$s" 2>/dev/null &&
             [ -f "$run/checkpoints/policy-final.safetensors" ] &&
-            ! grep -q '^kind = "bitflip"' "$run/config.toml"; then
+            ! grep -q '^kind = "\(bitflip\|gymnasium\)"' "$run/config.toml"; then
             "$run_hs" animate --run-dir "$run" --episodes 3 --out "$src/episodes.gif.part" > /dev/null &&
                 mv "$src/episodes.gif.part" "$src/episodes.gif"
             echo "${run#"$src"/}" > "$src/episodes.gif.run"
