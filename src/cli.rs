@@ -509,7 +509,7 @@ pub fn main() -> ExitCode {
                 dir.display()
             );
         })),
-        Cmd::Check { preset, set } => match protocol::RunConfig::load(&preset, &set) {
+        Cmd::Check { preset, set } => match algos::load(&preset, &set) {
             Ok(cfg) => {
                 print!("{}", cfg.to_toml());
                 ExitCode::SUCCESS

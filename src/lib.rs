@@ -261,6 +261,9 @@ fn launch_in(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
             cfg.validate()
                 .with_context(|| format!("the probed spec of {}", cfg.env.id))?;
         }
+        // The algorithm, its fit to the env and its settings, defaults
+        // filled in so that config.toml shows all it trains with.
+        algos::check(&mut cfg)?;
         cfg.run.run_id = random_run_id();
         // The learner this run's actors take snapshots from (see PolicyHeader).
         cfg.run.learner_id = random_run_id() | 1;

@@ -77,7 +77,7 @@ pub(crate) fn resumable(run_dir: &Path, overrides: &[String]) -> Result<(RunConf
             );
         }
     }
-    let cfg = RunConfig::load(&config.display().to_string(), overrides).with_context(|| {
+    let cfg = algos::load(&config.display().to_string(), overrides).with_context(|| {
         format!(
             "cannot resume {}: {} is damaged",
             run_dir.display(),

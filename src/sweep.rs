@@ -281,7 +281,7 @@ pub fn sweep(o: &SweepOptions) -> Result<Outcome> {
     }
     // Every configuration must resolve before the first run starts.
     for v in &o.plan.variants {
-        RunConfig::load(&o.plan.preset, &o.plan.overrides(v, o.seeds[0]))
+        algos::load(&o.plan.preset, &o.plan.overrides(v, o.seeds[0]))
             .with_context(|| format!("configuration {:?}", v.name()))?;
     }
     std::fs::create_dir_all(&o.dir)

@@ -138,7 +138,7 @@ fn inject_garbage(cfg: &protocol::RunConfig, run_dir: &std::path::Path) -> Intru
     }
     REQUESTS_FLOODED.store(asked, std::sync::atomic::Ordering::Relaxed);
     let sizes = [30, 256, 15];
-    let n = learner::nets::n_weights(&sizes);
+    let n = algos::shared::n_weights(&sizes);
     let policy = domain
         .policy_publisher(protocol::policy_len(&d, n))
         .unwrap();
@@ -163,7 +163,7 @@ fn inject_garbage(cfg: &protocol::RunConfig, run_dir: &std::path::Path) -> Intru
         run_id: cfg.run.run_id,
         learner_id: cfg.run.learner_id ^ 1,
         version: u64::MAX,
-        layout_hash: learner::nets::layout_hash("dqn", &sizes),
+        layout_hash: algos::shared::layout_hash("dqn", &sizes),
         obs_dim: 15,
         goal_dim: 15,
         n_weights: n as u32,

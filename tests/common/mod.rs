@@ -290,11 +290,11 @@ pub fn forged_final_snapshot(
     let mut sizes = vec![d.obs + d.goal];
     sizes.extend(&cfg.learner.hidden);
     sizes.push(cfg.env.bits);
-    let n = learner::nets::n_weights(&sizes);
+    let n = algos::shared::n_weights(&sizes);
     let header = protocol::PolicyHeader {
         flags: protocol::POLICY_FINAL,
         version,
-        layout_hash: learner::nets::layout_hash("dqn", &sizes),
+        layout_hash: algos::shared::layout_hash("dqn", &sizes),
         env_steps: cfg.run.total_env_steps,
         ..protocol::PolicyHeader::new(&d, cfg.run.run_id, cfg.run.learner_id, n)
     };

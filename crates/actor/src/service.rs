@@ -16,7 +16,7 @@ fn setup(
     cfg: &RunConfig,
     name: &str,
 ) -> Result<(Domain, Dims, PolicyIn, SliceSubscriber<PolicyHeader>)> {
-    let (dims, net) = policy::acting_net(cfg)?;
+    let (dims, net) = algos::acting_net(cfg)?;
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, name)?;
     let sub = domain.policy_subscriber()?;
     Ok((domain, dims, PolicyIn::new(net, cfg), sub))
@@ -321,6 +321,7 @@ impl<'a> Actor<'a> {
         let explore = Explore {
             random_eps: self.cfg.actor.random_eps,
             noise_std: self.cfg.actor.noise_std,
+            sample: true,
         };
         self.stepper.step(
             &mut self.cur.net,

@@ -1,29 +1,11 @@
 //! Steps a set of environments with one policy, batching inference across
 //! them, explores, and collects finished episodes in the wire layout.
 
-use policy::{Head, PolicyNet};
+pub use policy::Explore;
+use policy::PolicyNet;
 use protocol::{Dims, EPISODE_TEST, EpisodeHeader};
-use rand::{Rng, RngCore, SeedableRng, rngs::SmallRng};
-use rand_distr::StandardNormal;
+use rand::{RngCore, SeedableRng, rngs::SmallRng};
 use sim::GoalEnv;
-
-/// How an actor departs from its policy.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Explore {
-    /// Probability of a uniformly random action (DQN: epsilon-greedy).
-    pub random_eps: f64,
-    /// Continuous actions: Gaussian noise of this standard deviation on
-    /// each entry, then clipped to [-1, 1].
-    pub noise_std: f64,
-}
-
-impl Explore {
-    /// The evaluator's deterministic policy.
-    pub const NONE: Explore = Explore {
-        random_eps: 0.0,
-        noise_std: 0.0,
-    };
-}
 
 /// One episode in progress.
 struct Track {
@@ -58,8 +40,6 @@ pub struct Stepper {
     envs: Vec<Box<dyn GoalEnv>>,
     tracks: Vec<Track>,
     dims: Dims,
-    /// `Some(n)`: discrete actions `0..n`; `None`: `dims.act` floats in [-1, 1].
-    discrete: Option<usize>,
     rng: SmallRng,
     run_id: u64,
     actor_id: u32,
@@ -80,12 +60,10 @@ impl Stepper {
         seed: u64,
         test: bool,
     ) -> Self {
-        let discrete = envs[0].spec().discrete_actions;
         let mut s = Stepper {
             tracks: Vec::new(),
             envs,
             dims,
-            discrete,
             rng: SmallRng::seed_from_u64(seed),
             run_id,
             actor_id,
@@ -141,7 +119,10 @@ impl Stepper {
         let out = policy.forward(&self.obs_buf, &self.goal_buf, n);
         let width = policy.n_out();
         for i in 0..n {
-            self.choose(policy.head, &out[i * width..(i + 1) * width], explore);
+            let row = &out[i * width..(i + 1) * width];
+            policy
+                .head
+                .act(row, explore, &mut self.rng, &mut self.action);
             let info = self.envs[i].step(&self.action);
             self.env_steps += 1;
             let o = self.envs[i].obs();
@@ -156,37 +137,6 @@ impl Stepper {
                     let seed = crate::seeds::training_episode(self.rng.next_u64());
                     self.envs[i].reset(seed);
                     self.tracks[i] = Track::start(self.envs[i].as_ref());
-                }
-            }
-        }
-    }
-
-    /// Sets `self.action` from one row of policy outputs: the greedy index
-    /// (DQN) or the actor's action with noise (DDPG), or with probability
-    /// `random_eps` a uniformly random action.
-    fn choose(&mut self, head: Head, out: &[f32], explore: Explore) {
-        let random = explore.random_eps > 0.0 && self.rng.random_bool(explore.random_eps);
-        self.action.clear();
-        match (head, self.discrete) {
-            (Head::QValues, Some(n)) => {
-                let a = if random {
-                    self.rng.random_range(0..n)
-                } else {
-                    policy::net::argmax(out)
-                };
-                self.action.push(a as f32);
-            }
-            _ => {
-                for &u in out {
-                    let a = if random {
-                        self.rng.random_range(-1.0..=1.0)
-                    } else if explore.noise_std > 0.0 {
-                        let z: f64 = self.rng.sample(StandardNormal);
-                        u + (explore.noise_std * z) as f32
-                    } else {
-                        u
-                    };
-                    self.action.push(a.clamp(-1.0, 1.0));
                 }
             }
         }
@@ -240,7 +190,7 @@ mod tests {
         );
         let cfg = protocol::RunConfig::load(&path, &["env.bits=4".into()]).unwrap();
         let env = cfg.env.make_native().unwrap();
-        let (head, n_out) = policy::policy_shape(&cfg).unwrap();
+        let (head, n_out) = algos::acting(&cfg).unwrap();
         let dims = cfg.shape().dims;
         let net = PolicyNet::new(
             (dims.obs, dims.goal),
@@ -254,54 +204,6 @@ mod tests {
     }
 
     #[test]
-    fn continuous_exploration_stays_in_bounds_and_randomises() {
-        let (mut st, mut net) = stepper("reach");
-        let out = net.forward(
-            &st.envs[0].obs().observation.clone(),
-            &st.envs[0].obs().desired_goal.clone(),
-            1,
-        );
-        let greedy = out.clone();
-        // Noise only: near the policy's action, inside [-1, 1].
-        let mut dev = 0.0;
-        for _ in 0..2000 {
-            st.choose(
-                Head::Tanh,
-                &greedy,
-                Explore {
-                    random_eps: 0.0,
-                    noise_std: 0.2,
-                },
-            );
-            assert!(st.action.iter().all(|a| (-1.0..=1.0).contains(a)));
-            dev += (st.action[0] - greedy[0].clamp(-1.0, 1.0)).abs() as f64;
-        }
-        let mean_dev = dev / 2000.0;
-        assert!(
-            mean_dev > 0.05 && mean_dev < 0.25,
-            "mean |noise| {mean_dev}"
-        );
-        // Random actions only: spread over the whole box.
-        let (mut lo, mut hi) = (1.0f32, -1.0f32);
-        for _ in 0..2000 {
-            st.choose(
-                Head::Tanh,
-                &greedy,
-                Explore {
-                    random_eps: 1.0,
-                    noise_std: 0.0,
-                },
-            );
-            lo = lo.min(st.action[1]);
-            hi = hi.max(st.action[1]);
-        }
-        assert!(lo < -0.95 && hi > 0.95, "random actions span [{lo}, {hi}]");
-        // Deterministic: the policy's action itself.
-        st.choose(Head::Tanh, &greedy, Explore::NONE);
-        assert_eq!(st.action, greedy);
-    }
-
-    #[test]
     fn a_batched_step_moves_every_env_and_finishes_episodes() {
         let (mut st, mut net) = stepper("reach");
         let mut done = Vec::new();
@@ -312,6 +214,7 @@ mod tests {
                 Explore {
                     random_eps: 0.3,
                     noise_std: 0.2,
+                    sample: true,
                 },
                 &mut done,
                 true,
@@ -331,6 +234,7 @@ mod tests {
                 Explore {
                     random_eps: 1.0,
                     noise_std: 0.0,
+                    sample: true,
                 },
                 &mut done,
                 true,

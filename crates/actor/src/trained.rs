@@ -51,7 +51,7 @@ pub fn run_config(config: &Path) -> Result<RunConfig> {
 /// run's configuration makes (sizes, head and layout).
 pub fn load_net(cfg: &RunConfig, checkpoint: &Path) -> Result<PolicyNet> {
     let ck = policy::checkpoint::load(checkpoint)?;
-    let (_, mut net) = policy::acting_net(cfg)?;
+    let (_, mut net) = algos::acting_net(cfg)?;
     if net.layout_hash() != ck.layout_hash {
         bail!(
             "checkpoint {} does not hold a policy of this run's {} network (sizes {:?})",

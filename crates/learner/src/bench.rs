@@ -69,7 +69,7 @@ pub fn synthetic_batch(dims: &protocol::Dims, spec: &sim::EnvSpec, b: usize) -> 
 
 pub fn run(cfg: &RunConfig, seconds: f64) -> Result<LearnerBench> {
     let protocol::RunShape { spec, dims } = cfg.shape();
-    let mut algo = crate::algo::build(cfg, policy::device(cfg)?)?;
+    let mut algo = algos::build(cfg, policy::device(cfg)?)?;
     let b = cfg.learner.batch_size;
     let p = synthetic_batch(&dims, &spec, b);
     let view = BatchView::split(&dims, b, &p);

@@ -26,7 +26,7 @@ pub struct LearnerState {
     pub updates: u64,
     /// `obs_mean | obs_std | goal_mean | goal_std` the networks were trained with.
     pub norm: Vec<f32>,
-    pub nets: Vec<crate::nets::NetState>,
+    pub nets: Vec<algos::NetState>,
 }
 
 impl LearnerState {
@@ -86,7 +86,7 @@ impl LearnerState {
             let optim = f
                 .bytes_opt(&format!("{name}.optim"), Dtype::U8)?
                 .map(<[u8]>::to_vec);
-            nets.push(crate::nets::NetState {
+            nets.push(algos::NetState {
                 name: name.to_string(),
                 weights: f.f32s(&format!("{name}.weights"))?,
                 ids,
@@ -164,7 +164,7 @@ mod tests {
             env_steps: 1_000,
             updates: 400,
             norm: vec![0.0, 1.0, 0.5, 2.0],
-            nets: vec![crate::nets::NetState {
+            nets: vec![algos::NetState {
                 name: "actor".into(),
                 weights: vec![0.25; 6],
                 ids: vec![1, 2],

@@ -6,7 +6,7 @@
 //! optimiser state as they were at the last checkpoint (or the start).
 
 use crate::Algorithm;
-use crate::nets::NetState;
+use algos::NetState;
 use anyhow::{Result, bail};
 
 /// Skipped updates in a row that make the learner roll back.
@@ -123,7 +123,7 @@ mod tests {
         let mut cfg = RunConfig::load(&path, &["learner.hidden=[16, 16]".into()]).unwrap();
         cfg.learner.batch_size = 8;
         let protocol::RunShape { spec, dims } = cfg.shape();
-        let algo = crate::algo::build(&cfg, policy::device(&cfg).unwrap()).unwrap();
+        let algo = algos::build(&cfg, policy::device(&cfg).unwrap()).unwrap();
         let batch = crate::bench::synthetic_batch(&dims, &spec, 8);
         (algo, dims, batch)
     }

@@ -1,13 +1,10 @@
-//! Networks, the DQN and DDPG updates, policy snapshots and the learner process.
+//! The learner process: trains the run's algorithm (the `algos` crate) on
+//! replay's minibatches, guards its weights, saves its state and
+//! publishes policy snapshots.
 
-pub mod algo;
 pub mod bench;
 pub mod checkpoint;
-pub mod ddpg;
-pub mod dqn;
 pub mod guard;
-pub mod nets;
 pub mod service;
 
-pub use algo::{Algorithm, UpdateStats};
-pub use nets::{Head, Mlp, PolicyNet};
+pub use algos::{Algorithm, Head, Mlp, PolicyNet, UpdateStats};

@@ -5,7 +5,7 @@
 //! [`Learner`] holds the training state; one turn of its loop is a row of
 //! named steps: request batches, train on what arrived, publish stats.
 
-use crate::algo::Algorithm;
+use crate::Algorithm;
 use crate::guard::Guard;
 use anyhow::{Context, Result, bail};
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -40,7 +40,7 @@ fn restorable(
             cfg.run.run_id
         );
     }
-    if st.algo != cfg.learner.algo.name() || st.layout_hash != layout {
+    if st.algo != cfg.learner.algo || st.layout_hash != layout {
         bail!(
             "{p} holds a {} learner of another network layout than this run's {}",
             st.algo,
@@ -73,8 +73,8 @@ fn restorable(
 /// ([`restorable`]), and that its networks take it. Returns its (env
 /// steps, updates), or None where the run has none yet.
 pub fn check_state(cfg: &RunConfig, path: &Path) -> Result<Option<(u64, u64)>> {
-    let mut algo = crate::algo::build(cfg, policy::device(cfg)?)?;
-    let layout = crate::nets::layout_hash(algo.head().name(), algo.policy_sizes());
+    let mut algo = algos::build(cfg, policy::device(cfg)?)?;
+    let layout = policy::net::layout_hash(algo.head().name(), algo.policy_sizes());
     let Some(st) = restorable(cfg, layout, path)? else {
         return Ok(None);
     };
@@ -119,7 +119,7 @@ struct Losses {
 }
 
 impl Losses {
-    fn add(&mut self, s: &crate::algo::UpdateStats) {
+    fn add(&mut self, s: &crate::UpdateStats) {
         self.sum.0 += s.loss as f64;
         self.sum.1 += s.actor_loss as f64;
         self.sum.2 += s.mean_q as f64;
@@ -226,10 +226,10 @@ impl<'a> Learner<'a> {
     ) -> Result<Self> {
         let protocol::RunShape { spec, dims } = cfg.shape();
         let l = &cfg.learner;
-        let algo = crate::algo::build(cfg, policy::device(cfg)?)?;
+        let algo = algos::build(cfg, policy::device(cfg)?)?;
         let sizes = algo.policy_sizes().to_vec();
-        let layout = crate::nets::layout_hash(algo.head().name(), &sizes);
-        let n_weights = crate::nets::n_weights(&sizes);
+        let layout = policy::net::layout_hash(algo.head().name(), &sizes);
+        let n_weights = policy::net::n_weights(&sizes);
         let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "learner")?;
         let ports = Ports {
             policy: PolicyOut {
@@ -262,7 +262,7 @@ impl<'a> Learner<'a> {
             checkpoints,
             domain,
             ports,
-            norm: crate::nets::identity_norm(dims.obs, dims.goal),
+            norm: policy::net::identity_norm(dims.obs, dims.goal),
             version: 0,
             env_steps: 0,
             env_steps_base: 0,
@@ -559,7 +559,7 @@ impl<'a> Learner<'a> {
             return Ok(());
         };
         let state = crate::checkpoint::LearnerState {
-            algo: self.cfg.learner.algo.to_string(),
+            algo: self.cfg.learner.algo.clone(),
             run_id: self.cfg.run.run_id,
             layout_hash: self.layout,
             version: self.version,

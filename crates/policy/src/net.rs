@@ -6,6 +6,8 @@ use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::{relu, tanh};
 use burn::tensor::{Device, Tensor, TensorData};
+use rand::Rng;
+use rand_distr::StandardNormal;
 
 /// A ReLU multilayer perceptron with a linear output layer.
 #[derive(Module, Debug)]
@@ -162,28 +164,120 @@ pub fn mlp_sizes(input: usize, hidden: &[usize], output: usize) -> Vec<usize> {
     s
 }
 
-/// What a policy network's outputs mean.
+/// What a policy network's outputs mean, and so how an action is drawn
+/// from them: each algorithm names the head its acting network has, and
+/// actors and the evaluator act through it without knowing the algorithm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Head {
     /// One Q value per discrete action (DQN); the policy is the argmax.
     QValues,
-    /// `tanh` of the outputs is the action (DDPG actor).
+    /// `tanh` of the outputs is the action (the deterministic actor of
+    /// DDPG and TD3).
     Tanh,
+    /// A mean and a log standard deviation per action entry; the action is
+    /// `tanh` of a Gaussian sample, or of the mean when acting greedily
+    /// (SAC's squashed Gaussian policy).
+    SquashedGaussian,
+}
+
+/// The squashed Gaussian's log standard deviation is clamped to this range
+/// (as Stable-Baselines3 and the SAC authors' code clamp it).
+pub const LOG_STD_RANGE: (f32, f32) = (-20.0, 2.0);
+
+/// How an actor departs from its policy's greedy action.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Explore {
+    /// Probability of a uniformly random action (DQN: epsilon-greedy).
+    pub random_eps: f64,
+    /// The deterministic `tanh` head: Gaussian noise of this standard
+    /// deviation on each entry, then clipped to [-1, 1].
+    pub noise_std: f64,
+    /// A stochastic head samples its own distribution (otherwise it acts
+    /// with its mean).
+    pub sample: bool,
+}
+
+impl Explore {
+    /// The evaluator's deterministic policy.
+    pub const NONE: Explore = Explore {
+        random_eps: 0.0,
+        noise_std: 0.0,
+        sample: false,
+    };
 }
 
 impl Head {
+    /// The name checkpoints and snapshot layouts carry. `ddpg-actor` is the
+    /// `tanh` head's name from before TD3 shared it, kept so that every
+    /// policy written since reads back.
     pub fn name(self) -> &'static str {
         match self {
             Head::QValues => "dqn",
             Head::Tanh => "ddpg-actor",
+            Head::SquashedGaussian => "squashed-gaussian",
         }
     }
 
     /// The head a [`name`](Head::name) stands for.
     pub fn parse(name: &str) -> Option<Head> {
-        [Head::QValues, Head::Tanh]
+        [Head::QValues, Head::Tanh, Head::SquashedGaussian]
             .into_iter()
             .find(|h| h.name() == name)
+    }
+
+    /// Network outputs per row for `actions` (discrete: how many; continuous:
+    /// the action's entries).
+    pub fn width(self, actions: usize) -> usize {
+        match self {
+            Head::SquashedGaussian => 2 * actions,
+            Head::QValues | Head::Tanh => actions,
+        }
+    }
+
+    /// Writes the action for one row of network outputs `out` (as
+    /// [`PolicyNet::forward`] returns them) into `action`: the greedy
+    /// index, or a continuous action in [-1, 1], explored as `explore` says.
+    pub fn act<R: Rng>(self, out: &[f32], explore: Explore, rng: &mut R, action: &mut Vec<f32>) {
+        let random = explore.random_eps > 0.0 && rng.random_bool(explore.random_eps);
+        action.clear();
+        match self {
+            Head::QValues => {
+                let a = if random {
+                    rng.random_range(0..out.len())
+                } else {
+                    argmax(out)
+                };
+                action.push(a as f32);
+            }
+            Head::Tanh => {
+                for &u in out {
+                    let a = if random {
+                        rng.random_range(-1.0..=1.0)
+                    } else if explore.noise_std > 0.0 {
+                        let z: f64 = rng.sample(StandardNormal);
+                        u + (explore.noise_std * z) as f32
+                    } else {
+                        u
+                    };
+                    action.push(a.clamp(-1.0, 1.0));
+                }
+            }
+            Head::SquashedGaussian => {
+                let (mean, log_std) = out.split_at(out.len() / 2);
+                for (&m, &s) in mean.iter().zip(log_std) {
+                    let a = if random {
+                        rng.random_range(-1.0..=1.0)
+                    } else if explore.sample {
+                        let z: f32 = rng.sample(StandardNormal);
+                        let s = s.clamp(LOG_STD_RANGE.0, LOG_STD_RANGE.1);
+                        (m + s.exp() * z).tanh()
+                    } else {
+                        m.tanh()
+                    };
+                    action.push(a);
+                }
+            }
+        }
     }
 }
 
@@ -310,6 +404,83 @@ mod tests {
             .unwrap();
         let yb = b.forward(x).into_data().try_to_vec::<f32>().unwrap();
         assert_eq!(ya, yb);
+    }
+
+    fn explore(random_eps: f64, noise_std: f64) -> Explore {
+        Explore {
+            random_eps,
+            noise_std,
+            sample: true,
+        }
+    }
+
+    #[test]
+    fn continuous_exploration_stays_in_bounds_and_randomises() {
+        use rand::SeedableRng;
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(7);
+        let greedy = [0.3f32, -0.99, 0.0, 0.5];
+        let mut action = Vec::new();
+        // Noise only: near the policy's action, inside [-1, 1].
+        let mut dev = 0.0;
+        for _ in 0..2000 {
+            Head::Tanh.act(&greedy, explore(0.0, 0.2), &mut rng, &mut action);
+            assert!(action.iter().all(|a| (-1.0..=1.0).contains(a)));
+            dev += (action[0] - greedy[0]).abs() as f64;
+        }
+        let mean_dev = dev / 2000.0;
+        assert!(mean_dev > 0.1 && mean_dev < 0.2, "mean |noise| {mean_dev}");
+        // Random actions only: spread over the whole box.
+        let (mut lo, mut hi) = (1.0f32, -1.0f32);
+        for _ in 0..2000 {
+            Head::Tanh.act(&greedy, explore(1.0, 0.0), &mut rng, &mut action);
+            lo = lo.min(action[1]);
+            hi = hi.max(action[1]);
+        }
+        assert!(lo < -0.95 && hi > 0.95, "random actions span [{lo}, {hi}]");
+        // Deterministic: the policy's action itself.
+        Head::Tanh.act(&greedy, Explore::NONE, &mut rng, &mut action);
+        assert_eq!(action, greedy);
+    }
+
+    #[test]
+    fn a_squashed_gaussian_samples_around_its_mean_and_acts_with_it_greedily() {
+        use rand::SeedableRng;
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(7);
+        // Means 0.5 and -2, standard deviations e^-1 and e^-30 (clamped to e^-20).
+        let out = [0.5f32, -2.0, -1.0, -30.0];
+        assert_eq!(Head::SquashedGaussian.width(2), 4);
+        let mut action = Vec::new();
+        Head::SquashedGaussian.act(&out, Explore::NONE, &mut rng, &mut action);
+        assert_eq!(action, vec![0.5f32.tanh(), (-2.0f32).tanh()]);
+        let n = 4000;
+        let (mut sum, mut sq) = (0.0f64, 0.0f64);
+        for _ in 0..n {
+            Head::SquashedGaussian.act(&out, explore(0.0, 0.9), &mut rng, &mut action);
+            assert!((action[1] - (-2.0f32).tanh()).abs() < 1e-6, "{action:?}");
+            let u = (action[0] as f64).atanh();
+            sum += u;
+            sq += u * u;
+        }
+        // Before the squash: mean 0.5, std e^-1 (0.368); noise_std is not its.
+        let mean = sum / n as f64;
+        let std = (sq / n as f64 - mean * mean).sqrt();
+        assert!((mean - 0.5).abs() < 0.03, "{mean}");
+        assert!((std - (-1.0f64).exp()).abs() < 0.02, "{std}");
+    }
+
+    #[test]
+    fn q_values_act_greedily_or_at_random() {
+        use rand::SeedableRng;
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(1);
+        let mut action = Vec::new();
+        Head::QValues.act(&[0.1, 0.7, -0.2], Explore::NONE, &mut rng, &mut action);
+        assert_eq!(action, vec![1.0]);
+        let mut seen = [false; 3];
+        for _ in 0..200 {
+            Head::QValues.act(&[0.1, 0.7, -0.2], explore(1.0, 0.0), &mut rng, &mut action);
+            seen[action[0] as usize] = true;
+        }
+        assert_eq!(seen, [true; 3]);
     }
 
     #[test]

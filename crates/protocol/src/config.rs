@@ -3,6 +3,7 @@
 
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use crate::messages::Dims;
@@ -163,38 +164,6 @@ fn is_zero(v: &f64) -> bool {
     *v == 0.0
 }
 
-/// `learner.algo`: DQN for discrete actions, DDPG for continuous ones.
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
-#[serde(rename_all = "lowercase")]
-pub enum Algo {
-    Dqn,
-    Ddpg,
-}
-
-impl Algo {
-    pub fn name(self) -> &'static str {
-        match self {
-            Algo::Dqn => "dqn",
-            Algo::Ddpg => "ddpg",
-        }
-    }
-
-    /// The algorithm that fits an environment's action space.
-    pub fn fitting(spec: &EnvSpec) -> Algo {
-        if spec.discrete_actions.is_some() {
-            Algo::Dqn
-        } else {
-            Algo::Ddpg
-        }
-    }
-}
-
-impl std::fmt::Display for Algo {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
 /// `learner.backend`: burn's pure-Rust `flex` backend (the default) or
 /// `ndarray` (in builds with the `ndarray` feature, off by default).
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
@@ -269,7 +238,9 @@ pub struct ReplaySection {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct LearnerSection {
-    pub algo: Algo,
+    /// The algorithm, by its name in the `algos` crate's registry (`dqn`,
+    /// `ddpg`, `td3`, `sac`): that crate checks it and its settings.
+    pub algo: String,
     pub hidden: Vec<usize>,
     pub lr: f64,
     #[serde(default = "default_adam_eps")]
@@ -293,9 +264,6 @@ pub struct LearnerSection {
     /// Batch requests kept in flight to hide the replay round trip.
     #[serde(default = "default_prefetch")]
     pub prefetch: usize,
-    /// DDPG: weight of the actor's action penalty `mean(pi^2)`.
-    #[serde(default = "one_f32")]
-    pub action_l2: f32,
     /// Tensor backend of learner, actors and evaluator.
     #[serde(default = "default_backend")]
     pub backend: Backend,
@@ -312,13 +280,19 @@ pub struct LearnerSection {
     /// --checkpoint`); 0: only the final one.
     #[serde(default)]
     pub keep_policy_every: u64,
+    /// `[learner.NAME]` tables: each algorithm's own settings, as given,
+    /// read and checked by that algorithm (`algos::check`), which also
+    /// fills in its defaults. Kept apart from the shared keys above so that
+    /// this crate knows no algorithm.
+    #[serde(skip)]
+    pub sections: BTreeMap<String, toml::Table>,
 }
 
 impl LearnerSection {
     /// The reference implementation's values (docs/ARCHITECTURE.md §7), for tests and tools.
-    pub fn defaults(algo: Algo) -> Self {
+    pub fn defaults(algo: &str) -> Self {
         LearnerSection {
-            algo,
+            algo: algo.to_string(),
             hidden: vec![256, 256, 256],
             lr: 1e-3,
             adam_epsilon: default_adam_eps(),
@@ -331,11 +305,11 @@ impl LearnerSection {
             normalize: true,
             norm_clip: default_norm_clip(),
             prefetch: default_prefetch(),
-            action_l2: 1.0,
             backend: default_backend(),
             threads: 1,
             checkpoint_every: default_checkpoint_every(),
             keep_policy_every: 0,
+            sections: BTreeMap::new(),
         }
     }
 }
@@ -397,9 +371,6 @@ fn default_norm_eps() -> f64 {
 fn default_snapshot_every_s() -> f64 {
     60.0
 }
-fn one_f32() -> f32 {
-    1.0
-}
 fn default_backend() -> Backend {
     Backend::Flex
 }
@@ -417,12 +388,15 @@ impl RunConfig {
         for ov in overrides {
             apply_override(&mut value, ov)?;
         }
+        let sections = take_algorithm_sections(&mut value)?;
         // Through text again so that errors point at the offending line.
         let text = toml::to_string(&value).context("preset cannot be re-encoded")?;
-        let cfg: RunConfig = toml::from_str(&text).map_err(|e| match offending_key(&text, &e) {
-            Some(key) => anyhow::anyhow!("{key}: {}", e.message().trim()),
-            None => anyhow::anyhow!("{}", e.to_string().trim()),
-        })?;
+        let mut cfg: RunConfig =
+            toml::from_str(&text).map_err(|e| match offending_key(&text, &e) {
+                Some(key) => anyhow::anyhow!("{key}: {}", e.message().trim()),
+                None => anyhow::anyhow!("{}", e.to_string().trim()),
+            })?;
+        cfg.learner.sections = sections;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -437,7 +411,15 @@ impl RunConfig {
     }
 
     pub fn to_toml(&self) -> String {
-        toml::to_string_pretty(self).expect("a RunConfig always serialises")
+        let Ok(toml::Value::Table(mut t)) = toml::Value::try_from(self) else {
+            unreachable!("a RunConfig serialises to a table")
+        };
+        if let Some(toml::Value::Table(l)) = t.get_mut("learner") {
+            for (name, section) in &self.learner.sections {
+                l.insert(name.clone(), toml::Value::Table(section.clone()));
+            }
+        }
+        toml::to_string_pretty(&t).expect("a RunConfig always serialises")
     }
 
     /// The name of this run's iceoryx2 domain: every file it creates starts
@@ -546,17 +528,17 @@ impl RunConfig {
         // A gymnasium run before its probe has no spec yet: what depends on
         // it is checked once the launcher has probed the env.
         let spec = self.env.spec();
-        let fits = spec.as_ref().map_or(l.algo, Algo::fitting);
-        if l.algo != fits {
-            let actions = if fits == Algo::Dqn {
-                "discrete"
-            } else {
-                "continuous"
-            };
+        // Which algorithm, and whether it fits the action space, is the
+        // algos crate's to say (`algos::check`); here only that it is a name.
+        if l.algo.is_empty()
+            || !l
+                .algo
+                .chars()
+                .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
+        {
             bail!(
-                "learner.algo \"{}\" does not fit env.kind \"{}\", which has {actions} actions: use learner.algo = \"{fits}\"",
-                l.algo,
-                self.env.kind
+                "learner.algo must name an algorithm (dqn, ddpg, td3, sac), got {:?}",
+                l.algo
             );
         }
         int("replay.capacity", rp.capacity, 1, 1_000_000_000)?;
@@ -634,12 +616,6 @@ impl RunConfig {
             l.norm_clip as f64,
             Open(0.0),
             Closed(1e9),
-        )?;
-        real(
-            "learner.action_l2",
-            l.action_l2 as f64,
-            Closed(0.0),
-            Closed(1e6),
         )?;
         int("learner.batch_size", l.batch_size, 1, 65_536)?;
         int(
@@ -782,7 +758,7 @@ fn offending_key(text: &str, e: &toml::de::Error) -> Option<String> {
 }
 
 /// An integer setting within `lo..=hi`, or a refusal naming its key.
-fn int<T: TryInto<u64>>(key: &str, v: T, lo: T, hi: T) -> Result<()> {
+pub fn int<T: TryInto<u64>>(key: &str, v: T, lo: T, hi: T) -> Result<()> {
     let wide = |x: T| x.try_into().unwrap_or(u64::MAX);
     let (v, lo, hi) = (wide(v), wide(lo), wide(hi));
     if !(lo..=hi).contains(&v) {
@@ -793,15 +769,15 @@ fn int<T: TryInto<u64>>(key: &str, v: T, lo: T, hi: T) -> Result<()> {
 
 /// One end of a range of reals.
 #[derive(Clone, Copy)]
-enum End {
+pub enum End {
     Open(f64),
     Closed(f64),
 }
-use End::{Closed, Open};
+pub use End::{Closed, Open};
 
 /// A real setting: finite and within its range, or a refusal naming its key
 /// (NaN and infinities are refused, as no range holds them).
-fn real(key: &str, v: f64, lo: End, hi: End) -> Result<()> {
+pub fn real(key: &str, v: f64, lo: End, hi: End) -> Result<()> {
     let above = match lo {
         Open(a) => v > a,
         Closed(a) => v >= a,
@@ -845,8 +821,10 @@ fn apply_override(table: &mut toml::Table, ov: &str) -> Result<()> {
         bail!("override {ov:?} is not of the form section.key=value");
     };
     let keys: Vec<&str> = path.trim().split('.').collect();
-    if keys.len() != 2 || keys.iter().any(|k| k.is_empty()) {
-        bail!("override {ov:?}: the key must be section.key, e.g. replay.strategy");
+    if !(2..=3).contains(&keys.len()) || keys.iter().any(|k| k.is_empty()) {
+        bail!(
+            "override {ov:?}: the key must be section.key, e.g. replay.strategy, or learner.ALGO.key, e.g. learner.sac.target_entropy"
+        );
     }
     let raw = raw.trim();
     // A bare word that is not TOML (none, future, ...) is taken as a string.
@@ -854,14 +832,53 @@ fn apply_override(table: &mut toml::Table, ov: &str) -> Result<()> {
         .ok()
         .and_then(|mut t| t.remove("v"))
         .unwrap_or_else(|| toml::Value::String(raw.to_string()));
-    let section = table
-        .entry(keys[0].to_string())
-        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-    let Some(section) = section.as_table_mut() else {
-        bail!("override {ov:?}: {} is not a section", keys[0]);
-    };
-    section.insert(keys[1].to_string(), value);
+    let mut section = table;
+    for (i, k) in keys[..keys.len() - 1].iter().enumerate() {
+        let entry = section
+            .entry(k.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        let Some(t) = entry.as_table_mut() else {
+            bail!("override {ov:?}: {} is not a section", keys[..=i].join("."));
+        };
+        section = t;
+    }
+    section.insert(keys[keys.len() - 1].to_string(), value);
     Ok(())
+}
+
+/// The `[learner.NAME]` tables, taken out of the learner section for
+/// `LearnerSection::sections`. Reads configs written before algorithms had
+/// sections: their `learner.action_l2` was DDPG's and goes to
+/// `[learner.ddpg]` (written for every run then, it is dropped elsewhere
+/// when it is the default it always was).
+fn take_algorithm_sections(value: &mut toml::Table) -> Result<BTreeMap<String, toml::Table>> {
+    let mut sections = BTreeMap::new();
+    let Some(toml::Value::Table(l)) = value.get_mut("learner") else {
+        return Ok(sections);
+    };
+    let names: Vec<String> = l
+        .iter()
+        .filter(|(_, v)| v.is_table())
+        .map(|(k, _)| k.clone())
+        .collect();
+    for name in names {
+        if let Some(toml::Value::Table(t)) = l.remove(&name) {
+            sections.insert(name, t);
+        }
+    }
+    if let Some(l2) = l.remove("action_l2") {
+        let ddpg = l.get("algo").and_then(|a| a.as_str()) == Some("ddpg");
+        let default = l2.as_float() == Some(1.0) || l2.as_integer() == Some(1);
+        if ddpg {
+            let s: &mut toml::Table = sections.entry("ddpg".to_string()).or_default();
+            s.entry("action_l2").or_insert(l2);
+        } else if !default {
+            bail!(
+                "learner.action_l2 is DDPG's and TD3's setting: give it as learner.ALGO.action_l2 (for example learner.td3.action_l2)"
+            );
+        }
+    }
+    Ok(sections)
 }
 
 /// A path that exists is taken as it is; a bare name is looked up as
@@ -1020,18 +1037,48 @@ random_eps = 0.1
     }
 
     #[test]
-    fn algorithm_must_fit_the_action_space() {
-        let e = RunConfig::from_toml_str(BASE, &["env.kind=push".into()]).unwrap_err();
-        assert!(
-            format!("{e:#}").contains("use learner.algo = \"ddpg\""),
-            "{e:#}"
+    fn algorithm_sections_are_kept_apart_and_written_back() {
+        let c = RunConfig::from_toml_str(
+            BASE,
+            &[
+                "learner.dqn.double=true".into(),
+                "learner.sac.target_entropy=-2".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(c.learner.sections.len(), 2);
+        assert_eq!(
+            c.learner.sections["sac"]["target_entropy"].as_integer(),
+            Some(-2)
         );
-        let e = RunConfig::from_toml_str(BASE, &["learner.algo=ddpg".into()]).unwrap_err();
-        assert!(format!("{e:#}").contains("discrete"), "{e:#}");
-        let c =
-            RunConfig::from_toml_str(BASE, &["env.kind=push".into(), "learner.algo=ddpg".into()])
-                .unwrap();
-        assert_eq!(c.max_episode_steps(), 50);
+        let text = c.to_toml();
+        assert!(text.contains("[learner.sac]"), "{text}");
+        let back = RunConfig::from_toml_str(&text, &[]).unwrap();
+        assert_eq!(back, c);
+        // A key of no section, or a path too deep, is still refused.
+        let e = RunConfig::from_toml_str(BASE, &["learner.a.b.c=1".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("learner.ALGO.key"), "{e:#}");
+    }
+
+    #[test]
+    fn an_older_config_s_flat_action_l2_is_read_as_ddpg_s() {
+        let ddpg = |l2: &str| {
+            vec![
+                "env.kind=push".into(),
+                "learner.algo=ddpg".into(),
+                format!("learner.action_l2={l2}"),
+            ]
+        };
+        let c = RunConfig::from_toml_str(BASE, &ddpg("0.5")).unwrap();
+        assert_eq!(
+            c.learner.sections["ddpg"]["action_l2"].as_float(),
+            Some(0.5)
+        );
+        // Written for DQN runs too, as the default it always was: dropped.
+        let c = RunConfig::from_toml_str(BASE, &["learner.action_l2=1.0".into()]).unwrap();
+        assert!(c.learner.sections.is_empty());
+        let e = RunConfig::from_toml_str(BASE, &["learner.action_l2=0.5".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("learner.ALGO.action_l2"), "{e:#}");
     }
 
     #[test]

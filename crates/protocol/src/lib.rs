@@ -14,7 +14,7 @@ pub mod tensorfile;
 mod proptests;
 pub mod transport;
 
-pub use config::{Algo, Backend, RunConfig, RunShape};
+pub use config::{Backend, RunConfig, RunShape};
 pub use messages::*;
 pub use stats::*;
 

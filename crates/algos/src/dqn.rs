@@ -1,17 +1,50 @@
 //! DQN with a Polyak-averaged target network, as the HER paper trains bit
 //! flipping: Q(s‖g) for every action, targets `r + γ (1 - done) max Q'`
-//! clipped to `[-1/(1-γ), 0]`, Adam.
+//! clipped to `[-1/(1-γ), 0]`, Adam. Actors act epsilon-greedily
+//! (`actor.random_eps`).
 
-use crate::algo::{Algorithm, UpdateStats};
-use crate::nets::{
-    Head, Mlp, NetState, Norm, Polyak, fill_inputs, mlp_sizes, optim_from, restore_flat,
-    take_state, to_flat,
+use crate::shared::{
+    Head, Mlp, NetState, Norm, Polyak, check_states, fill_inputs, mlp_sizes, restore_target,
+    restore_trained, take, to_flat,
 };
+use crate::{Actions, Algorithm, Slice, UpdateStats};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use protocol::BatchView;
 use protocol::config::LearnerSection;
+use serde::{Deserialize, Serialize};
+
+pub static SLICE: Slice = Slice {
+    name: "dqn",
+    actions: Actions::Discrete,
+    head: Head::QValues,
+    keys: &[],
+    settings: crate::shared::section::<Settings>,
+    build: |cfg, device| {
+        let d = cfg.shape().dims;
+        let n = cfg.shape().spec.discrete_actions.unwrap_or(1);
+        Ok(Box::new(Dqn::new(
+            d.obs,
+            d.goal,
+            n,
+            &cfg.learner,
+            cfg.run.seed,
+            device,
+        )))
+    },
+};
+
+/// `[learner.dqn]`: DQN has no settings beyond the shared ones.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Settings {}
+
+impl crate::shared::Settings for Settings {
+    fn check(&self) -> anyhow::Result<()> {
+        Ok(())
+    }
+}
 
 pub struct Dqn {
     online: Mlp,
@@ -129,8 +162,7 @@ impl Algorithm for Dqn {
         let skipped = !(loss_value.is_finite() && mean_q.is_finite());
         if !skipped {
             let grads = GradientsParams::from_grads(loss.backward(), &self.online);
-            let online = std::mem::replace(&mut self.online, Mlp::empty());
-            self.online = self.optim.step(self.lr, online, grads);
+            self.online = self.optim.step(self.lr, take(&mut self.online), grads);
             self.updates += 1;
         }
         UpdateStats {
@@ -142,7 +174,7 @@ impl Algorithm for Dqn {
     }
 
     fn update_target(&mut self) {
-        let target = std::mem::replace(&mut self.target, Mlp::empty());
+        let target = take(&mut self.target);
         self.target = self.polyak_avg.step(&self.online, target, self.polyak);
     }
 
@@ -171,17 +203,9 @@ impl Algorithm for Dqn {
     }
 
     fn restore(&mut self, nets: &[NetState], updates: u64) -> anyhow::Result<()> {
-        let q = take_state(nets, "q", &self.online)?;
-        let t = take_state(nets, "q_target", &self.target)?;
-        self.optim = optim_from(
-            std::mem::replace(&mut self.optim, AdamConfig::new().init()),
-            q,
-        )?;
-        let online = std::mem::replace(&mut self.online, Mlp::empty());
-        self.online = restore_flat(online, &q.weights, &q.ids);
-        let target = std::mem::replace(&mut self.target, Mlp::empty());
-        self.target = restore_flat(target, &t.weights, &t.ids);
-        self.polyak_avg = Polyak::new(&self.target);
+        check_states(nets, &[("q", &self.online), ("q_target", &self.target)])?;
+        restore_trained(nets, "q", &mut self.online, &mut self.optim)?;
+        self.polyak_avg = restore_target(nets, "q_target", &mut self.target)?;
         self.updates = updates;
         Ok(())
     }
@@ -193,7 +217,7 @@ mod tests {
     use protocol::Dims;
 
     fn cfg() -> LearnerSection {
-        let mut c = LearnerSection::defaults(protocol::Algo::Dqn);
+        let mut c = LearnerSection::defaults("dqn");
         c.hidden = vec![32];
         c.lr = 1e-2;
         c.gamma = 0.9;

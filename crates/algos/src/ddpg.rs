@@ -3,19 +3,51 @@
 //! action), critic targets `r + γ Q'(s', π'(s'))` clipped to
 //! `[-1/(1-γ), 0]` (the arm episodes end by truncation only, so the done
 //! mask is zero for them), actor loss `-mean Q(s, π(s)) + l2 · mean π²`,
-//! Adam for both, Polyak-averaged target networks once per cycle.
+//! Adam for both, Polyak-averaged target networks once per cycle. Actors
+//! explore with Gaussian noise and random actions (`[actor]`).
 
-use crate::algo::{Algorithm, UpdateStats};
-use crate::nets::{
-    Head, Mlp, NetState, Norm, Polyak, fill_inputs, mlp_sizes, optim_from, restore_flat,
-    take_state, to_flat,
+use crate::shared::{
+    Head, InputBuffers, Inputs, Mlp, NetState, Polyak, mlp_sizes, q_of, restore_target,
+    restore_trained, step, take, to_flat,
 };
+use crate::{Actions, Algorithm, Slice, UpdateStats};
+use anyhow::Result;
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamConfig, ModuleOptimizer};
 use burn::tensor::activation::tanh;
-use burn::tensor::{Device, Tensor, TensorData};
-use protocol::BatchView;
-use protocol::config::LearnerSection;
+use burn::tensor::{Device, Tensor};
+use protocol::config::{Closed, LearnerSection, real};
+use protocol::{BatchView, RunConfig};
+use serde::{Deserialize, Serialize};
+
+pub static SLICE: Slice = Slice {
+    name: "ddpg",
+    actions: Actions::Continuous,
+    head: Head::Tanh,
+    keys: &["action_l2"],
+    settings: crate::shared::section::<Settings>,
+    build: |cfg, device| Ok(Box::new(Ddpg::for_run(cfg, device)?)),
+};
+
+/// `[learner.ddpg]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Settings {
+    /// Weight of the actor's action penalty `mean(π²)` (the reference's 1).
+    pub action_l2: f32,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings { action_l2: 1.0 }
+    }
+}
+
+impl crate::shared::Settings for Settings {
+    fn check(&self) -> Result<()> {
+        real("action_l2", self.action_l2 as f64, Closed(0.0), Closed(1e6))
+    }
+}
 
 pub struct Ddpg {
     actor: Mlp,
@@ -28,9 +60,7 @@ pub struct Ddpg {
     critic_avg: Polyak,
     pub actor_sizes: Vec<usize>,
     pub critic_sizes: Vec<usize>,
-    obs_dim: usize,
-    goal_dim: usize,
-    act_dim: usize,
+    dims: (usize, usize, usize),
     gamma: f32,
     lr: f64,
     polyak: f32,
@@ -41,18 +71,31 @@ pub struct Ddpg {
     device: Device,
     plain: Device,
     pub updates: u64,
-    x: Vec<f32>,
-    x2: Vec<f32>,
+    buf: InputBuffers,
     flat: Vec<f32>,
 }
 
 impl Ddpg {
+    fn for_run(cfg: &RunConfig, device: Device) -> Result<Self> {
+        let d = cfg.shape().dims;
+        let s = crate::shared::settings_of(cfg, SLICE.name)?;
+        Ok(Ddpg::new(
+            (d.obs, d.goal, d.act),
+            &cfg.learner,
+            s,
+            cfg.run.seed,
+            device,
+        ))
+    }
+
     pub fn new(
-        (obs_dim, goal_dim, act_dim): (usize, usize, usize),
+        dims: (usize, usize, usize),
         cfg: &LearnerSection,
+        s: Settings,
         seed: u64,
         device: Device,
     ) -> Self {
+        let (obs_dim, goal_dim, act_dim) = dims;
         device.seed(seed);
         let w = obs_dim + goal_dim;
         let actor_sizes = mlp_sizes(w, &cfg.hidden, act_dim);
@@ -74,40 +117,19 @@ impl Ddpg {
             critic_optim: adam.init(),
             actor_sizes,
             critic_sizes,
-            obs_dim,
-            goal_dim,
-            act_dim,
+            dims,
             gamma: cfg.gamma,
             lr: cfg.lr,
             polyak: cfg.polyak,
-            action_l2: cfg.action_l2,
+            action_l2: s.action_l2,
             clip_target: cfg.clip_target,
             norm_clip: cfg.normalize.then_some(cfg.norm_clip),
             device: ad,
             updates: 0,
-            x: Vec::new(),
-            x2: Vec::new(),
+            buf: InputBuffers::default(),
             flat: Vec::new(),
         }
     }
-
-    fn rows(&self, data: &[f32], cols: usize, dev: &Device) -> Tensor<2> {
-        Tensor::<2>::from_data(
-            TensorData::new(data.to_vec(), [data.len() / cols, cols]),
-            dev,
-        )
-    }
-}
-
-/// Inputs of one update, as tensors.
-struct Inputs {
-    /// Normalised (observation ‖ goal), autodiff device.
-    x: Tensor<2>,
-    act: Tensor<2>,
-    /// Normalised (next observation ‖ goal), plain device.
-    x2: Tensor<2>,
-    reward: Tensor<2>,
-    not_done: Tensor<2>,
 }
 
 /// The critic's loss: TD error against the target networks' bootstrapped
@@ -121,15 +143,8 @@ fn critic_loss(
     clip: bool,
 ) -> (Tensor<1>, f32, f32) {
     let a2 = tanh(actor_target.forward(inp.x2.clone()));
-    let q2 = critic_target.forward(Tensor::cat(vec![inp.x2.clone(), a2], 1));
-    let mut y = q2
-        .mul(inp.not_done.clone())
-        .mul_scalar(gamma)
-        .add(inp.reward.clone());
-    if clip {
-        y = y.clamp(-1.0 / (1.0 - gamma), 0.0);
-    }
-    let q = critic.forward(Tensor::cat(vec![inp.x.clone(), inp.act.clone()], 1));
+    let y = inp.target(q_of(critic_target, &inp.x2, a2), gamma, clip);
+    let q = q_of(critic, &inp.x, inp.act.clone());
     let mean_q = q.clone().mean().into_scalar::<f32>();
     let loss = (q - y).square().mean();
     let value = loss.clone().into_scalar::<f32>();
@@ -138,18 +153,18 @@ fn critic_loss(
 
 /// The actor's loss: `-mean Q(s, π(s)) + l2 · mean π²` through a critic
 /// whose parameters are constants, so the gradient reaches the actor only
-/// and no work is spent on the critic's weights.
-fn actor_loss(actor: &Mlp, frozen_critic: &Mlp, x: &Tensor<2>, action_l2: f32) -> (Tensor<1>, f32) {
+/// and no work is spent on the critic's weights. TD3's too.
+pub(crate) fn actor_loss(
+    actor: &Mlp,
+    frozen_critic: &Mlp,
+    x: &Tensor<2>,
+    action_l2: f32,
+) -> (Tensor<1>, f32) {
     let pi = tanh(actor.forward(x.clone()));
-    let q_pi = frozen_critic.forward(Tensor::cat(vec![x.clone(), pi.clone()], 1));
+    let q_pi = q_of(frozen_critic, x, pi.clone());
     let loss = q_pi.mean().neg() + pi.square().mean().mul_scalar(action_l2);
     let value = loss.clone().into_scalar::<f32>();
     (loss, value)
-}
-
-fn step(net: Mlp, optim: &mut ModuleOptimizer, loss: Tensor<1>, lr: f64) -> Mlp {
-    let grads = GradientsParams::from_grads(loss.backward(), &net);
-    optim.step(lr, net, grads)
 }
 
 impl Algorithm for Ddpg {
@@ -157,22 +172,8 @@ impl Algorithm for Ddpg {
     /// implementation (one session run computes both, then both are
     /// applied), so the two halves are independent and run side by side.
     fn update(&mut self, batch: &BatchView) -> UpdateStats {
-        let b = batch.batch;
-        let dims = (self.obs_dim, self.goal_dim);
-        let w = dims.0 + dims.1;
-        let norm = self.norm_clip.map(|clip| Norm {
-            stats: batch.norm,
-            clip,
-        });
-        fill_inputs(&mut self.x, batch.obs, batch.goal, norm, dims, b);
-        fill_inputs(&mut self.x2, batch.next_obs, batch.goal, norm, dims, b);
-        let inp = Inputs {
-            x: self.rows(&self.x, w, &self.device),
-            act: self.rows(batch.act, self.act_dim, &self.device),
-            x2: self.rows(&self.x2, w, &self.plain),
-            reward: self.rows(batch.reward, 1, &self.plain),
-            not_done: self.rows(batch.done, 1, &self.plain).neg().add_scalar(1.0),
-        };
+        let devices = (&self.device, &self.plain);
+        let inp = Inputs::of(batch, self.dims, self.norm_clip, &mut self.buf, devices);
         let frozen = self.critic.clone().no_grad();
         let (at, ct) = (&self.actor_target, &self.critic_target);
         let (gamma, clip, lr, l2) = (self.gamma, self.clip_target, self.lr, self.action_l2);
@@ -183,8 +184,7 @@ impl Algorithm for Ddpg {
         );
         let skipped = !(loss.is_finite() && actor_loss.is_finite() && mean_q.is_finite());
         if !skipped {
-            let critic = std::mem::replace(&mut self.critic, Mlp::empty());
-            let actor = std::mem::replace(&mut self.actor, Mlp::empty());
+            let (critic, actor) = (take(&mut self.critic), take(&mut self.actor));
             let (c_optim, a_optim) = (&mut self.critic_optim, &mut self.actor_optim);
             (self.critic, self.actor) = rayon::join(
                 || step(critic, c_optim, c_loss, lr),
@@ -201,9 +201,9 @@ impl Algorithm for Ddpg {
     }
 
     fn update_target(&mut self) {
-        let t = std::mem::replace(&mut self.actor_target, Mlp::empty());
+        let t = take(&mut self.actor_target);
         self.actor_target = self.actor_avg.step(&self.actor, t, self.polyak);
-        let t = std::mem::replace(&mut self.critic_target, Mlp::empty());
+        let t = take(&mut self.critic_target);
         self.critic_target = self.critic_avg.step(&self.critic, t, self.polyak);
     }
 
@@ -235,21 +235,19 @@ impl Algorithm for Ddpg {
 
     fn restore(&mut self, nets: &[NetState], updates: u64) -> anyhow::Result<()> {
         // Every part is checked before anything changes.
-        let a = take_state(nets, "actor", &self.actor)?;
-        let c = take_state(nets, "critic", &self.critic)?;
-        let at = take_state(nets, "actor_target", &self.actor_target)?;
-        let ct = take_state(nets, "critic_target", &self.critic_target)?;
-        let placeholder = || AdamConfig::new().init();
-        let actor_optim = optim_from(std::mem::replace(&mut self.actor_optim, placeholder()), a)?;
-        let critic_optim = optim_from(std::mem::replace(&mut self.critic_optim, placeholder()), c)?;
-        (self.actor_optim, self.critic_optim) = (actor_optim, critic_optim);
-        let take = |m: &mut Mlp| std::mem::replace(m, Mlp::empty());
-        self.actor = restore_flat(take(&mut self.actor), &a.weights, &a.ids);
-        self.critic = restore_flat(take(&mut self.critic), &c.weights, &c.ids);
-        self.actor_target = restore_flat(take(&mut self.actor_target), &at.weights, &at.ids);
-        self.critic_target = restore_flat(take(&mut self.critic_target), &ct.weights, &ct.ids);
-        self.actor_avg = Polyak::new(&self.actor_target);
-        self.critic_avg = Polyak::new(&self.critic_target);
+        crate::shared::check_states(
+            nets,
+            &[
+                ("actor", &self.actor),
+                ("critic", &self.critic),
+                ("actor_target", &self.actor_target),
+                ("critic_target", &self.critic_target),
+            ],
+        )?;
+        restore_trained(nets, "actor", &mut self.actor, &mut self.actor_optim)?;
+        restore_trained(nets, "critic", &mut self.critic, &mut self.critic_optim)?;
+        self.actor_avg = restore_target(nets, "actor_target", &mut self.actor_target)?;
+        self.critic_avg = restore_target(nets, "critic_target", &mut self.critic_target)?;
         self.updates = updates;
         Ok(())
     }
@@ -269,13 +267,14 @@ mod tests {
         max_steps: 1,
     };
 
+    const PLAIN: Settings = Settings { action_l2: 0.0 };
+
     fn cfg() -> LearnerSection {
-        let mut c = LearnerSection::defaults(protocol::Algo::Ddpg);
+        let mut c = LearnerSection::defaults("ddpg");
         c.hidden = vec![32, 32];
         c.gamma = 0.9;
         c.batch_size = 64;
         c.polyak = 0.5;
-        c.action_l2 = 0.0;
         c.normalize = false;
         c
     }
@@ -283,7 +282,7 @@ mod tests {
     /// One-step task, all transitions terminal: reward `-(a - 0.5)²`, so
     /// the critic must learn the reward and the actor must move to 0.5.
     fn bandit(device: Device) -> (Vec<f32>, f32) {
-        let mut ddpg = Ddpg::new((1, 1, 1), &cfg(), 3, device.clone());
+        let mut ddpg = Ddpg::new((1, 1, 1), &cfg(), PLAIN, 3, device.clone());
         let d = DIMS;
         let b = 64;
         let mut p = vec![0.0; protocol::batch_len(&d, b)];
@@ -341,33 +340,24 @@ mod tests {
             *v = ((i * 7919) % 101) as f32 / 101.0 - 0.5;
         }
         let view = BatchView::split(&d, b, &p);
-        let mut first = Ddpg::new((1, 1, 1), &cfg(), 3, Device::flex());
+        let mut first = Ddpg::new((1, 1, 1), &cfg(), PLAIN, 3, Device::flex());
         for _ in 0..5 {
             first.update(&view);
         }
         first.update_target();
-        let path = std::env::temp_dir()
-            .join(format!("hs-state-{}", std::process::id()))
-            .join(protocol::run_folder::LEARNER_STATE);
-        crate::checkpoint::LearnerState {
-            algo: "ddpg".into(),
-            run_id: 1,
-            layout_hash: 2,
-            version: 3,
-            env_steps: 4,
-            updates: first.updates(),
-            norm: vec![0.0, 1.0, 0.0, 1.0],
-            nets: first.state(),
+        // (The learner's checkpoint file round trip is the learner crate's test.)
+        struct Back {
+            nets: Vec<NetState>,
+            updates: u64,
         }
-        .save(&path)
-        .unwrap();
-        let back = crate::checkpoint::LearnerState::load(&path).unwrap();
-        std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
-        assert!(back.nets == first.state(), "state reads back as written");
-        assert_eq!((back.version, back.updates), (3, 5));
+        let back = Back {
+            nets: first.state(),
+            updates: first.updates(),
+        };
+        assert_eq!(back.updates, 5);
 
         // Another seed: only the restore can make it equal.
-        let mut second = Ddpg::new((1, 1, 1), &cfg(), 99, Device::flex());
+        let mut second = Ddpg::new((1, 1, 1), &cfg(), PLAIN, 99, Device::flex());
         second.restore(&back.nets, back.updates).unwrap();
         assert_eq!(second.policy_weights(), first.policy_weights());
         for _ in 0..3 {
@@ -391,12 +381,12 @@ mod tests {
 
         // With the networks alone (a fresh optimiser) the steps differ:
         // the check above is one on the optimiser state.
-        let untrained = Ddpg::new((1, 1, 1), &cfg(), 7, Device::flex()).state();
+        let untrained = Ddpg::new((1, 1, 1), &cfg(), PLAIN, 7, Device::flex()).state();
         let mut nets_only = back.nets.clone();
         for (n, u) in nets_only.iter_mut().zip(&untrained) {
             n.optim = u.optim.clone();
         }
-        let mut third = Ddpg::new((1, 1, 1), &cfg(), 99, Device::flex());
+        let mut third = Ddpg::new((1, 1, 1), &cfg(), PLAIN, 99, Device::flex());
         third.restore(&nets_only, 5).unwrap();
         for _ in 0..3 {
             third.update(&view);
@@ -410,7 +400,7 @@ mod tests {
         assert!(e.contains("no optimiser state"), "{e}");
         let mut wrong = cfg();
         wrong.hidden = vec![16, 16];
-        let mut other = Ddpg::new((1, 1, 1), &wrong, 1, Device::flex());
+        let mut other = Ddpg::new((1, 1, 1), &wrong, PLAIN, 1, Device::flex());
         let e = other.restore(&back.nets, 5).unwrap_err().to_string();
         assert!(e.contains("weights"), "{e}");
     }
@@ -420,7 +410,7 @@ mod tests {
         // gamma 0.9: targets lie in [-10, 0]; a reward of +5 must not pull Q above 0.
         let mut c = cfg();
         c.lr = 1e-2;
-        let mut ddpg = Ddpg::new((1, 1, 1), &c, 5, Device::flex());
+        let mut ddpg = Ddpg::new((1, 1, 1), &c, PLAIN, 5, Device::flex());
         let d = DIMS;
         let b = 16;
         let mut p = vec![0.0; protocol::batch_len(&d, b)];
