@@ -557,7 +557,7 @@ fn sweep_cmd(
 fn soak_cmd(o: &crate::soak::SoakOptions) -> anyhow::Result<Outcome> {
     let r = crate::soak::soak(o)?;
     println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
-    Ok(if r["outcome"] == "finished" {
+    Ok(if r.outcome == Some(Outcome::Finished) {
         Outcome::Finished
     } else {
         Outcome::Failed

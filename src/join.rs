@@ -390,22 +390,19 @@ fn run_actors(
         }
     };
     let sum = |f: &dyn Fn(&ActorStats) -> u64| latest.values().map(|(_, a)| f(a)).sum::<u64>();
-    let summary = serde_json::json!({
-        "outcome": format!("{outcome:?}").to_lowercase(),
-        "run_id": cfg.run.run_id,
-        "actors": [ids.start, ids.end],
-        "env_steps": sum(&|a| a.env_steps),
-        "episodes": sum(&|a| a.episodes),
-        "published_episodes": sum(&|a| a.published),
-        "resent_episodes": sum(&|a| a.resent),
-        "unacked_episodes": sum(&|a| a.unacked),
-        "rejected": sum(&|a| a.rejected),
-        "restarts": host.procs.values().map(|p| p.restarts).sum::<u32>(),
-    });
-    protocol::tensorfile::write_atomic(
-        &run_dir.join(SUMMARY),
-        (serde_json::to_string_pretty(&summary)? + "\n").as_bytes(),
-    )?;
+    let summary = crate::outputs::HostSummary {
+        outcome,
+        run_id: cfg.run.run_id,
+        actors: [ids.start, ids.end],
+        env_steps: sum(&|a| a.env_steps),
+        episodes: sum(&|a| a.episodes),
+        published_episodes: sum(&|a| a.published),
+        resent_episodes: sum(&|a| a.resent),
+        unacked_episodes: sum(&|a| a.unacked),
+        rejected: sum(&|a| a.rejected),
+        restarts: host.procs.values().map(|p| p.restarts).sum::<u32>(),
+    };
+    crate::outputs::write_json(&run_dir.join(SUMMARY), &summary)?;
     Ok(outcome)
 }
 

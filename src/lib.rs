@@ -9,6 +9,7 @@ pub mod curve;
 pub mod gymnasium;
 pub mod join;
 pub mod metrics;
+pub mod outputs;
 mod relay;
 pub mod resume;
 pub mod soak;
@@ -25,13 +26,7 @@ use std::path::PathBuf;
 
 use protocol::run_folder::{CONFIG, RunFolder};
 
-/// How a launch ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Outcome {
-    Finished,
-    Interrupted,
-    Failed,
-}
+pub use outputs::Outcome;
 
 pub struct LaunchOptions {
     pub preset: String,

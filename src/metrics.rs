@@ -4,15 +4,16 @@ use protocol::{
     ActorStats, EvalStats, LearnerStats, RejectCounter, ReplayStats, RunConfig, Source, Stats,
     StatsMsg,
 };
-use serde_json::json;
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::time::Instant;
 
+pub use crate::outputs::{Evaluation, RESTART_KINDS};
+use crate::outputs::{MetricsLine, Outcome, RejectedBy, RemoteFigures, Restarts, Summary};
 use crate::stats::{FINAL_EPOCHS, final_test_success, one_per_epoch, solved_at};
 
 pub struct Line {
-    /// The metrics line, as written (and handed to TensorBoard unparsed).
-    pub json: serde_json::Value,
+    /// The metrics line, as written (and handed to TensorBoard).
+    pub metrics: MetricsLine,
     pub progress: String,
     pub final_: bool,
     /// (env steps, test success, train success) for the learning curve.
@@ -22,16 +23,6 @@ pub struct Line {
 /// Entries kept per process: its newest incarnations; older ones' counters
 /// are folded into one sum, so totals never go back and the table stays small.
 const MAX_INCARNATIONS: usize = 32;
-
-/// One evaluation, as the headline figures need it.
-#[derive(Debug, Clone, Copy, serde::Serialize)]
-pub struct Evaluation {
-    pub epoch: u64,
-    pub env_steps: u64,
-    pub updates: u64,
-    pub wall_s: f64,
-    pub test_success: f64,
-}
 
 #[derive(Default, Clone, Copy)]
 struct Mark {
@@ -87,9 +78,6 @@ pub struct Aggregator {
     /// (a launcher whose processes hold no keys, as in unit tests).
     stats_keys: Option<HashMap<(u32, u32), protocol::auth::MacKey>>,
 }
-
-/// The restart counters a metrics line carries, by process kind.
-pub const RESTART_KINDS: [&str; 5] = ["actor", "learner", "replay", "evaluator", "link"];
 
 impl Aggregator {
     pub fn new(cfg: &RunConfig) -> Self {
@@ -178,34 +166,23 @@ impl Aggregator {
     /// (`hindsight launch --resume`): their evaluations count towards the
     /// headline figures, wall clock and restart counts go on from the last
     /// line, and epochs already reported are not reported again.
-    pub fn resume(&mut self, lines: &[serde_json::Value]) {
-        let num = |l: &serde_json::Value, k: &str| l[k].as_f64().unwrap_or(0.0);
-        let evals: Vec<Evaluation> = lines
-            .iter()
-            .map(|l| Evaluation {
-                epoch: num(l, "epoch") as u64,
-                env_steps: num(l, "env_steps") as u64,
-                updates: num(l, "updates") as u64,
-                wall_s: num(l, "wall_s"),
-                test_success: num(l, "test_success"),
-            })
-            .collect();
+    pub fn resume(&mut self, lines: &[MetricsLine]) {
+        let evals: Vec<Evaluation> = lines.iter().map(MetricsLine::evaluation).collect();
         // Files from before every epoch was written once may hold one twice.
         self.evals = one_per_epoch(&evals);
         let Some(last) = lines.last() else { return };
         for kind in RESTART_KINDS {
-            self.restarts
-                .insert(kind, num(last, &format!("{kind}_restarts")) as u64);
+            self.restarts.insert(kind, last.restarts.get(kind));
         }
         self.before = (
-            num(last, "wall_s"),
-            num(last, "actor_env_steps"),
-            num(last, "published_episodes"),
+            last.wall_s,
+            last.actor_env_steps as f64,
+            last.published_episodes as f64,
         );
         self.last = Mark {
             wall: self.before.0,
-            inserted: num(last, "env_steps"),
-            updates: num(last, "updates"),
+            inserted: last.env_steps as f64,
+            updates: last.updates as f64,
             episodes: 0.0,
             successes: 0.0,
             ..Mark::default()
@@ -229,13 +206,9 @@ impl Aggregator {
         self.restarts.get(kind).copied().unwrap_or(0)
     }
 
-    /// `KIND_restarts` for every kind in `RESTART_KINDS`, added to a line or
-    /// the totals: one list, so a new kind cannot be counted and not written.
-    fn with_restarts(&self, mut j: serde_json::Value) -> serde_json::Value {
-        for kind in RESTART_KINDS {
-            j[format!("{kind}_restarts")] = self.restarts_of(kind).into();
-        }
-        j
+    /// The restart counts so far, for a metrics line or the summary.
+    fn restarts(&self) -> Restarts {
+        Restarts::of(|kind| self.restarts_of(kind))
     }
 
     /// How long the learner's update count has stood still, and where (from
@@ -499,7 +472,7 @@ impl Aggregator {
 
     /// The remote actors' figures for a metrics line (keys `remote_*`)
     /// and the progress line; none in a run without remote actors.
-    fn remote_figures(&mut self, version: f64, wall: f64) -> Option<(serde_json::Value, String)> {
+    fn remote_figures(&mut self, version: f64, wall: f64) -> Option<(RemoteFigures, String)> {
         if self.remote.is_empty() {
             return None;
         }
@@ -512,22 +485,23 @@ impl Aggregator {
         let mean = |f: &dyn Fn(&ActorStats) -> f64| mean_of(&live, f);
         let lag = mean(&|a| (version - a.policy_version as f64).max(0.0));
         let max = |f: &dyn Fn(&ActorStats) -> f64| live.iter().map(f).fold(0.0, f64::max);
-        let json = json!({
-            "remote_actors": live.len(),
-            "remote_published_episodes": published as u64,
-            "remote_episodes_per_s": per_s,
-            "remote_policy_lag": lag,
-            "remote_policy_latency_p50_ms": mean(&|a| a.policy_latency_p50_ms),
-            "remote_policy_latency_p99_ms": max(&|a| a.policy_latency_p99_ms),
-            "remote_resent_episodes": self.sum_where(|id| remote.contains(&id), |a| a.resent as f64) as u64,
-            "remote_unacked_episodes": live.iter().map(|a| a.unacked).sum::<u64>(),
-        });
+        let figures = RemoteFigures {
+            remote_actors: live.len(),
+            remote_published_episodes: published as u64,
+            remote_episodes_per_s: per_s,
+            remote_policy_lag: lag,
+            remote_policy_latency_p50_ms: mean(&|a| a.policy_latency_p50_ms),
+            remote_policy_latency_p99_ms: max(&|a| a.policy_latency_p99_ms),
+            remote_resent_episodes: self.sum_where(|id| remote.contains(&id), |a| a.resent as f64)
+                as u64,
+            remote_unacked_episodes: live.iter().map(|a| a.unacked).sum::<u64>(),
+        };
         let progress = format!(
             " | remote {}/{} actors {per_s:.0} eps/s lag {lag:.1}",
             live.len(),
             self.remote.len()
         );
-        Some((json, progress))
+        Some((figures, progress))
     }
 
     /// Like `sum`, over the actors whose id `which` admits (retired
@@ -561,14 +535,14 @@ impl Aggregator {
     }
 
     /// Messages refused anywhere in the run, by who refused them.
-    fn rejected_by(&self) -> serde_json::Value {
-        json!({
-            "replay": self.sum(|r: &ReplayStats| r.rejected as f64),
-            "learner": self.one(|l: &LearnerStats| l.rejected as f64),
-            "actors": self.sum(|a: &ActorStats| a.rejected as f64),
-            "evaluator": self.one(|e: &EvalStats| e.rejected as f64),
-            "launcher": self.rejects.total(),
-        })
+    fn rejected_by(&self) -> RejectedBy {
+        RejectedBy {
+            replay: self.sum(|r: &ReplayStats| r.rejected as f64) as u64,
+            learner: self.one(|l: &LearnerStats| l.rejected as f64) as u64,
+            actors: self.sum(|a: &ActorStats| a.rejected as f64) as u64,
+            evaluator: self.one(|e: &EvalStats| e.rejected as f64) as u64,
+            launcher: self.rejects.total(),
+        }
     }
 
     fn line(&mut self, e: &EvalStats) -> Line {
@@ -579,7 +553,7 @@ impl Aggregator {
         let mean_over_actors = |f: &dyn Fn(&ActorStats) -> f64| mean_of(&actors, f);
         let lag = mean_over_actors(&|a| (version - a.policy_version as f64).max(0.0));
         let remote = self.remote_figures(version, wall);
-        let rejected = sum_values(&self.rejected_by());
+        let rejected = self.rejected_by().total();
         let (test, final_) = (e.success_rate.0, e.is_final);
         self.final_seen |= final_;
         self.evals.push(Evaluation {
@@ -590,51 +564,50 @@ impl Aggregator {
             test_success: test,
         });
         let (replay, learner) = (self.live_replay(), self.furthest_learner());
-        let j = json!({
-            "epoch": e.epoch,
-            "env_steps": e.env_steps,
-            "episodes": replay.inserted_episodes,
-            "updates": e.updates,
-            "wall_s": (wall * 1000.0).round() / 1000.0,
-            "test_success": test,
-            "train_success": train_success,
-            "loss": self.one(|l: &LearnerStats| l.loss),
-            "actor_loss": learner.actor_loss.0,
-            "mean_q": learner.mean_q.0,
-            "policy_version": e.policy_version,
-            "policy_lag": lag,
-            "steps_per_s": steps_per_s,
-            "updates_per_s": updates_per_s,
-            "replay_size": replay.stored_transitions,
-            "replay_inserted": replay.inserted_transitions,
-            "sampled_transitions": replay.sampled_transitions,
-            "evicted_episodes": replay.evicted_episodes,
-            "rejected": rejected as u64,
-            "replay_restored": replay.restored_transitions,
-            // So far, line by line: when each replay restart lost what.
-            "replay_lost_episodes": self.replay_lost.0 as u64,
-            "replay_lost_transitions": self.replay_lost.1 as u64,
-            "actor_env_steps": self.actor_env_steps() as u64,
-            "published_episodes": self.published() as u64,
-            "replay_snapshots": self.sum(|r: &ReplayStats| r.snapshots as f64) as u64,
-            "replay_out_of_order_episodes": self.sum(|r: &ReplayStats| r.out_of_order_episodes as f64) as u64,
-            "insert_wait_s": self.sum(|r: &ReplayStats| r.insert_wait_s),
-            "sample_wait_s": self.sum(|r: &ReplayStats| r.sample_wait_s),
-            "actor_blocked_s": self.sum(|a: &ActorStats| a.blocked_s),
-            "learner_wait_s": self.one(|l: &LearnerStats| l.wait_s),
-            "policy_latency_ms": mean_over_actors(&|a| a.policy_latency_ms),
-            "policy_latency_p50_ms": mean_over_actors(&|a| a.policy_latency_p50_ms),
-            "policy_latency_p99_ms": actors.iter().map(|a| a.policy_latency_p99_ms).fold(0.0, f64::max),
-            "batch_latency_p50_ms": self.one(|l: &LearnerStats| l.batch_latency_p50_ms),
-            "batch_latency_p99_ms": self.one(|l: &LearnerStats| l.batch_latency_p99_ms),
-            "final": final_,
-        });
-        let mut j = self.with_restarts(j);
-        if let Some((r, _)) = &remote {
-            for (k, v) in r.as_object().into_iter().flatten() {
-                j[k] = v.clone();
-            }
-        }
+        let metrics = MetricsLine {
+            epoch: e.epoch,
+            env_steps: e.env_steps,
+            episodes: replay.inserted_episodes,
+            updates: e.updates,
+            wall_s: (wall * 1000.0).round() / 1000.0,
+            test_success: test,
+            train_success,
+            loss: self.one(|l: &LearnerStats| l.loss),
+            actor_loss: learner.actor_loss.0,
+            mean_q: learner.mean_q.0,
+            policy_version: e.policy_version,
+            policy_lag: lag,
+            steps_per_s,
+            updates_per_s,
+            replay_size: replay.stored_transitions,
+            replay_inserted: replay.inserted_transitions,
+            sampled_transitions: replay.sampled_transitions,
+            evicted_episodes: replay.evicted_episodes,
+            rejected,
+            replay_restored: replay.restored_transitions,
+            replay_lost_episodes: self.replay_lost.0 as u64,
+            replay_lost_transitions: self.replay_lost.1 as u64,
+            actor_env_steps: self.actor_env_steps() as u64,
+            published_episodes: self.published() as u64,
+            replay_snapshots: self.sum(|r: &ReplayStats| r.snapshots as f64) as u64,
+            replay_out_of_order_episodes: self.sum(|r: &ReplayStats| r.out_of_order_episodes as f64)
+                as u64,
+            insert_wait_s: self.sum(|r: &ReplayStats| r.insert_wait_s),
+            sample_wait_s: self.sum(|r: &ReplayStats| r.sample_wait_s),
+            actor_blocked_s: self.sum(|a: &ActorStats| a.blocked_s),
+            learner_wait_s: self.one(|l: &LearnerStats| l.wait_s),
+            policy_latency_ms: mean_over_actors(&|a| a.policy_latency_ms),
+            policy_latency_p50_ms: mean_over_actors(&|a| a.policy_latency_p50_ms),
+            policy_latency_p99_ms: actors
+                .iter()
+                .map(|a| a.policy_latency_p99_ms)
+                .fold(0.0, f64::max),
+            batch_latency_p50_ms: self.one(|l: &LearnerStats| l.batch_latency_p50_ms),
+            batch_latency_p99_ms: self.one(|l: &LearnerStats| l.batch_latency_p99_ms),
+            is_final: final_,
+            restarts: self.restarts(),
+            remote: remote.as_ref().map(|(r, _)| *r),
+        };
         let progress = format!(
             "epoch {:>4} | env steps {:>9} | test success {:.2} | train {} | {:>7.0} steps/s | {:>6.0} updates/s | policy lag {:.1}{}{}",
             e.epoch,
@@ -650,7 +623,7 @@ impl Aggregator {
             if final_ { " | final" } else { "" }
         );
         Line {
-            json: j,
+            metrics,
             progress,
             final_,
             point: (e.env_steps as f64, test, train_success),
@@ -658,34 +631,37 @@ impl Aggregator {
     }
 
     /// Totals over the whole run, from every process's last counters.
-    pub fn totals(&self, outcome: &str) -> serde_json::Value {
+    pub fn totals(&self, outcome: Outcome) -> Summary {
         let rejected_by = self.rejected_by();
         let replay = self.live_replay();
-        self.with_restarts(json!({
-            "outcome": outcome,
-            "wall_s": self.wall(),
-            "env_steps": replay.inserted_transitions,
-            "episodes": replay.inserted_episodes,
-            "updates": self.one(|l: &LearnerStats| l.updates as f64) as u64,
-            "sampled_transitions": replay.sampled_transitions,
-            "evicted_episodes": replay.evicted_episodes,
-            "dropped_batches": replay.dropped_batches,
-            "actor_env_steps": self.actor_env_steps() as u64,
-            "published_episodes": self.published() as u64,
-            "replay_snapshots": self.sum(|r: &ReplayStats| r.snapshots as f64) as u64,
-            "replay_snapshot_failures": self.sum(|r: &ReplayStats| r.snapshot_failures as f64) as u64,
-            "replay_lost_episodes": self.replay_lost.0 as u64,
-            "replay_lost_transitions": self.replay_lost.1 as u64,
-            "learner_nonfinite_skipped": self.sum(|l: &LearnerStats| l.nonfinite_skipped as f64) as u64,
-            "learner_rollbacks": self.sum(|l: &LearnerStats| l.rollbacks as f64) as u64,
-            "rejected": sum_values(&rejected_by) as u64,
-            "rejected_by": rejected_by,
-            "epochs": self.evals.len(),
-            "final_test_success": final_test_success(&self.evals),
-            "final_epochs": self.evals.len().min(FINAL_EPOCHS),
-            "best_test_success": self.best(),
-            "solved_at": solved_at(&self.evals),
-        }))
+        Summary {
+            outcome,
+            wall_s: self.wall(),
+            env_steps: replay.inserted_transitions,
+            episodes: replay.inserted_episodes,
+            updates: self.one(|l: &LearnerStats| l.updates as f64) as u64,
+            sampled_transitions: replay.sampled_transitions,
+            evicted_episodes: replay.evicted_episodes,
+            dropped_batches: replay.dropped_batches,
+            actor_env_steps: self.actor_env_steps() as u64,
+            published_episodes: self.published() as u64,
+            replay_snapshots: self.sum(|r: &ReplayStats| r.snapshots as f64) as u64,
+            replay_snapshot_failures: self.sum(|r: &ReplayStats| r.snapshot_failures as f64) as u64,
+            replay_lost_episodes: self.replay_lost.0 as u64,
+            replay_lost_transitions: self.replay_lost.1 as u64,
+            learner_nonfinite_skipped: self.sum(|l: &LearnerStats| l.nonfinite_skipped as f64)
+                as u64,
+            learner_rollbacks: self.sum(|l: &LearnerStats| l.rollbacks as f64) as u64,
+            rejected: rejected_by.total(),
+            rejected_by,
+            epochs: self.evals.len(),
+            final_test_success: final_test_success(&self.evals),
+            final_epochs: self.evals.len().min(FINAL_EPOCHS),
+            best_test_success: self.best(),
+            solved_at: solved_at(&self.evals),
+            final_policy_resent: 0,
+            restarts: self.restarts(),
+        }
     }
 
     fn best(&self) -> f64 {
@@ -724,7 +700,6 @@ impl Aggregator {
     }
 }
 
-/// The sum of a JSON object's numbers.
 /// The mean of `f` over `actors` (0 with none).
 fn mean_of(actors: &[ActorStats], f: &dyn Fn(&ActorStats) -> f64) -> f64 {
     if actors.is_empty() {
@@ -732,12 +707,6 @@ fn mean_of(actors: &[ActorStats], f: &dyn Fn(&ActorStats) -> f64) -> f64 {
     } else {
         actors.iter().map(f).sum::<f64>() / actors.len() as f64
     }
-}
-
-fn sum_values(v: &serde_json::Value) -> f64 {
-    v.as_object()
-        .map(|o| o.values().filter_map(|v| v.as_f64()).sum::<f64>())
-        .unwrap_or(0.0)
 }
 
 #[cfg(test)]
@@ -868,21 +837,19 @@ mod tests {
         for kind in ["actor", "actor", "learner", "link"] {
             agg.count_restart(kind);
         }
-        let t = agg.totals("finished");
-        let counts: Vec<u64> = RESTART_KINDS
-            .iter()
-            .map(|k| t[format!("{k}_restarts")].as_u64().unwrap())
-            .collect();
-        assert_eq!(counts, [2, 1, 0, 0, 1], "{t}");
+        let t = agg.totals(Outcome::Finished).restarts;
+        let counts: Vec<u64> = RESTART_KINDS.iter().map(|k| t.get(k)).collect();
+        assert_eq!(counts, [2, 1, 0, 0, 1], "{t:?}");
         // A resumed launch goes on from its last line's counts.
         let mut resumed = Aggregator::new(&cfg);
-        resumed.resume(&[json!({"epoch": 1, "actor_restarts": 2, "link_restarts": 1})]);
+        let last = MetricsLine::parse(
+            r#"{"epoch": 1, "env_steps": 0, "test_success": 0, "actor_restarts": 2, "link_restarts": 1}"#,
+        )
+        .unwrap();
+        resumed.resume(&[last]);
         resumed.count_restart("link");
-        let t = resumed.totals("finished");
-        assert_eq!(
-            (t["actor_restarts"].as_u64(), t["link_restarts"].as_u64()),
-            (Some(2), Some(2))
-        );
+        let t = resumed.totals(Outcome::Finished).restarts;
+        assert_eq!((t.actor_restarts, t.link_restarts), (2, 2));
     }
 
     #[test]
@@ -901,12 +868,8 @@ mod tests {
                 is_final,
                 ..Default::default()
             };
-            agg.take(&e.message(7, 0, seq)).map(|l| {
-                (
-                    l.json["epoch"].as_u64().unwrap(),
-                    l.json["final"].as_bool().unwrap(),
-                )
-            })
+            agg.take(&e.message(7, 0, seq))
+                .map(|l| (l.metrics.epoch, l.metrics.is_final))
         };
         assert_eq!(report(&mut agg, 1, 0.2, false), Some((1, false)));
         assert_eq!(report(&mut agg, 2, 0.4, false), Some((2, false)));
@@ -921,11 +884,13 @@ mod tests {
         // A resumed run's earlier lines, one epoch written twice as files
         // from before this rule hold it: the last report stands.
         let mut resumed = Aggregator::new(&cfg);
-        resumed.resume(&[
-            json!({"epoch": 1, "test_success": 0.5}),
-            json!({"epoch": 2, "test_success": 0.7}),
-            json!({"epoch": 2, "test_success": 0.9, "final": true}),
-        ]);
+        let line = |epoch, test_success, is_final| MetricsLine {
+            epoch,
+            test_success,
+            is_final,
+            ..MetricsLine::default()
+        };
+        resumed.resume(&[line(1, 0.5, false), line(2, 0.7, false), line(2, 0.9, true)]);
         let got: Vec<(u64, f64)> = resumed
             .evals
             .iter()

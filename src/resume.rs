@@ -13,6 +13,7 @@ use protocol::tensorfile::previous_of;
 use protocol::transport;
 use std::path::Path;
 
+use crate::outputs::{LaunchRecord, MetricsLine, Outcome, Summary};
 use crate::supervisor::Earlier;
 
 /// The settings a resumed run may change: its budget, to go on further.
@@ -32,17 +33,13 @@ pub fn check_fresh(run_dir: &Path) -> Result<()> {
     let Some(found) = held.iter().find(|p| p.exists()) else {
         return Ok(());
     };
-    let summary = std::fs::read_to_string(f.summary())
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
-    let what = match summary
-        .as_ref()
-        .map(|s| (s["outcome"].as_str(), &s["env_steps"]))
-    {
-        Some((Some("finished"), steps)) => format!("a finished run ({steps} env steps)"),
-        Some((Some("interrupted"), _)) => "an interrupted run".to_string(),
-        Some((Some(outcome), _)) => format!("a {outcome} run"),
-        _ => "a run that did not end (interrupted, or still going)".to_string(),
+    let what = match crate::outputs::read_json::<Summary>(&f.summary()) {
+        Ok(s) if s.outcome == Outcome::Finished => {
+            format!("a finished run ({} env steps)", s.env_steps)
+        }
+        Ok(s) if s.outcome == Outcome::Interrupted => "an interrupted run".to_string(),
+        Ok(_) => "a failed run".to_string(),
+        Err(_) => "a run that did not end (interrupted, or still going)".to_string(),
     };
     bail!(
         "{} holds {what} ({} is there): a new run would overwrite it, so nothing was touched.\n  \
@@ -90,10 +87,9 @@ pub(crate) fn resumable(run_dir: &Path, overrides: &[String]) -> Result<(RunConf
             run_dir.display()
         );
     }
-    if let Ok(text) = std::fs::read_to_string(folder.summary())
-        && let Ok(summary) = serde_json::from_str::<serde_json::Value>(&text)
-        && summary["outcome"] == "finished"
-        && summary["env_steps"].as_u64().unwrap_or(0) >= cfg.run.total_env_steps
+    if let Ok(summary) = crate::outputs::read_json::<Summary>(&folder.summary())
+        && summary.outcome == Outcome::Finished
+        && summary.env_steps >= cfg.run.total_env_steps
     {
         bail!(
             "the run in {} has finished its budget of {} env steps; raise it to go on (--set run.total_env_steps=N)",
@@ -101,8 +97,8 @@ pub(crate) fn resumable(run_dir: &Path, overrides: &[String]) -> Result<(RunConf
             cfg.run.total_env_steps
         );
     }
-    let metrics = read_lines(&folder.metrics(), true)?;
-    let launches = read_lines(&folder.launches(), false)?;
+    let metrics = read_lines(&folder.metrics(), metrics_line)?;
+    let launches = read_lines(&folder.launches(), launch_record)?;
     check_checkpoints(&cfg, run_dir, &counted(run_dir, metrics.lines.last()))?;
     // Every check passed: only now is anything changed.
     mend(&folder.metrics(), &metrics)?;
@@ -119,8 +115,8 @@ pub(crate) fn resumable(run_dir: &Path, overrides: &[String]) -> Result<(RunConf
 /// The JSON lines of an append-only file, and how its end is to be mended
 /// before lines are appended to it.
 #[derive(Debug)]
-struct Lines {
-    lines: Vec<serde_json::Value>,
+struct Lines<T> {
+    lines: Vec<T>,
     mend: Mend,
 }
 
@@ -134,10 +130,18 @@ enum Mend {
     Newline,
 }
 
-/// Reads an append-only file of JSON lines (objects, with an `epoch` in
-/// `metrics.jsonl`). Any line but the last that is not one is damage,
-/// refused by line number. Changes nothing: see [`mend`].
-fn read_lines(path: &Path, metrics: bool) -> Result<Lines> {
+fn metrics_line(line: &[u8]) -> Option<MetricsLine> {
+    MetricsLine::parse(std::str::from_utf8(line).ok()?).ok()
+}
+
+fn launch_record(line: &[u8]) -> Option<LaunchRecord> {
+    serde_json::from_slice(line).ok()
+}
+
+/// Reads an append-only file of JSON lines, each one that `parse` takes.
+/// Any line but the last that is not one is damage, refused by line
+/// number. Changes nothing: see [`mend`].
+fn read_lines<T>(path: &Path, parse: fn(&[u8]) -> Option<T>) -> Result<Lines<T>> {
     let mut out = Lines {
         lines: Vec::new(),
         mend: Mend::Nothing,
@@ -151,9 +155,7 @@ fn read_lines(path: &Path, metrics: bool) -> Result<Lines> {
         number += 1;
         let end = bytes[start..].iter().position(|&b| b == b'\n');
         let line = &bytes[start..end.map_or(bytes.len(), |e| start + e)];
-        let parsed = serde_json::from_slice::<serde_json::Value>(line)
-            .ok()
-            .filter(|v| v.is_object() && (!metrics || v["epoch"].is_u64()));
+        let parsed = parse(line);
         match (parsed, end) {
             (Some(v), Some(e)) => {
                 out.lines.push(v);
@@ -180,7 +182,7 @@ fn read_lines(path: &Path, metrics: bool) -> Result<Lines> {
 
 /// Mends the end of a file [`read_lines`] read, so appended lines start
 /// clean: done only once every check of the resume has passed.
-fn mend(path: &Path, lines: &Lines) -> Result<()> {
+fn mend<T>(path: &Path, lines: &Lines<T>) -> Result<()> {
     use std::io::Write;
     let done = match lines.mend {
         Mend::Nothing => return Ok(()),
@@ -280,19 +282,10 @@ impl Counted {
 
 /// The larger of the last metrics line's counts and a summary's (a run
 /// that failed, its evaluator gone, counted on after its last line).
-fn counted(run_dir: &Path, last: Option<&serde_json::Value>) -> Counted {
-    let most = |v: &serde_json::Value| {
-        ["actor_env_steps", "env_steps"]
-            .iter()
-            .filter_map(|k| v[k].as_u64())
-            .max()
-            .unwrap_or(0)
-    };
-    let line = last.map_or(0, most);
-    let summary = std::fs::read_to_string(RunFolder(run_dir).summary())
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .map_or(0, |s| most(&s));
+fn counted(run_dir: &Path, last: Option<&MetricsLine>) -> Counted {
+    let line = last.map_or(0, |l| l.actor_env_steps.max(l.env_steps));
+    let summary = crate::outputs::read_json::<Summary>(&RunFolder(run_dir).summary())
+        .map_or(0, |s| s.actor_env_steps.max(s.env_steps));
     if summary > line {
         Counted {
             steps: summary,
@@ -346,12 +339,12 @@ pub(crate) fn record_launch(run_dir: &Path, earlier: &Earlier) -> Result<()> {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_secs())
         .unwrap_or(0);
-    let line = serde_json::json!({
-        "launch": earlier.launch,
-        "unix_s": unix_s,
-        "from_epoch": earlier.lines.last().map(|l| l["epoch"].clone()),
-        "from_env_steps": earlier.lines.last().map(|l| l["env_steps"].clone()),
-    });
+    let line = serde_json::to_string(&LaunchRecord {
+        launch: earlier.launch,
+        unix_s,
+        from_epoch: earlier.lines.last().map(|l| l.epoch),
+        from_env_steps: earlier.lines.last().map(|l| l.env_steps),
+    })?;
     let path = run_dir.join(LAUNCHES);
     let mut f = std::fs::OpenOptions::new()
         .create(true)
@@ -384,7 +377,7 @@ mod tests {
         let path = dir.join(protocol::run_folder::METRICS);
         let cut = format!("{LINES}{{\"epoch\": 4, \"env_");
         std::fs::write(&path, &cut).unwrap();
-        let lines = read_lines(&path, true).unwrap();
+        let lines = read_lines(&path, metrics_line).unwrap();
         assert_eq!(lines.lines.len(), 3);
         // Nothing changes before every check has passed; then only the cut line goes.
         assert_eq!(std::fs::read_to_string(&path).unwrap(), cut);
@@ -393,13 +386,13 @@ mod tests {
         // A whole last line without its newline is kept, and gets one.
         let whole = LINES.trim_end();
         std::fs::write(&path, whole).unwrap();
-        let lines = read_lines(&path, true).unwrap();
+        let lines = read_lines(&path, metrics_line).unwrap();
         assert_eq!(lines.lines.len(), 3);
         mend(&path, &lines).unwrap();
         assert_eq!(std::fs::read_to_string(&path).unwrap(), LINES);
         // A damaged line that is not the last is refused by number.
         std::fs::write(&path, LINES.replace("{\"epoch\":2", "{\"epXch\":2")).unwrap();
-        let e = read_lines(&path, true).unwrap_err().to_string();
+        let e = read_lines(&path, metrics_line).unwrap_err().to_string();
         assert!(
             e.contains("line 2 is not a line the launcher writes"),
             "{e}"
@@ -411,8 +404,12 @@ mod tests {
     fn a_count_may_run_three_epochs_past_the_actors_last_and_a_failed_runs_summary_counts() {
         let cfg = RunConfig::load("push", &[]).unwrap();
         let dir = scratch("counted");
-        let line: serde_json::Value =
-            serde_json::json!({"epoch": 8, "env_steps": 40_000, "actor_env_steps": 40_500});
+        let line = MetricsLine {
+            epoch: 8,
+            env_steps: 40_000,
+            actor_env_steps: 40_500,
+            ..MetricsLine::default()
+        };
         let c = counted(&dir, Some(&line));
         assert_eq!((c.steps, c.at), (40_500, "at its last metrics line"));
         let in_flight = cfg.env_step_ceiling() - cfg.run.total_env_steps;
@@ -474,14 +471,14 @@ mod tests {
                 bytes[i] ^= xor;
             }
             std::fs::write(&path, &bytes).unwrap();
-            if let Ok(lines) = read_lines(&path, true) {
+            if let Ok(lines) = read_lines(&path, metrics_line) {
                 prop_assert_eq!(std::fs::read(&path).unwrap(), bytes.clone());
                 mend(&path, &lines).unwrap();
                 let after = std::fs::read(&path).unwrap();
                 // Lost at most a cut last line; gained at most a newline.
                 let kept = after.strip_suffix(b"\n").unwrap_or(&after);
                 prop_assert!(bytes.starts_with(kept));
-                prop_assert!(lines.lines.iter().all(|l| l["epoch"].is_u64()));
+                prop_assert!(lines.lines.iter().all(|l| (0.0..=1.0).contains(&l.test_success)));
                 prop_assert!(lines.lines.len() <= 3);
                 prop_assert!(after.is_empty() || after.ends_with(b"\n"));
             } else {

@@ -5,10 +5,10 @@
 //! process kind's peak resident memory, early and late in the soak, so a
 //! leak shows as growth.
 
+use crate::outputs::{PeakRss, SoakReport, Summary, read_json, write_json};
 use anyhow::{Context, Result, bail};
 use protocol::run_folder::RunFolder;
 use rand::{Rng, SeedableRng, rngs::SmallRng};
-use serde_json::json;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -79,7 +79,7 @@ struct Peaks {
 }
 
 /// Runs the soak; returns its report (also written to `RUN_DIR/soak.json`).
-pub fn soak(o: &SoakOptions) -> Result<serde_json::Value> {
+pub fn soak(o: &SoakOptions) -> Result<SoakReport> {
     if o.run_dir.exists() {
         bail!(
             "{} exists: a soak starts a run of its own in a new folder",
@@ -157,46 +157,40 @@ pub fn soak(o: &SoakOptions) -> Result<serde_json::Value> {
         Some(s) => s,
         None => launcher.wait()?,
     };
-    let summary: serde_json::Value = std::fs::read_to_string(RunFolder(&o.run_dir).summary())
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or(serde_json::Value::Null);
-    let n = |k: &str| summary[k].as_u64().unwrap_or(0);
-    let report = json!({
-        "preset": o.preset,
-        "overrides": o.overrides,
-        "soak_s": o.duration.as_secs_f64(),
-        "wall_s": start.elapsed().as_secs_f64(),
-        "kill_every_s": o.kill_every_s,
-        "launcher_exit": status.code(),
-        "outcome": summary["outcome"],
-        "kills": kills,
-        "restarts": crate::metrics::RESTART_KINDS
-            .iter()
-            .map(|k| (k.to_string(), json!(n(&format!("{k}_restarts")))))
-            .collect::<serde_json::Map<_, _>>(),
-        "rejected": n("rejected"),
-        "env_steps": n("env_steps"),
-        "actor_env_steps": n("actor_env_steps"),
-        "published_episodes": n("published_episodes"),
-        "stored_episodes": n("episodes"),
-        // Episodes the dead replays held beyond their snapshots; an actor
-        // killed mid-episode loses that episode too (not counted here).
-        "lost_episodes": n("replay_lost_episodes"),
-        "lost_transitions": n("replay_lost_transitions"),
-        "replay_snapshots": n("replay_snapshots"),
-        "final_test_success": summary["final_test_success"],
-        "peak_rss_mib": peaks
+    let summary = read_json::<Summary>(&RunFolder(&o.run_dir).summary()).ok();
+    let n = |f: fn(&Summary) -> u64| summary.as_ref().map_or(0, f);
+    let mib = |v: u64| (v as f64 / 1024.0 * 10.0).round() / 10.0;
+    let report = SoakReport {
+        preset: o.preset.clone(),
+        overrides: o.overrides.clone(),
+        soak_s: o.duration.as_secs_f64(),
+        wall_s: start.elapsed().as_secs_f64(),
+        kill_every_s: o.kill_every_s,
+        launcher_exit: status.code(),
+        outcome: summary.as_ref().map(|s| s.outcome),
+        kills,
+        restarts: summary.as_ref().map(|s| s.restarts).unwrap_or_default(),
+        rejected: n(|s| s.rejected),
+        env_steps: n(|s| s.env_steps),
+        actor_env_steps: n(|s| s.actor_env_steps),
+        published_episodes: n(|s| s.published_episodes),
+        stored_episodes: n(|s| s.episodes),
+        lost_episodes: n(|s| s.replay_lost_episodes),
+        lost_transitions: n(|s| s.replay_lost_transitions),
+        replay_snapshots: n(|s| s.replay_snapshots),
+        final_test_success: summary.as_ref().and_then(|s| s.final_test_success),
+        peak_rss_mib: peaks
             .iter()
             .map(|(k, p)| {
-                let mib = |v: u64| (v as f64 / 1024.0 * 10.0).round() / 10.0;
-                (k.clone(), json!({"first_quarter": mib(p.early), "last_quarter": mib(p.late), "all": mib(p.all)}))
+                let peak = PeakRss {
+                    first_quarter: mib(p.early),
+                    last_quarter: mib(p.late),
+                    all: mib(p.all),
+                };
+                (k.clone(), peak)
             })
-            .collect::<serde_json::Map<_, _>>(),
-    });
-    protocol::tensorfile::write_atomic(
-        &RunFolder(&o.run_dir).soak(),
-        (serde_json::to_string_pretty(&report)? + "\n").as_bytes(),
-    )?;
+            .collect(),
+    };
+    write_json(&RunFolder(&o.run_dir).soak(), &report)?;
     Ok(report)
 }

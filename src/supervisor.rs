@@ -462,13 +462,13 @@ impl<'a> Supervisor<'a> {
             };
             // One write per line, so a kill cuts at most the last one.
             self.metrics
-                .write_all(format!("{}\n", line.json).as_bytes())
+                .write_all(format!("{}\n", serde_json::to_string(&line.metrics)?).as_bytes())
                 .and_then(|()| self.metrics.flush())
                 .with_context(|| {
                     format!("cannot write {}", self.run_dir.join(METRICS).display())
                 })?;
             if let Some(tb) = &mut self.tensorboard
-                && let Err(e) = tb.metrics_line(&line.json)
+                && let Err(e) = tb.metrics_line(&line.metrics)
             {
                 tracing::warn!("TensorBoard events stop here: {e:#}");
                 self.tensorboard = None;
@@ -734,23 +734,17 @@ impl<'a> Supervisor<'a> {
             let Ok(Some(s)) = stats.receive() else { break };
             self.agg.take(s.payload());
         }
-        let mut totals = self.agg.totals(&format!("{outcome:?}").to_lowercase());
-        totals["final_policy_resent"] = self.relay.as_ref().map_or(0, |r| r.resent).into();
-        if let Some(n) = totals["replay_snapshot_failures"]
-            .as_u64()
-            .filter(|&n| n > 0)
-        {
+        let mut totals = self.agg.totals(outcome);
+        totals.final_policy_resent = self.relay.as_ref().map_or(0, |r| r.resent);
+        if totals.replay_snapshot_failures > 0 {
+            let n = totals.replay_snapshot_failures;
             // The run may have finished, but a replay dying now would lose more.
             eprintln!(
                 "the replay could not write {n} of its snapshots (a full disk?); see {}",
                 self.log_of(Role::Replay).display()
             );
         }
-        protocol::tensorfile::write_atomic(
-            &self.run_dir.join(SUMMARY),
-            (serde_json::to_string_pretty(&totals)? + "\n").as_bytes(),
-        )
-        .with_context(|| format!("cannot write {}", self.run_dir.join(SUMMARY).display()))?;
+        crate::outputs::write_json(&self.run_dir.join(SUMMARY), &totals)?;
         if !self.quiet {
             println!("run {:?}: {}", outcome, self.agg.summary());
         }
@@ -762,7 +756,7 @@ impl<'a> Supervisor<'a> {
 /// the first), and the metrics lines the earlier ones wrote.
 pub(crate) struct Earlier {
     pub launch: u32,
-    pub lines: Vec<serde_json::Value>,
+    pub lines: Vec<crate::outputs::MetricsLine>,
 }
 
 /// A head's link: its flags, and how many of the run's actors it runs
@@ -851,13 +845,7 @@ pub(crate) fn supervise(
         curve: earlier
             .lines
             .iter()
-            .map(|l| {
-                (
-                    l["env_steps"].as_f64().unwrap_or(0.0),
-                    l["test_success"].as_f64().unwrap_or(0.0),
-                    l["train_success"].as_f64(),
-                )
-            })
+            .map(|l| (l.env_steps as f64, l.test_success, l.train_success))
             .collect(),
         quiet,
         learner_done: None,

@@ -8,6 +8,7 @@
 
 use crate::curve::{describe, unshown};
 use crate::metrics::Evaluation;
+use crate::outputs::{MetricsLine, Summary, read_json};
 use crate::stats::{
     FINAL_EPOCHS, OverSeeds, SMOOTHING, SOLVED, median_if_all, one_per_epoch, range, thousands,
 };
@@ -164,23 +165,16 @@ pub fn read_final_policy(path: &Path) -> Result<Option<Share>> {
     let Ok(text) = std::fs::read_to_string(path) else {
         return Ok(None);
     };
-    let v: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
-    let all = &v["all"];
-    let (Some(episodes), Some(successes)) = (all["episodes"].as_u64(), all["successes"].as_u64())
-    else {
-        bail!(
-            "{} holds no episodes and successes under \"all\"",
-            path.display()
-        );
-    };
+    let e: actor::evaluate::Evaluation = serde_json::from_str(&text)
+        .with_context(|| format!("{} is not an evaluation", path.display()))?;
+    let (episodes, successes) = (e.all.episodes, e.all.successes);
     if successes > episodes || episodes == 0 {
         bail!(
             "{}: {successes} successes of {episodes} episodes",
             path.display()
         );
     }
-    Ok(Some(Share::of(successes as usize, episodes as usize)))
+    Ok(Some(Share::of(successes, episodes)))
 }
 
 impl RunResult {
@@ -197,49 +191,22 @@ impl RunResult {
     }
 }
 
-/// The evaluations in a `metrics.jsonl` (or any file of JSON lines with its
-/// `epoch`, `env_steps`, `updates`, `wall_s`, `test_success` keys), in
-/// file order; `one_per_epoch` makes them a run's.
+/// The evaluations in a `metrics.jsonl` (or any file of metrics lines, as
+/// the reference's curves are), in file order; `one_per_epoch` makes them a run's.
 pub fn read_evaluations(path: &Path) -> Result<Vec<Evaluation>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut evaluations = Vec::new();
-    for (i, line) in text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-    {
-        let m: serde_json::Value = serde_json::from_str(line)
-            .with_context(|| format!("line {} of {} is not JSON", i + 1, path.display()))?;
-        let test_success = m["test_success"]
-            .as_f64()
-            .filter(|t| (0.0..=1.0).contains(t));
-        let (Some(epoch), Some(test_success)) = (m["epoch"].as_u64(), test_success) else {
-            bail!(
-                "line {} of {} has no epoch or no test_success in [0, 1]",
-                i + 1,
-                path.display()
-            );
-        };
-        evaluations.push(Evaluation {
-            epoch,
-            env_steps: m["env_steps"].as_u64().unwrap_or(0),
-            updates: m["updates"].as_u64().unwrap_or(0),
-            wall_s: m["wall_s"].as_f64().unwrap_or(0.0),
-            test_success,
-        });
-    }
-    Ok(evaluations)
+    Ok(crate::outputs::read_metrics(path)?
+        .iter()
+        .map(MetricsLine::evaluation)
+        .collect())
 }
 
 /// Reads a finished run's folder; `None` while it has not finished.
 pub fn read_run(run_dir: &Path, seed: u64) -> Result<Option<RunResult>> {
-    let Ok(text) = std::fs::read_to_string(RunFolder(run_dir).summary()) else {
+    let path = RunFolder(run_dir).summary();
+    if !path.exists() {
         return Ok(None);
-    };
-    let summary: serde_json::Value = serde_json::from_str(&text)
-        .with_context(|| format!("{} is not JSON", RunFolder(run_dir).summary().display()))?;
-    if summary["outcome"] != "finished" {
+    }
+    if read_json::<Summary>(&path)?.outcome != Outcome::Finished {
         return Ok(None);
     }
     let evaluations = read_evaluations(&RunFolder(run_dir).metrics())?;
@@ -255,13 +222,12 @@ pub const EVALUATE: &str = "evaluate.json";
 /// launcher or machine went down) after saving its learner's state: such a
 /// run goes on with `--resume` rather than from scratch.
 fn resumable(run_dir: &Path) -> bool {
-    let outcome = std::fs::read_to_string(RunFolder(run_dir).summary())
+    let outcome = read_json::<Summary>(&RunFolder(run_dir).summary())
         .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .map(|s| s["outcome"].as_str().unwrap_or_default().to_string());
+        .map(|s| s.outcome);
     RunFolder(run_dir).config().is_file()
         && RunFolder(run_dir).learner_state().is_file()
-        && matches!(outcome.as_deref(), None | Some("interrupted"))
+        && matches!(outcome, None | Some(Outcome::Interrupted))
 }
 
 /// Where a sweep keeps what a failed attempt at a run left: beside it,

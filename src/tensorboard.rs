@@ -11,6 +11,8 @@
 //! A test reads the files back with TensorBoard's own reader.
 
 use anyhow::{Context, Result};
+
+use crate::outputs::MetricsLine;
 use std::fs::File;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -18,22 +20,24 @@ use std::path::{Path, PathBuf};
 /// The folder inside a run folder.
 pub const DIR: &str = "tensorboard";
 
-/// (TensorBoard tag, `metrics.jsonl` key): every scalar a line gives.
-/// `faults/restarts` is the sum of the line's restart counters
-/// (`metrics::RESTART_KINDS`).
-pub const SCALARS: [(&str, &str); 12] = [
-    ("success/test", "test_success"),
-    ("success/train", "train_success"),
-    ("learner/critic_loss", "loss"),
-    ("learner/actor_loss", "actor_loss"),
-    ("learner/mean_q", "mean_q"),
-    ("speed/env_steps_per_s", "steps_per_s"),
-    ("speed/updates_per_s", "updates_per_s"),
-    ("actors/policy_lag", "policy_lag"),
-    ("replay/size", "replay_size"),
-    ("replay/evicted_episodes", "evicted_episodes"),
-    ("faults/rejected", "rejected"),
-    ("faults/restarts", ""),
+/// (TensorBoard tag, its value in a metrics line): every scalar a line
+/// gives. `faults/restarts` is the sum of the line's restart counters.
+type Scalar = (&'static str, fn(&MetricsLine) -> Option<f64>);
+pub const SCALARS: [Scalar; 12] = [
+    ("success/test", |l| Some(l.test_success)),
+    ("success/train", |l| l.train_success),
+    ("learner/critic_loss", |l| Some(l.loss)),
+    ("learner/actor_loss", |l| Some(l.actor_loss)),
+    ("learner/mean_q", |l| Some(l.mean_q)),
+    ("speed/env_steps_per_s", |l| Some(l.steps_per_s)),
+    ("speed/updates_per_s", |l| Some(l.updates_per_s)),
+    ("actors/policy_lag", |l| Some(l.policy_lag)),
+    ("replay/size", |l| Some(l.replay_size as f64)),
+    ("replay/evicted_episodes", |l| {
+        Some(l.evicted_episodes as f64)
+    }),
+    ("faults/rejected", |l| Some(l.rejected as f64)),
+    ("faults/restarts", |l| Some(l.restarts.total() as f64)),
 ];
 
 #[derive(Clone, PartialEq, prost::Message)]
@@ -157,29 +161,18 @@ impl EventWriter {
         })
     }
 
-    /// One metrics line's scalars (`SCALARS`; a key the line lacks or
-    /// holds no number for, such as train success before any episode, is left out).
-    pub fn metrics_line(&mut self, line: &serde_json::Value) -> Result<()> {
-        let step = line["env_steps"].as_u64().unwrap_or(0);
-        self.scalars(step, &scalars_of(line))
+    /// One metrics line's scalars (`SCALARS`; one that is not there or
+    /// not finite, such as train success before any episode, is left out).
+    pub fn metrics_line(&mut self, line: &MetricsLine) -> Result<()> {
+        self.scalars(line.env_steps, &scalars_of(line))
     }
 }
 
 /// The `SCALARS` a metrics line holds.
-pub fn scalars_of(line: &serde_json::Value) -> Vec<(&'static str, f64)> {
+pub fn scalars_of(line: &MetricsLine) -> Vec<(&'static str, f64)> {
     SCALARS
         .iter()
-        .filter_map(|&(tag, key)| {
-            let v = if key.is_empty() {
-                let restarts = crate::metrics::RESTART_KINDS
-                    .iter()
-                    .filter_map(|kind| line[format!("{kind}_restarts")].as_f64());
-                Some(restarts.sum())
-            } else {
-                line[key].as_f64()
-            };
-            v.filter(|v| v.is_finite()).map(|v| (tag, v))
-        })
+        .filter_map(|&(tag, value)| value(line).filter(|v| v.is_finite()).map(|v| (tag, v)))
         .collect()
 }
 
@@ -202,17 +195,10 @@ pub fn from_metrics(root: &Path) -> Result<Vec<PathBuf>> {
         if !metrics.is_file() || dir.join(DIR).exists() {
             continue;
         }
-        let text = std::fs::read_to_string(&metrics)
-            .with_context(|| format!("cannot read {}", metrics.display()))?;
+        let lines = crate::outputs::read_metrics(&metrics)?;
         let mut w = EventWriter::create(&dir.join(DIR))?;
-        for (i, l) in text
-            .lines()
-            .enumerate()
-            .filter(|(_, l)| !l.trim().is_empty())
-        {
-            let v: serde_json::Value = serde_json::from_str(l)
-                .with_context(|| format!("line {} of {} is not JSON", i + 1, metrics.display()))?;
-            w.metrics_line(&v)?;
+        for l in &lines {
+            w.metrics_line(l)?;
         }
         written.push(w.path().to_path_buf());
     }
@@ -241,15 +227,19 @@ mod tests {
 
     #[test]
     fn a_line_gives_its_scalars_and_skips_what_it_lacks() {
-        let line = serde_json::json!({
-            "env_steps": 5000, "test_success": 0.5, "train_success": null,
-            "loss": 0.25, "actor_restarts": 2, "learner_restarts": 1,
-        });
+        let line = MetricsLine::parse(
+            r#"{"epoch": 1, "env_steps": 5000, "test_success": 0.5, "train_success": null,
+                "loss": 0.25, "mean_q": null, "actor_restarts": 2, "learner_restarts": 1}"#,
+        )
+        .unwrap();
         let s = scalars_of(&line);
         assert!(s.contains(&("success/test", 0.5)));
         assert!(s.contains(&("learner/critic_loss", 0.25)));
         assert!(s.contains(&("faults/restarts", 3.0)));
-        assert!(!s.iter().any(|(t, _)| *t == "success/train"));
+        assert!(
+            !s.iter()
+                .any(|(t, _)| *t == "success/train" || *t == "learner/mean_q")
+        );
     }
 
     #[test]

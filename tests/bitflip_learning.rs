@@ -18,7 +18,7 @@ fn run(strategy: &str) -> f64 {
     assert!(status.success(), "launcher exit: {status}");
     assert_clean(&dir.0);
     let lines = metrics(&dir.0);
-    assert!(dir.0.join("config.toml").is_file());
+    assert!(RunFolder(&dir.0).config().is_file());
     let png = std::fs::read(dir.0.join("curve.png")).expect("run folder has curve.png");
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     assert!(
@@ -26,16 +26,13 @@ fn run(strategy: &str) -> f64 {
         "final checkpoint written"
     );
     let last = lines.last().expect("at least one metrics line");
-    assert_eq!(last["final"], true);
+    assert!(last.is_final);
     // The budget is a whole number of epochs: the last one is the final
     // policy's alone.
     assert_one_line_per_epoch(&lines);
-    assert_eq!(last["epoch"], BUDGET / config(&dir.0).run.epoch_env_steps);
-    assert!(last["env_steps"].as_u64().unwrap() >= BUDGET);
-    assert!(
-        last["env_steps"].as_u64().unwrap() < BUDGET + 1_000,
-        "budget respected"
-    );
+    assert_eq!(last.epoch, BUDGET / config(&dir.0).run.epoch_env_steps);
+    assert!(last.env_steps >= BUDGET);
+    assert!(last.env_steps < BUDGET + 1_000, "budget respected");
     for key in [
         "episodes",
         "updates",
@@ -51,15 +48,15 @@ fn run(strategy: &str) -> f64 {
     ] {
         assert!(last.get(key).is_some(), "metrics line lacks {key}: {last}");
     }
-    assert_eq!(last["rejected"], 0, "nothing malformed in a clean run");
+    assert_eq!(last.rejected, 0, "nothing malformed in a clean run");
     // The final policy on fresh test episodes after the run agrees with
     // what the evaluator saw.
     let e = evaluate(&dir.0, 200, None);
     assert_eq!(
-        (e["task"].as_str(), e["all"]["episodes"].as_u64()),
+        (e.task.as_str(), Some(e.all.episodes)),
         (Some("bitflip"), Some(200))
     );
-    let after = e["all"]["success"].as_f64().unwrap();
+    let after = e.all.success;
     let f = final_success(&dir.0);
     assert!(
         (after - f).abs() <= 0.25,

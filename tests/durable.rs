@@ -18,7 +18,7 @@ fn a_replay_killed_mid_run_comes_back_from_its_snapshot() {
         "bitflip15",
         &["run.total_env_steps=150000", every.as_str()],
     );
-    let snapshot = dir.0.join("checkpoints").join("replay.safetensors");
+    let snapshot = RunFolder(&dir.0).replay_snapshot();
     let t = Instant::now();
     while !(snapshot.exists() && metrics(&dir.0).len() >= 6) {
         assert!(
@@ -49,7 +49,7 @@ fn a_replay_killed_mid_run_comes_back_from_its_snapshot() {
     let status = wait_timeout(&mut child, Duration::from_secs(600)).expect("run finished in time");
     assert!(status.success(), "launcher exit: {status}");
     assert_clean(&dir.0);
-    let log = std::fs::read_to_string(dir.0.join("logs").join("replay.log")).unwrap();
+    let log = std::fs::read_to_string(RunFolder(&dir.0).log("replay")).unwrap();
     assert!(
         log.contains("replay snapshot restored"),
         "replay log:\n{log}"
@@ -57,14 +57,14 @@ fn a_replay_killed_mid_run_comes_back_from_its_snapshot() {
 
     let lines = metrics(&dir.0);
     let last = lines.last().unwrap();
-    assert_eq!(last["final"], true);
+    assert!(last.is_final);
     assert_one_line_per_epoch(&lines);
-    assert_eq!(last["replay_restarts"], 1, "{last}");
+    assert_eq!(last.restarts.replay_restarts, 1, "{last:?}");
     assert_eq!(
-        last["actor_restarts"], 0,
+        last.restarts.actor_restarts, 0,
         "a replay restart is no actor's: {last}"
     );
-    assert_eq!(last["replay_restored"].as_u64(), Some(on_disk), "{last}");
+    assert_eq!(Some(last.replay_restored), Some(on_disk), "{last:?}");
     // Counters go on from the snapshot: the replay's inserted count never
     // drops below what the snapshot held, and what replay holds at the end
     // is what the live replay holds, at least the snapshot plus what came after.
@@ -73,31 +73,23 @@ fn a_replay_killed_mid_run_comes_back_from_its_snapshot() {
     // may predate the snapshot it wrote after it.
     let after: Vec<_> = lines[before.len()..]
         .iter()
-        .filter(|l| l["replay_restored"].as_u64() > Some(0))
+        .filter(|l| l.replay_restored > 0)
         .collect();
     assert!(!after.is_empty());
     for l in after {
-        assert!(l["replay_inserted"].as_u64().unwrap() >= on_disk, "{l}");
+        assert!(l.replay_inserted >= on_disk, "{l:?}");
     }
-    assert!(last["replay_size"].as_u64().unwrap() > on_disk, "{last}");
+    assert!(last.replay_size > on_disk, "{last:?}");
     assert!(
-        last["env_steps"].as_u64().unwrap() >= 150_000,
+        last.env_steps >= 150_000,
         "the run went on to its budget: {last}"
     );
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.0.join("summary.json")).unwrap())
-            .unwrap();
-    assert_eq!(summary["outcome"], "finished");
-    assert_eq!(summary["replay_snapshot_failures"], 0, "{summary}");
-    // What died with the replay is counted: what it had counted beyond
-    // the snapshot its successor started from.
-    assert!(summary["replay_lost_transitions"].is_u64(), "{summary}");
+    let summary = summary(&dir.0);
+    assert_eq!(summary.outcome, Outcome::Finished);
+    assert_eq!(summary.replay_snapshot_failures, 0, "{summary:?}");
     // Env steps the actors took are at least the replay's: the difference
     // is what died with the replay (and what was in flight at the end).
-    assert!(
-        summary["actor_env_steps"].as_u64().unwrap() >= summary["env_steps"].as_u64().unwrap(),
-        "{summary}"
-    );
+    assert!(summary.actor_env_steps >= summary.env_steps, "{summary:?}");
     assert!(
         final_success(&dir.0) >= 0.9,
         "the run learned across the replay's restart: {summary}"
@@ -112,14 +104,14 @@ fn a_run_whose_launcher_was_killed_goes_on_with_resume() {
     interrupted_run(&dir.0, budget, SNAPSHOT_EVERY_S, 8);
     let run_id = config(&dir.0).run.run_id;
     let before = metrics(&dir.0);
-    let good_before = before.last().unwrap()["test_success"].as_f64().unwrap();
-    let bytes_before = std::fs::read(dir.0.join("metrics.jsonl")).unwrap();
-    let launches_before = std::fs::read(dir.0.join("launches.jsonl")).unwrap();
+    let good_before = before.last().unwrap().test_success;
+    let bytes_before = std::fs::read(RunFolder(&dir.0).metrics()).unwrap();
+    let launches_before = std::fs::read(RunFolder(&dir.0).launches()).unwrap();
     // A cut line, as a kill in the middle of a write leaves.
     use std::io::Write;
     std::fs::OpenOptions::new()
         .append(true)
-        .open(dir.0.join("metrics.jsonl"))
+        .open(RunFolder(&dir.0).metrics())
         .unwrap()
         .write_all(b"{\"epoch\": 9")
         .unwrap();
@@ -136,67 +128,52 @@ fn a_run_whose_launcher_was_killed_goes_on_with_resume() {
 
     // Appended to, never rewritten: the first launch's bytes stand as
     // they were, less the cut line.
-    let bytes_after = std::fs::read(dir.0.join("metrics.jsonl")).unwrap();
+    let bytes_after = std::fs::read(RunFolder(&dir.0).metrics()).unwrap();
     assert!(
         bytes_after.starts_with(&bytes_before),
         "metrics.jsonl was rewritten"
     );
-    let launches_after = std::fs::read(dir.0.join("launches.jsonl")).unwrap();
+    let launches_after = std::fs::read(RunFolder(&dir.0).launches()).unwrap();
     assert!(
         launches_after.starts_with(&launches_before),
         "launches.jsonl was rewritten"
     );
     let lines = metrics(&dir.0);
     let last = lines.last().unwrap();
-    assert_eq!(last["final"], true);
-    assert!(last["env_steps"].as_u64().unwrap() >= budget, "{last}");
+    assert!(last.is_final);
+    assert!(last.env_steps >= budget, "{last:?}");
     // One curve across both launches: epochs never repeat, wall clock and
     // env steps go on from where the first launch stopped.
     for w in lines.windows(2) {
-        assert!(
-            w[0]["epoch"].as_u64() < w[1]["epoch"].as_u64(),
-            "{} then {}",
-            w[0],
-            w[1]
-        );
-        assert!(
-            w[0]["wall_s"].as_f64() <= w[1]["wall_s"].as_f64(),
-            "{} then {}",
-            w[0],
-            w[1]
-        );
-        assert!(w[0]["env_steps"].as_u64() <= w[1]["env_steps"].as_u64());
+        assert!(w[0].epoch < w[1].epoch, "{} then {}", w[0], w[1]);
+        assert!(w[0].wall_s <= w[1].wall_s, "{} then {}", w[0], w[1]);
+        assert!(w[0].env_steps <= w[1].env_steps);
     }
     let after = &lines[before.len()..];
     assert!(!after.is_empty());
     // (The first line after the resume may come before the new replay's
     // first stats message; the last has them.)
     assert!(
-        last["replay_restored"].as_u64().unwrap() > 0,
+        last.replay_restored > 0,
         "the replay came back from its snapshot: {last}"
     );
     for l in after {
         assert!(
-            l["test_success"].as_f64().unwrap() >= good_before.min(0.9) - 0.2,
+            l.test_success >= good_before.min(0.9) - 0.2,
             "the resumed learner went on from its state: {l}"
         );
     }
-    let learner_log = std::fs::read_to_string(dir.0.join("logs").join("learner.log")).unwrap();
+    let learner_log = std::fs::read_to_string(RunFolder(&dir.0).log("learner")).unwrap();
     assert!(
         learner_log.contains("learner state restored"),
         "{learner_log}"
     );
-    let launches = std::fs::read_to_string(dir.0.join("launches.jsonl")).unwrap();
+    let launches = std::fs::read_to_string(RunFolder(&dir.0).launches()).unwrap();
     assert_eq!(launches.lines().count(), 2, "{launches}");
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.0.join("summary.json")).unwrap())
-            .unwrap();
-    assert_eq!(summary["outcome"], "finished");
-    assert!(
-        summary["epochs"].as_u64().unwrap() as usize == lines.len(),
-        "{summary}"
-    );
-    assert!(final_success(&dir.0) >= 0.9, "{summary}");
+    let summary = summary(&dir.0);
+    assert_eq!(summary.outcome, Outcome::Finished);
+    assert!(summary.epochs as usize == lines.len(), "{summary:?}");
+    assert!(final_success(&dir.0) >= 0.9, "{summary:?}");
 
     // A finished run is not resumed, nor one asked to change its settings.
     let out = hindsight(&["launch", "--resume", &run_dir, "--quiet"])
@@ -257,14 +234,14 @@ fn a_full_disk_is_said_and_leaves_the_last_snapshot_and_state_loadable() {
     );
     let status = wait_timeout(&mut child, Duration::from_secs(600)).expect("run ended in time");
     assert_clean(&run_dir);
-    let log = std::fs::read_to_string(run_dir.join("logs").join("replay.log")).unwrap();
+    let log = std::fs::read_to_string(RunFolder(&run_dir).log("replay")).unwrap();
     assert!(
         log.contains("No space left on device"),
         "replay log:\n{log}"
     );
     // Whatever the run's end, what is on disk is whole: the snapshot and
     // the state written before the disk filled, no half-written files.
-    let ck = run_dir.join("checkpoints");
+    let ck = RunFolder(&run_dir).checkpoints();
     let snap = TensorFile::open(&ck.join("replay.safetensors")).unwrap();
     assert!(snap.num("inserted_transitions").unwrap() > 0);
     learner::checkpoint::LearnerState::load(&ck.join("learner-state.safetensors")).unwrap();
@@ -275,11 +252,11 @@ fn a_full_disk_is_said_and_leaves_the_last_snapshot_and_state_loadable() {
             e.file_name()
         );
     }
-    if let Ok(text) = std::fs::read_to_string(run_dir.join("summary.json")) {
-        let summary: serde_json::Value = serde_json::from_str(&text).unwrap();
+    if RunFolder(run_dir).summary().exists() {
+        let summary = summary(run_dir);
         assert!(
-            summary["replay_snapshot_failures"].as_u64().unwrap() > 0,
-            "{status}: {summary}"
+            summary.replay_snapshot_failures > 0,
+            "{status}: {summary:?}"
         );
     }
 }

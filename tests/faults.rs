@@ -233,7 +233,7 @@ fn inject_garbage(cfg: &protocol::RunConfig, run_dir: &std::path::Path) -> Intru
     // The learner's inbox overwrites its oldest batch when full, so a forged
     // one may be lost among replay's: send both kinds until the learner's
     // log shows it refused them (it logs the first of every reason).
-    let log = run_dir.join("logs").join("learner.log");
+    let log = RunFolder(&run_dir).log("learner");
     let t = Instant::now();
     loop {
         transport::send_slice(&batches, forged, &payload).unwrap();
@@ -280,7 +280,7 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
 
     // Once the policy is good and a training state is saved, kill the
     // learner: its successor must go on from that state, not from scratch.
-    let state = protocol::run_folder::RunFolder(&dir.0).learner_state();
+    let state = RunFolder(&dir.0).learner_state();
     let t = Instant::now();
     let good_at = loop {
         let lines = metrics(&dir.0);
@@ -295,7 +295,7 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
     };
     let saved = learner::checkpoint::LearnerState::load(&state).unwrap();
     assert_eq!(saved.run_id, cfg.run.run_id);
-    let learner_log = std::fs::read_to_string(dir.0.join("logs").join("learner.log")).unwrap();
+    let learner_log = std::fs::read_to_string(RunFolder(&dir.0).log("learner")).unwrap();
     assert!(
         !learner_log.contains("budget spent"),
         "the run's budget ran out before the learner kill: raise it"
@@ -316,10 +316,10 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
 
     let lines = metrics(&dir.0);
     let last = lines.last().unwrap();
-    assert_eq!(last["final"], true);
-    assert!(last["actor_restarts"].as_u64().unwrap() >= 1);
-    assert_eq!(last["learner_restarts"], 1, "{last}");
-    let log = std::fs::read_to_string(dir.0.join("logs").join("learner.log")).unwrap();
+    assert!(last.is_final);
+    assert!(last.restarts.actor_restarts >= 1);
+    assert_eq!(last.restarts.learner_restarts, 1, "{last:?}");
+    let log = std::fs::read_to_string(RunFolder(&dir.0).log("learner")).unwrap();
     assert!(
         log.contains("learner state restored"),
         "learner log:\n{log}"
@@ -331,7 +331,7 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
     assert!(!after_kill.is_empty());
     for l in after_kill {
         assert!(
-            l["test_success"].as_f64().unwrap() >= 0.5,
+            l.test_success >= 0.5,
             "restored learner's policy scored {l}"
         );
     }
@@ -340,12 +340,7 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
     // no line comes until they pass the old ones (tens of epochs later).
     let evals: Vec<(u64, u64)> = lines[good_at - 1..]
         .iter()
-        .map(|l| {
-            (
-                l["env_steps"].as_u64().unwrap(),
-                l["policy_version"].as_u64().unwrap(),
-            )
-        })
+        .map(|l| (l.env_steps, l.policy_version))
         .collect();
     assert!(
         evals
@@ -353,10 +348,7 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
             .all(|w| w[0].1 < w[1].1 && w[1].0 - w[0].0 <= 2 * cfg.run.epoch_env_steps),
         "(env steps, policy version) after the kill: {evals:?}"
     );
-    let updates: Vec<u64> = lines
-        .iter()
-        .map(|l| l["updates"].as_u64().unwrap())
-        .collect();
+    let updates: Vec<u64> = lines.iter().map(|l| l.updates).collect();
     assert!(
         updates
             .windows(2)
@@ -364,10 +356,8 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
         "updates lost at most one checkpoint interval: {updates:?}"
     );
     assert!(*updates.last().unwrap() > saved.updates, "{updates:?}");
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.0.join("summary.json")).unwrap())
-            .unwrap();
-    assert_eq!(summary["outcome"], "finished");
+    let summary = summary(&dir.0);
+    assert_eq!(summary.outcome, Outcome::Finished);
     let flooded = FLOODED.load(std::sync::atomic::Ordering::Relaxed);
     assert!(flooded >= 100, "the flood reached replay: {flooded}");
     // Requests wait in an inbox of 16 that overwrites the oldest, so some
@@ -375,42 +365,33 @@ fn actor_and_learner_killed_mid_run_are_restarted_and_garbage_is_counted() {
     let asked = REQUESTS_FLOODED.load(std::sync::atomic::Ordering::Relaxed);
     assert!(asked >= 1000, "the request flood reached replay: {asked}");
     assert!(
-        summary["rejected_by"]["replay"].as_f64().unwrap() >= 6.0 + flooded as f64 + 100.0,
+        summary.rejected_by.replay as f64 >= 6.0 + flooded as f64 + 100.0,
         "each bad episode counted, the {flooded} of the flood and the stranger's requests too: {summary}"
     );
     assert!(
-        summary["rejected_by"]["actors"].as_f64().unwrap() >= 2.0,
+        summary.rejected_by.actors as f64 >= 2.0,
         "bad and forged snapshots counted: {summary}"
     );
     let told = STATS_FLOODED.load(std::sync::atomic::Ordering::Relaxed);
     assert!(told >= 1000, "the stats flood reached the launcher: {told}");
     // Paced, most of them are read; a loaded machine may lose some.
     assert!(
-        summary["rejected_by"]["launcher"].as_f64().unwrap() >= 1.0 + told as f64 / 4.0,
+        summary.rejected_by.launcher as f64 >= 1.0 + told as f64 / 4.0,
         "absurd stats counted, and the {told} of the flood: {summary}"
     );
     assert!(
-        summary["rejected_by"]["learner"].as_f64().unwrap() >= 2.0,
+        summary.rejected_by.learner as f64 >= 2.0,
         "forged and implausible batches counted: {summary}"
     );
     assert!(
-        last["env_steps"].as_u64().unwrap() >= cfg.run.total_env_steps,
+        last.env_steps >= cfg.run.total_env_steps,
         "the run went on to its budget: {last}"
     );
     // The store only grew: nothing of what replay held was lost.
-    let inserted: Vec<u64> = lines
-        .iter()
-        .map(|l| l["replay_inserted"].as_u64().unwrap())
-        .collect();
+    let inserted: Vec<u64> = lines.iter().map(|l| l.replay_inserted).collect();
     assert!(inserted.windows(2).all(|w| w[0] <= w[1]), "{inserted:?}");
-    assert_eq!(
-        last["evicted_episodes"], 0,
-        "replay evicted nothing: {last}"
-    );
-    assert!(
-        last["replay_size"].as_u64().unwrap() >= 50_000,
-        "replay holds the run: {last}"
-    );
+    assert_eq!(last.evicted_episodes, 0, "replay evicted nothing: {last}");
+    assert!(last.replay_size >= 50_000, "replay holds the run: {last}");
     let after = best_success(&lines[before..]);
     assert!(
         after >= 0.9,
@@ -509,7 +490,7 @@ fn killing_the_launcher_takes_its_processes_and_the_next_launch_cleans_up() {
     let domain = config(&dir.0).domain();
     child.kill().unwrap();
     child.wait().unwrap();
-    let pids: Vec<i32> = std::fs::read_dir(dir.0.join("pids"))
+    let pids: Vec<i32> = std::fs::read_dir(RunFolder(&dir.0).pids())
         .unwrap()
         .flatten()
         .map(|e| {
@@ -627,13 +608,13 @@ fn a_stranger_holding_every_spare_port_is_stopped_when_it_locks_a_restart_out() 
     );
     let status = wait_timeout(&mut child, Duration::from_secs(600)).expect("run finished in time");
     assert!(status.success(), "launcher exit: {status}");
-    let log = std::fs::read_to_string(dir.0.join("logs").join("actor-1.log")).unwrap();
+    let log = std::fs::read_to_string(RunFolder(&dir.0).log("actor-1")).unwrap();
     assert!(
         log.contains("every port of the service is taken"),
         "actor 1 was locked out before the hog was stopped:\n{log}"
     );
     let last = metrics(&dir.0).pop().unwrap();
-    assert_eq!(last["final"], true);
-    assert!(last["env_steps"].as_u64().unwrap() >= 150_000, "{last}");
+    assert!(last.is_final);
+    assert!(last.env_steps >= 150_000, "{last:?}");
     assert_clean(&dir.0);
 }

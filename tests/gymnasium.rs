@@ -35,7 +35,7 @@ fn refused(run_dir: &Path, sets: &[&str]) -> String {
         t.elapsed()
     );
     assert!(
-        !run_dir.join("config.toml").exists(),
+        !RunFolder(&run_dir).config().exists(),
         "a refused launch wrote a run: {said}"
     );
     said
@@ -118,25 +118,24 @@ fn hindsight_solves_mujoco_fetch_reach_through_the_bridge_and_a_killed_python_ac
     assert!(status.success(), "launcher exit: {status}");
     assert_clean(&dir.0);
     let s = summary(&dir.0);
-    assert_eq!(s["outcome"], "finished", "{s}");
-    assert!(s["actor_restarts"].as_u64().unwrap() >= 1, "{s}");
-    let solved = &s["solved_at"];
+    assert_eq!(s.outcome, Outcome::Finished, "{s:?}");
+    assert!(s.restarts.actor_restarts >= 1, "{s:?}");
     assert!(
-        solved.is_object() && solved["env_steps"].as_u64().unwrap() <= 6_100,
-        "FetchReach-v4 not solved (5 epochs averaging 0.9) within 6,000 env steps: {s}"
+        s.solved_at.is_some_and(|e| e.env_steps <= 6_100),
+        "FetchReach-v4 not solved (5 epochs averaging 0.9) within 6,000 env steps: {s:?}"
     );
-    assert_eq!(metrics(&dir.0).last().unwrap()["rejected"], 0);
+    assert_eq!(metrics(&dir.0).last().unwrap().rejected, 0);
     // Its final policy scored after the run through the run's Python, on
     // fresh test episodes, as the evaluator saw it do.
     let e = evaluate(&dir.0, 100, None);
-    assert_eq!(e["task"], "gymnasium_robotics:FetchReach-v4", "{e}");
-    assert_eq!(e["all"]["episodes"], 100, "{e}");
-    let rate = e["all"]["success"].as_f64().unwrap();
+    assert_eq!(e.task, "gymnasium_robotics:FetchReach-v4", "{e:?}");
+    assert_eq!(e.all.episodes, 100, "{e:?}");
+    let rate = e.all.success;
     assert!(
         rate >= 0.8,
-        "final FetchReach policy on 100 fresh episodes: {e}"
+        "final FetchReach policy on 100 fresh episodes: {e:?}"
     );
-    assert!(e["by_goal_distance"].is_null(), "Reach has no object: {e}");
+    assert!(e.by_goal_distance.is_none(), "Reach has no object: {e:?}");
 }
 
 #[test]
@@ -163,15 +162,12 @@ fn a_python_exception_mid_run_is_logged_with_its_traceback_and_the_actor_restart
     assert_clean(&run);
     assert!(marker.exists(), "the env never raised");
     let s = summary(&run);
-    assert_eq!(s["outcome"], "finished", "{s}");
-    let restarts =
-        s["actor_restarts"].as_u64().unwrap() + s["evaluator_restarts"].as_u64().unwrap();
-    assert!(restarts >= 1, "{s}");
+    assert_eq!(s.outcome, Outcome::Finished, "{s:?}");
+    let restarts = s.restarts.actor_restarts + s.restarts.evaluator_restarts;
+    assert!(restarts >= 1, "{s:?}");
     let logs: String = ["actor-0", "evaluator"]
         .iter()
-        .map(|r| {
-            std::fs::read_to_string(run.join("logs").join(format!("{r}.log"))).unwrap_or_default()
-        })
+        .map(|r| std::fs::read_to_string(RunFolder(&run).log(r)).unwrap_or_default())
         .collect();
     assert!(logs.contains("Traceback"), "no traceback logged");
     assert!(

@@ -131,7 +131,7 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
         .args(["beside", &hosts.0])
         .arg(std::env::current_exe().unwrap())
         .args(["--ignored", "--exact", "remote_intruder", "--nocapture"])
-        .env("HS_INTRUDER_CONFIG", run_dir.join("config.toml"))
+        .env("HS_INTRUDER_CONFIG", RunFolder(&run_dir).config())
         .stdin(Stdio::null())
         .status()
         .unwrap();
@@ -185,14 +185,14 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
         said.contains("refused the head") && said.contains(&pin),
         "the refusal names the head's certificate: {said}"
     );
-    assert!(!wrong_pin.join("config.toml").exists());
+    assert!(!RunFolder(&wrong_pin).config().exists());
     let status = wait_timeout(&mut tokened, Duration::from_secs(60)).expect("timeout stops it");
     assert!(
         !status.success(),
         "a wrong token's host ended well: {status}"
     );
     assert!(
-        !wrong_token.join("config.toml").exists(),
+        !RunFolder(&wrong_token).config().exists(),
         "a host with another token got the run's configuration"
     );
     // Then the link goes down for longer than zenoh's lease (the session is
@@ -213,23 +213,22 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
 
     let lines = metrics(&head_dir.0);
     let last = lines.last().unwrap();
-    assert_eq!(last["final"], true);
-    assert!(last["env_steps"].as_u64().unwrap() >= BUDGET);
+    assert!(last.is_final);
+    assert!(last.env_steps >= BUDGET);
     assert!(
-        lines.iter().any(|l| l["remote_actors"] == 2),
-        "the head saw both remote actors: {last}"
+        lines
+            .iter()
+            .any(|l| l.remote.is_some_and(|r| r.remote_actors == 2)),
+        "the head saw both remote actors: {last:?}"
     );
     assert!(
-        last["remote_published_episodes"].as_u64().unwrap()
-            > before["remote_published_episodes"].as_u64().unwrap(),
+        remote_published(last) > remote_published(before),
         "episodes came after the link was back"
     );
-    let head_summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(head_dir.0.join("summary.json")).unwrap())
-            .unwrap();
+    let head_summary = summary(&head_dir.0);
     assert_eq!(
-        head_summary["rejected_by"]["replay"], 3.0,
-        "the replay rejected the intruder's episodes, and nothing else: {head_summary}"
+        head_summary.rejected_by.replay, 3,
+        "the replay rejected the intruder's episodes, and nothing else: {head_summary:?}"
     );
 
     let success = final_success(&head_dir.0);
@@ -237,33 +236,31 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
         success >= 0.9,
         "DQN + HER with both actors on the other host: final test success {success}"
     );
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap())
-            .unwrap();
-    eprintln!("actor host: {summary}");
-    eprintln!("head's last line: {last}");
-    assert_eq!(summary["outcome"], "finished");
+    let summary = host_summary(&run_dir);
+    eprintln!("actor host: {summary:?}");
+    eprintln!("head's last line: {last:?}");
+    assert_eq!(summary.outcome, Outcome::Finished);
     // The forged FINAL snapshot: refused by the actors beside it (the
     // run went to its budget, above, so none took it at the head either);
     // and the 20 forged acknowledgements, each refused by actor 1.
     assert!(
-        summary["rejected"].as_u64().unwrap() > 20,
-        "the actors refused the forged snapshot and acknowledgements: {summary}"
+        summary.rejected > 20,
+        "the actors refused the forged snapshot and acknowledgements: {summary:?}"
     );
     // Every episode the actor host published reached the replay, but for
     // those still in flight when the run ended: unacknowledged, or taken
     // from the inbox and waiting for the rate limiter (two inboxes' worth
     // per actor at most).
-    let published = summary["published_episodes"].as_u64().unwrap();
-    let inserted = head_summary["episodes"].as_u64().unwrap();
-    let in_flight = summary["unacked_episodes"].as_u64().unwrap() + 2 * 2 * 16;
+    let published = summary.published_episodes;
+    let inserted = head_summary.episodes;
+    let in_flight = summary.unacked_episodes + 2 * 2 * 16;
     assert!(
         published <= inserted + in_flight,
         "{published} published, {inserted} stored, at most {in_flight} in flight at the end"
     );
     assert!(
-        summary["resent_episodes"].as_u64().unwrap() > 0,
-        "what went out while the link was down was sent again: {summary}"
+        summary.resent_episodes > 0,
+        "what went out while the link was down was sent again: {summary:?}"
     );
     assert_clean(&head_dir.0);
     let left = std::fs::read_to_string(&report).expect("the actor host reports its /dev/shm");
@@ -312,13 +309,13 @@ fn the_final_policy_reaches_actors_whose_link_was_down_when_it_was_published() {
     let t = Instant::now();
     while metrics(&head_dir.0)
         .last()
-        .is_none_or(|l| l["env_steps"].as_u64().unwrap_or(0) < budget / 2)
+        .is_none_or(|l| l.env_steps < budget / 2)
     {
         assert!(t.elapsed() < Duration::from_secs(300), "no progress");
         std::thread::sleep(Duration::from_millis(100));
     }
     assert!(netns(&["cut", &hosts.0]).unwrap().success());
-    let learner_log = head_dir.0.join("logs").join("learner.log");
+    let learner_log = RunFolder(&head_dir.0).log("learner");
     while !std::fs::read_to_string(&learner_log)
         .unwrap_or_default()
         .contains("final policy published")
@@ -336,14 +333,9 @@ fn the_final_policy_reaches_actors_whose_link_was_down_when_it_was_published() {
     assert!(head_status.success(), "head launcher exit: {head_status}");
     assert!(host_status.success(), "actor host exit: {host_status}");
     let head_summary = summary(&head_dir.0);
-    assert!(
-        head_summary["final_policy_resent"].as_u64().unwrap() >= 1,
-        "{head_summary}"
-    );
-    let host_summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap())
-            .unwrap();
-    assert_eq!(host_summary["outcome"], "finished", "{host_summary}");
+    assert!(head_summary.final_policy_resent >= 1, "{head_summary:?}");
+    let host_summary = host_summary(&run_dir);
+    assert_eq!(host_summary.outcome, Outcome::Finished, "{host_summary:?}");
     assert_clean(&head_dir.0);
 }
 
@@ -466,4 +458,8 @@ fn remote_intruder() {
     }
     // The link takes them from this publisher's memory: keep it a moment.
     std::thread::sleep(Duration::from_secs(2));
+}
+
+fn remote_published(line: &MetricsLine) -> u64 {
+    line.remote.map_or(0, |r| r.remote_published_episodes)
 }

@@ -30,26 +30,24 @@ fn ddpg_her_solves_reach_within_10k_steps() {
     assert_one_line_per_epoch(&lines);
     // Solved as every table counts it: a 5-epoch moving mean of test
     // success at or above 0.9, within the budget.
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.0.join("summary.json")).unwrap())
-            .unwrap();
-    let solved = &summary["solved_at"];
-    assert!(
-        solved.is_object(),
-        "no 5 epochs in a row averaged 0.9 within {BUDGET} steps (best epoch {}): {summary}",
-        best_success(&lines)
-    );
-    assert!(solved["env_steps"].as_u64().unwrap() <= BUDGET + 100);
+    let summary = summary(&dir.0);
+    let solved = summary.solved_at.unwrap_or_else(|| {
+        panic!(
+            "no 5 epochs in a row averaged 0.9 within {BUDGET} steps (best epoch {}): {summary:?}",
+            best_success(&lines)
+        )
+    });
+    assert!(solved.env_steps <= BUDGET + 100);
     // And it stays solved: the mean of the last epochs, on fresh test episodes.
     let f = final_success(&dir.0);
     assert!(f >= 0.9, "final test success {f}");
     let last = lines.last().unwrap();
-    assert_eq!(last["final"], true);
-    assert_eq!(last["rejected"], 0, "nothing malformed in a clean run");
+    assert!(last.is_final);
+    assert_eq!(last.rejected, 0, "nothing malformed in a clean run");
     // It was DDPG that learned: the actor loss is reported, the critic's Q
     // values sit inside the clipped target range [-1/(1-gamma), 0].
-    assert!(last["actor_loss"].as_f64().unwrap() != 0.0, "{last}");
-    let q = last["mean_q"].as_f64().unwrap();
+    assert!(last.actor_loss != 0.0, "{last:?}");
+    let q = last.mean_q;
     assert!((-50.0..=0.0).contains(&q), "mean Q {q}");
 
     let meta = metadata(&dir.0.join("checkpoints/policy-final.safetensors"));
@@ -59,12 +57,12 @@ fn ddpg_her_solves_reach_within_10k_steps() {
     // The checkpoint read back and scored on fresh episodes after the run
     // solves Reach as the evaluator saw it do.
     let e = evaluate(&dir.0, 200, None);
-    assert_eq!(e["task"], "reach");
-    assert_eq!(e["all"]["episodes"], 200);
-    let s = e["all"]["success"].as_f64().unwrap();
+    assert_eq!(e.task, "reach");
+    assert_eq!(e.all.episodes, 200);
+    let s = e.all.success;
     assert!(s >= 0.9, "checkpoint success {s} on 200 fresh episodes");
-    assert!(e["goal_in_the_air"].is_null(), "Reach has no object: {e}");
-    assert!(e["by_goal_distance"].is_null(), "Reach has no object: {e}");
+    assert!(e.goal_in_the_air.is_none(), "Reach has no object: {e:?}");
+    assert!(e.by_goal_distance.is_none(), "Reach has no object: {e:?}");
 
     // The policies kept on the way (`learner.keep_policy_every`), each
     // written as its env steps passed the name's; one read back and scored.
@@ -85,7 +83,7 @@ fn ddpg_her_solves_reach_within_10k_steps() {
     }
     let kept = dir.0.join("checkpoints/policy-7500-steps.safetensors");
     let e = evaluate(&dir.0, 50, Some(&kept));
-    assert_eq!(e["all"]["episodes"], 50);
+    assert_eq!(e.all.episodes, 50);
 
     // The default run's checkpoint as an animation: a GIF with a frame per
     // step of each episode, and the episodes' outcomes said.

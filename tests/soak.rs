@@ -35,31 +35,21 @@ fn a_soaked_run_finishes_learned_and_its_report_counts_the_kills() {
     let said = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "soak failed: {said}");
     assert_clean(&run_dir);
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("soak.json")).unwrap()).unwrap();
-    assert_eq!(r["outcome"], "finished", "{r}");
-    let kills: u64 = r["kills"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
-    let restarts: u64 = r["restarts"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
-    assert!(kills >= 4, "{r}");
+    let r: hindsight::outputs::SoakReport =
+        hindsight::outputs::read_json(&RunFolder(&run_dir).soak()).unwrap();
+    assert_eq!(r.outcome, Outcome::Finished, "{r:?}");
+    let kills: u64 = r.kills.values().sum();
+    let restarts = r.restarts.total();
+    assert!(kills >= 4, "{r:?}");
     // Every kill before the budget was spent is a restart.
-    assert!(restarts <= kills && restarts + 2 >= kills, "{r}");
-    assert_eq!(r["rejected"], 0, "{r}");
-    assert!(r["env_steps"].as_u64().unwrap() >= 500_000, "{r}");
-    assert!(r["final_test_success"].as_f64().unwrap() >= 0.9, "{r}");
+    assert!(restarts <= kills && restarts + 2 >= kills, "{r:?}");
+    assert_eq!(r.rejected, 0, "{r:?}");
+    assert!(r.env_steps >= 500_000, "{r:?}");
+    assert!(r.final_test_success.is_some_and(|s| s >= 0.9), "{r:?}");
     for kind in ["replay", "learner", "actor", "evaluator"] {
         assert!(
-            r["peak_rss_mib"][kind]["all"].as_f64().unwrap() > 0.0,
-            "{kind}: {r}"
+            r.peak_rss_mib.get(kind).is_some_and(|p| p.all > 0.0),
+            "{kind}: {r:?}"
         );
     }
 }
@@ -97,11 +87,7 @@ fn stopping_a_soak_stops_its_run() {
         Vec::<String>::new(),
         "outlived the soak"
     );
-    let summary = std::fs::read_to_string(run_dir.join("summary.json")).unwrap();
-    assert!(
-        summary.contains("\"outcome\": \"interrupted\""),
-        "{summary}"
-    );
+    assert_eq!(summary(&run_dir).outcome, Outcome::Interrupted);
     assert_clean(&run_dir);
 }
 

@@ -49,11 +49,6 @@ fn signal(pid: i32, sig: i32) {
     unsafe { libc::kill(pid, sig) };
 }
 
-fn summary(run_dir: &std::path::Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(run_dir.join("summary.json")).expect("summary.json");
-    serde_json::from_str(&text).unwrap()
-}
-
 #[test]
 fn sigterm_stops_a_run_like_ctrl_c_and_writes_its_summary() {
     let _one = serial();
@@ -67,7 +62,7 @@ fn sigterm_stops_a_run_like_ctrl_c_and_writes_its_summary() {
         Some(130),
         "a stopped run is not a finished one"
     );
-    assert_eq!(summary(&dir.0)["outcome"], "interrupted");
+    assert_eq!(summary(&dir.0).outcome, Outcome::Interrupted);
     assert_clean(&dir.0);
 }
 
@@ -92,9 +87,9 @@ fn an_actor_stopped_by_sigterm_is_restarted_not_taken_as_done() {
     let status = wait_timeout(&mut child, Duration::from_secs(300)).expect("run finished");
     assert!(status.success(), "launcher exit: {status}");
     let s = summary(&dir.0);
-    assert_eq!(s["actor_restarts"], 1, "{s}");
-    assert_eq!(s["outcome"], "finished");
-    assert!(final_success(&dir.0) >= 0.9, "{s}");
+    assert_eq!(s.restarts.actor_restarts, 1, "{s:?}");
+    assert_eq!(s.outcome, Outcome::Finished);
+    assert!(final_success(&dir.0) >= 0.9, "{s:?}");
     assert_clean(&dir.0);
 }
 
@@ -105,7 +100,7 @@ fn a_crash_looping_process_is_restarted_with_growing_delays() {
     let (mut child, lines) = launch_watched(&dir.0, &["run.total_env_steps=100000000"]);
     assert!(wait_for_lines(&dir.0, 1, Duration::from_secs(300)));
     // Every new actor now fails at once: its config no longer parses.
-    let config = dir.0.join("config.toml");
+    let config = RunFolder(&dir.0).config();
     let good = std::fs::read_to_string(&config).unwrap();
     std::fs::write(&config, "not = [valid").unwrap();
     signal(pid_of(&dir.0, "actor-0"), libc::SIGKILL);
@@ -158,6 +153,6 @@ fn a_hung_actor_trips_the_watchdog_which_names_it() {
             .any(|l| l.starts_with("no env-step progress") && l.contains("actor-0")),
         "{said:?}"
     );
-    assert_eq!(summary(&dir.0)["outcome"], "failed");
+    assert_eq!(summary(&dir.0).outcome, Outcome::Failed);
     assert_clean(&dir.0);
 }

@@ -48,7 +48,7 @@ fn a_runs_event_files_hold_its_metrics_lines() {
                     .into_iter()
                     .find(|(t, _)| *t == tag)?
                     .1;
-                Some((l["env_steps"].as_u64()?, v))
+                Some((Some(l.env_steps)?, v))
             })
             .collect();
         assert!(!want.is_empty(), "{tag}: no line holds it");
@@ -68,7 +68,7 @@ fn a_runs_event_files_hold_its_metrics_lines() {
     // The same files from the lines alone (`hindsight tensorboard`), for
     // runs that have none: a second folder, the same scalars.
     let copy = TempDir::new("tensorboard-copy");
-    std::fs::copy(dir.0.join("metrics.jsonl"), copy.0.join("metrics.jsonl")).unwrap();
+    std::fs::copy(RunFolder(&dir.0).metrics(), RunFolder(&copy.0).metrics()).unwrap();
     let out = Command::new(bin_dir().join("hindsight"))
         .arg("tensorboard")
         .arg(&copy.0)

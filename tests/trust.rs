@@ -67,8 +67,8 @@ fn resume_to_the_end(run_dir: &Path) {
     );
     assert_clean(run_dir);
     let last = metrics(run_dir).last().cloned().unwrap();
-    assert_eq!(last["final"], true, "{last}");
-    assert!(last["env_steps"].as_u64().unwrap() >= BUDGET, "{last}");
+    assert!(last.is_final, "{last:?}");
+    assert!(last.env_steps >= BUDGET, "{last:?}");
 }
 
 #[test]
@@ -112,7 +112,7 @@ fn a_new_run_into_a_folder_that_holds_one_is_refused_and_touches_nothing() {
 fn a_truncated_replay_snapshot_stops_the_resume_at_once_by_name() {
     let dir = TempDir::new("cutsnapshot");
     interrupted_run_holding(&dir.0, BUDGET, 0.5, 4, &["replay.prev.safetensors"]);
-    let snapshot = dir.0.join("checkpoints").join("replay.safetensors");
+    let snapshot = RunFolder(&dir.0).replay_snapshot();
     let bytes = std::fs::read(&snapshot).unwrap();
     std::fs::write(&snapshot, &bytes[..bytes.len() * 2 / 3]).unwrap();
     let before = contents(&dir.0);
@@ -122,7 +122,9 @@ fn a_truncated_replay_snapshot_stops_the_resume_at_once_by_name() {
     assert!(said.contains(&snapshot.display().to_string()), "{said}");
     assert!(said.contains("no process was started"), "{said}");
     // The one before was kept, whole.
-    let prev = dir.0.join("checkpoints").join("replay.prev.safetensors");
+    let prev = RunFolder(&dir.0)
+        .checkpoints()
+        .join("replay.prev.safetensors");
     assert!(
         said.contains(&format!("mv {} {}", prev.display(), snapshot.display())),
         "{said}"
@@ -142,7 +144,7 @@ fn a_truncated_replay_snapshot_stops_the_resume_at_once_by_name() {
 fn forged_counters_in_the_snapshot_or_learner_state_stop_the_resume() {
     let dir = TempDir::new("forged");
     interrupted_run(&dir.0, BUDGET, 2.0, 4);
-    let checkpoints = dir.0.join("checkpoints");
+    let checkpoints = RunFolder(&dir.0).checkpoints();
     let run_dir = dir.0.display().to_string();
     let forge = |name: &str, edit: &dyn Fn(&mut std::collections::HashMap<String, String>)| {
         let path = checkpoints.join(name);
@@ -178,9 +180,7 @@ fn forged_counters_in_the_snapshot_or_learner_state_stop_the_resume() {
 
     // Within what the budget allows, but far past what the actors had
     // taken at the last metrics line.
-    let took = metrics(&dir.0).last().unwrap()["actor_env_steps"]
-        .as_u64()
-        .unwrap();
+    let took = metrics(&dir.0).last().unwrap().actor_env_steps;
     assert!(took + 100_000 < BUDGET, "room below the budget");
     let (path, good) = forge("replay.safetensors", &|m| {
         let (steps, episodes) = (took + 100_000, (took + 100_000) / 15 + 1);
@@ -206,7 +206,7 @@ fn forged_counters_in_the_snapshot_or_learner_state_stop_the_resume() {
     // Put back whole, the run goes on, and counts what its actors took.
     resume_to_the_end(&dir.0);
     let last = metrics(&dir.0).last().cloned().unwrap();
-    assert!(last["env_steps"].as_u64().unwrap() < 2 * BUDGET, "{last}");
+    assert!(last.env_steps < 2 * BUDGET, "{last:?}");
 }
 
 #[test]
@@ -267,7 +267,7 @@ fn batches_answering_none_of_the_learners_requests_are_all_refused() {
     drop((batches, wake, domain));
     assert_clean(&dir.0);
     let summary = summary(&dir.0);
-    let refused = summary["rejected_by"]["learner"].as_f64().unwrap();
+    let refused = summary.rejected_by.learner as f64;
     // Those the learner read (its inbox keeps 8 per publisher and drops
     // the oldest, so not every one) were refused, and none trained on:
     // every update took a batch the replay served.
@@ -275,9 +275,9 @@ fn batches_answering_none_of_the_learners_requests_are_all_refused() {
         refused >= 200.0,
         "{refused} of the {sent} forged batches refused: {summary}"
     );
-    let served = summary["sampled_transitions"].as_u64().unwrap() / b as u64;
+    let served = summary.sampled_transitions / b as u64;
     assert!(
-        summary["updates"].as_u64().unwrap() <= served,
+        summary.updates <= served,
         "an update trained on a batch the replay never served: {summary}"
     );
     // The run went to its whole budget, counted by what the actors took
@@ -285,11 +285,10 @@ fn batches_answering_none_of_the_learners_requests_are_all_refused() {
     // its final moments: 1 % of the budget allows for them, far below what
     // a forged count would claim).
     let last = metrics(&dir.0).last().cloned().unwrap();
-    assert!(last["env_steps"].as_u64().unwrap() >= budget, "{last}");
+    assert!(last.env_steps >= budget, "{last:?}");
     assert!(
-        last["env_steps"].as_u64().unwrap()
-            <= last["actor_env_steps"].as_u64().unwrap() + budget / 100,
-        "{last}"
+        last.env_steps <= last.actor_env_steps + budget / 100,
+        "{last:?}"
     );
 }
 
@@ -362,9 +361,7 @@ fn forged_evaluations_episodes_and_a_forged_final_snapshot_are_refused() {
     }
     // A FINAL snapshot with the run's learner id, again and again, so that
     // every actor and the evaluator meet it between the learner's.
-    let version = metrics(&dir.0).last().unwrap()["policy_version"]
-        .as_u64()
-        .unwrap();
+    let version = metrics(&dir.0).last().unwrap().policy_version;
     let (header, payload) = forged_final_snapshot(&cfg, version);
     let policy = domain.policy_publisher(payload.len()).unwrap();
     // Versions ahead of what the receivers hold by now, as close as the
@@ -385,33 +382,29 @@ fn forged_evaluations_episodes_and_a_forged_final_snapshot_are_refused() {
     assert_one_line_per_epoch(&lines);
     let last = lines.last().unwrap();
     assert!(
-        lines
-            .iter()
-            .all(|l| l["epoch"].as_u64().unwrap() < 1_000_000),
+        lines.iter().all(|l| l.epoch < 1_000_000),
         "a forged evaluation was written"
     );
     // The run went to its budget: no actor or evaluator took the FINAL.
-    assert!(last["env_steps"].as_u64().unwrap() >= budget, "{last}");
+    assert!(last.env_steps >= budget, "{last:?}");
     let summary = summary(&dir.0);
     assert!(
-        summary["rejected_by"]["launcher"].as_f64().unwrap() >= 5.0,
+        summary.rejected_by.launcher as f64 >= 5.0,
         "the forged evaluations were refused and counted: {summary}"
     );
     assert!(
-        summary["rejected_by"]["replay"].as_f64().unwrap() >= sent as f64,
+        summary.rejected_by.replay as f64 >= sent as f64,
         "the {sent} untagged episodes were refused and counted: {summary}"
     );
     assert!(
-        summary["rejected_by"]["actors"].as_f64().unwrap()
-            + summary["rejected_by"]["evaluator"].as_f64().unwrap()
-            >= 1.0,
+        summary.rejected_by.actors as f64 + summary.rejected_by.evaluator as f64 >= 1.0,
         "the forged snapshot was refused and counted: {summary}"
     );
-    let log = std::fs::read_to_string(dir.0.join("logs").join("evaluator.log")).unwrap();
+    let log = std::fs::read_to_string(RunFolder(&dir.0).log("evaluator")).unwrap();
     assert!(log.contains("not signed or tagged"), "{log}");
     // What the flood left: one metrics line per epoch (above), lines of
     // their usual size, and logs that did not grow with it.
-    let bytes = std::fs::metadata(dir.0.join("metrics.jsonl"))
+    let bytes = std::fs::metadata(RunFolder(&dir.0).metrics())
         .unwrap()
         .len();
     assert!(
@@ -419,7 +412,10 @@ fn forged_evaluations_episodes_and_a_forged_final_snapshot_are_refused() {
         "metrics.jsonl holds {bytes} bytes for {} lines",
         lines.len()
     );
-    for e in std::fs::read_dir(dir.0.join("logs")).unwrap().flatten() {
+    for e in std::fs::read_dir(RunFolder(&dir.0).logs())
+        .unwrap()
+        .flatten()
+    {
         let size = e.metadata().unwrap().len();
         assert!(size < 1 << 20, "{:?} grew to {size} bytes", e.file_name());
     }
@@ -534,7 +530,7 @@ fn another_user_can_neither_read_nor_inject_into_nor_block_a_run() {
     // An actor of the second user aimed at the run's folder is refused by
     // name; one on its own folder opens services of its own, not the run's.
     let out = as_user(second, &bins.join("actor"))
-        .args(["--config", &run.join("config.toml").display().to_string()])
+        .args(["--config", &RunFolder(&run).config().display().to_string()])
         .args(["--id", "0"])
         .env(protocol::transport::IPC_DIR_ENV, &ipc)
         .output()
@@ -553,7 +549,7 @@ fn another_user_can_neither_read_nor_inject_into_nor_block_a_run() {
         std::fs::read_to_string(&log).unwrap_or_default()
     );
     let last = metrics(&run).last().cloned().unwrap();
-    assert_eq!(last["final"], true, "{last}");
+    assert!(last.is_final, "{last:?}");
     assert_clean(&run);
     assert!(
         !Path::new(&ipc).exists(),

@@ -1,6 +1,9 @@
 //! Helpers for the process-level tests: they start the real binaries.
 #![allow(dead_code)]
 
+pub use actor::evaluate::Evaluation;
+pub use hindsight::outputs::{MetricsLine, Outcome, Summary};
+pub use protocol::run_folder::RunFolder;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -85,35 +88,35 @@ pub fn wait_timeout(child: &mut Child, limit: Duration) -> Option<std::process::
     None
 }
 
-pub fn metrics(run_dir: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(run_dir.join("metrics.jsonl"))
-        .unwrap_or_default()
-        .lines()
-        .filter(|l| !l.trim().is_empty())
-        .map(|l| serde_json::from_str(l).expect("metrics lines are JSON"))
-        .collect()
+/// The run's metrics lines so far (none before the first).
+pub fn metrics(run_dir: &Path) -> Vec<MetricsLine> {
+    let path = RunFolder(run_dir).metrics();
+    if !path.exists() {
+        return Vec::new();
+    }
+    hindsight::outputs::read_metrics(&path).expect("metrics lines")
 }
 
 /// A run writes each epoch once, in order: a final report never repeats
 /// the last epoch's line.
-pub fn assert_one_line_per_epoch(lines: &[serde_json::Value]) {
-    let epochs: Vec<u64> = lines.iter().map(|l| l["epoch"].as_u64().unwrap()).collect();
+pub fn assert_one_line_per_epoch(lines: &[MetricsLine]) {
+    let epochs: Vec<u64> = lines.iter().map(|l| l.epoch).collect();
     assert!(
         epochs.windows(2).all(|w| w[0] < w[1]),
         "epochs not strictly increasing: {epochs:?}"
     );
-    let finals = lines.iter().filter(|l| l["final"] == true).count();
+    let finals = lines.iter().filter(|l| l.is_final).count();
     assert_eq!(finals, 1, "one final line, the last: {epochs:?}");
 }
 
 pub fn config(run_dir: &Path) -> protocol::RunConfig {
     let text =
-        std::fs::read_to_string(run_dir.join("config.toml")).expect("run folder has config.toml");
+        std::fs::read_to_string(RunFolder(run_dir).config()).expect("run folder has config.toml");
     protocol::RunConfig::from_toml_str(&text, &[]).expect("resolved config is valid")
 }
 
 pub fn pid_of(run_dir: &Path, role: &str) -> i32 {
-    std::fs::read_to_string(run_dir.join("pids").join(role))
+    std::fs::read_to_string(RunFolder(run_dir).pid(role))
         .expect("pid file")
         .trim()
         .parse()
@@ -135,7 +138,10 @@ pub fn alive(pid: i32) -> bool {
 
 /// Every process the run started is gone, and its domain left nothing in /dev/shm.
 pub fn assert_clean(run_dir: &Path) {
-    for e in std::fs::read_dir(run_dir.join("pids")).unwrap().flatten() {
+    for e in std::fs::read_dir(RunFolder(run_dir).pids())
+        .unwrap()
+        .flatten()
+    {
         let pid: i32 = std::fs::read_to_string(e.path())
             .unwrap()
             .trim()
@@ -165,18 +171,13 @@ pub fn wait_for_lines(run_dir: &Path, n: usize, limit: Duration) -> bool {
 
 /// A finished run's headline figure: mean test success of its last epochs.
 pub fn final_success(run_dir: &Path) -> f64 {
-    let text = std::fs::read_to_string(run_dir.join("summary.json")).expect("summary.json");
-    let s: serde_json::Value = serde_json::from_str(&text).expect("summary is JSON");
-    s["final_test_success"]
-        .as_f64()
-        .unwrap_or_else(|| panic!("summary has no final_test_success: {s}"))
+    let s = summary(run_dir);
+    s.final_test_success
+        .unwrap_or_else(|| panic!("summary has no final_test_success: {s:?}"))
 }
 
-pub fn best_success(lines: &[serde_json::Value]) -> f64 {
-    lines
-        .iter()
-        .map(|l| l["test_success"].as_f64().unwrap())
-        .fold(0.0, f64::max)
+pub fn best_success(lines: &[MetricsLine]) -> f64 {
+    lines.iter().map(|l| l.test_success).fold(0.0, f64::max)
 }
 
 /// SIGKILLs the run's process `role` and waits for the launcher to start
@@ -203,7 +204,7 @@ pub fn evaluate(
     run_dir: &std::path::Path,
     episodes: usize,
     checkpoint: Option<&std::path::Path>,
-) -> serde_json::Value {
+) -> Evaluation {
     let mut cmd = std::process::Command::new(bin_dir().join("hindsight"));
     cmd.args(["evaluate", "--episodes", &episodes.to_string(), "--run-dir"])
         .arg(run_dir);
@@ -247,7 +248,7 @@ pub fn interrupted_run_holding(
     let total = format!("run.total_env_steps={budget}");
     let every = format!("replay.snapshot_every_s={snapshot_every_s}");
     let mut child = launch(run_dir, "bitflip15", &[total.as_str(), every.as_str()]);
-    let checkpoints = run_dir.join("checkpoints");
+    let checkpoints = RunFolder(run_dir).checkpoints();
     let saved = |name: &str| checkpoints.join(name).exists();
     let t = Instant::now();
     while !(saved("replay.safetensors")
@@ -319,9 +320,13 @@ pub fn assert_all_exit(pids: &[i32]) {
 }
 
 /// A finished (or stopped) run's `summary.json`.
-pub fn summary(run_dir: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(run_dir.join("summary.json")).expect("summary.json");
-    serde_json::from_str(&text).expect("summary is JSON")
+pub fn summary(run_dir: &Path) -> Summary {
+    hindsight::outputs::read_json(&RunFolder(run_dir).summary()).expect("summary.json")
+}
+
+/// An actor host's `summary.json` (`hindsight join`).
+pub fn host_summary(run_dir: &Path) -> hindsight::outputs::HostSummary {
+    hindsight::outputs::read_json(&RunFolder(run_dir).summary()).expect("summary.json")
 }
 
 /// The test virtual environment's Python (TensorBoard, Gymnasium,

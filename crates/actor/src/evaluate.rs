@@ -6,11 +6,11 @@
 
 use anyhow::{Result, bail};
 use protocol::config::EnvKind;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Successes among some episodes, with a 95 % interval for the rate.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Share {
     pub episodes: usize,
     pub successes: usize,
@@ -42,7 +42,7 @@ impl Share {
     }
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Evaluation {
     /// The task's name, or a Gymnasium run's env id.
     pub task: String,
@@ -56,7 +56,7 @@ pub struct Evaluation {
     pub by_goal_distance: Option<Vec<DistanceBin>>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct DistanceBin {
     pub from_m: f64,
     pub to_m: f64,
