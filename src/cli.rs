@@ -1,7 +1,8 @@
 //! The `hindsight` command line: each subcommand's flags, turned into the
 //! options of the library function that does the work.
 
-use crate::{Outcome, compare, sweep};
+use crate::Outcome;
+use crate::tools::{compare, sweep};
 use clap::{Parser, Subcommand};
 use protocol::run_folder::RunFolder;
 use std::path::{Path, PathBuf};
@@ -69,7 +70,6 @@ enum Cmd {
     /// beside each `metrics.jsonl` under DIR. A launch writes its own as it goes.
     Tensorboard(TensorboardArgs),
 }
-
 
 #[derive(clap::Args)]
 struct LaunchArgs {
@@ -323,11 +323,13 @@ pub fn main() -> ExitCode {
         Cmd::Soak(a) => outcome(soak_cmd(a)),
         Cmd::BitsFigure(a) => outcome(bits_figure(a)),
         Cmd::Bench(a) => report(bench(a)),
-        Cmd::BenchListen(a) => report(crate::bench::listen(a.run_id, a.count)),
+        Cmd::BenchListen(a) => report(crate::tools::bench::listen(a.run_id, a.count)),
         Cmd::Render(a) => report(render(a)),
         Cmd::Animate(a) => report(animate(a)),
         Cmd::Evaluate(a) => {
-            let ck = a.checkpoint.unwrap_or_else(|| RunFolder(&a.run_dir).final_policy());
+            let ck = a
+                .checkpoint
+                .unwrap_or_else(|| RunFolder(&a.run_dir).final_policy());
             report(evaluate(&RunFolder(&a.run_dir).config(), &ck, a.episodes))
         }
         Cmd::Tensorboard(a) => report(tensorboard(&a.dir)),
@@ -364,7 +366,7 @@ fn join(a: JoinArgs) -> anyhow::Result<Outcome> {
             "--token: the run's join token is needed (the head printed it; or set HINDSIGHT_TOKEN)"
         );
     };
-    crate::join::join(&crate::join::JoinOptions {
+    crate::run::join::join(&crate::run::join::JoinOptions {
         head: a.head,
         token,
         cert_sha256: a.cert_sha256,
@@ -439,7 +441,7 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
         .ok()
         .and_then(|p| p.parent().map(|p| p.to_path_buf()))
         .unwrap_or_default();
-    crate::bench::run(&crate::bench::BenchOptions {
+    crate::tools::bench::run(&crate::tools::bench::BenchOptions {
         seconds: a.seconds,
         subscribers: a.subscribers,
         bin_dir,
@@ -447,7 +449,9 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
 }
 
 fn render(a: RenderArgs) -> anyhow::Result<()> {
-    let ck = a.checkpoint.unwrap_or_else(|| RunFolder(&a.run_dir).final_policy());
+    let ck = a
+        .checkpoint
+        .unwrap_or_else(|| RunFolder(&a.run_dir).final_policy());
     let config = RunFolder(&a.run_dir).config();
     let ok = actor::render::render_policy(&config, &ck, a.seed, a.columns, &a.out)?;
     let said = if ok { "success" } else { "no success" };
@@ -456,7 +460,9 @@ fn render(a: RenderArgs) -> anyhow::Result<()> {
 }
 
 fn animate(a: AnimateArgs) -> anyhow::Result<()> {
-    let ck = a.checkpoint.unwrap_or_else(|| RunFolder(&a.run_dir).final_policy());
+    let ck = a
+        .checkpoint
+        .unwrap_or_else(|| RunFolder(&a.run_dir).final_policy());
     let config = RunFolder(&a.run_dir).config();
     let won = actor::render::animate_policy(&config, &ck, a.episodes, &a.out)?;
     let n = won.iter().filter(|w| **w).count();
@@ -469,7 +475,7 @@ fn animate(a: AnimateArgs) -> anyhow::Result<()> {
 }
 
 fn tensorboard(dir: &Path) -> anyhow::Result<()> {
-    let files = crate::tensorboard::from_metrics(dir)?;
+    let files = crate::run::tensorboard::from_metrics(dir)?;
     for f in &files {
         println!("{}", f.display());
     }
@@ -501,7 +507,7 @@ fn soak_cmd(a: SoakArgs) -> anyhow::Result<Outcome> {
         None => crate::default_bin_dir()?,
     };
     let minutes = |m: f64| std::time::Duration::from_secs_f64(m.max(0.0) * 60.0);
-    let r = crate::soak::soak(&crate::soak::SoakOptions {
+    let r = crate::tools::soak::soak(&crate::tools::soak::SoakOptions {
         preset: a.preset,
         overrides: a.set,
         run_dir: a.run_dir,
@@ -547,7 +553,7 @@ fn report(r: anyhow::Result<()>) -> ExitCode {
 fn evaluate(config: &Path, checkpoint: &Path, episodes: usize) -> anyhow::Result<()> {
     let cfg = actor::trained::run_config(config)?;
     if cfg.env.kind == protocol::config::EnvKind::Gymnasium {
-        return crate::gymnasium::evaluate(&cfg, config, checkpoint, episodes);
+        return crate::run::gymnasium::evaluate(&cfg, config, checkpoint, episodes);
     }
     let e = actor::evaluate::evaluate_policy(config, checkpoint, episodes)?;
     println!("{}", serde_json::to_string_pretty(&e)?);

@@ -13,7 +13,7 @@
 //!   about the method than about the data;
 //! - a median over seeds of "steps to solve" only when every seed solved.
 
-use crate::metrics::Evaluation;
+use crate::outputs::Evaluation;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 

@@ -50,7 +50,7 @@ fn start_replay(bin_dir: &Path, bits: usize, id: u64) -> Result<Child> {
     for s in &sets {
         cmd.arg("--set").arg(s);
     }
-    crate::supervisor::dies_with_parent(&mut cmd, libc::SIGKILL);
+    crate::run::supervisor::dies_with_parent(&mut cmd, libc::SIGKILL);
     cmd.spawn().context("start replay")
 }
 
@@ -207,7 +207,7 @@ fn policy_bench(o: &BenchOptions, n: usize, n_weights: usize) -> Result<(f64, f6
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::null());
-        crate::supervisor::dies_with_parent(&mut listener, libc::SIGKILL);
+        crate::run::supervisor::dies_with_parent(&mut listener, libc::SIGKILL);
         kids.push(listener.spawn()?);
     }
     domain.sleep(Duration::from_millis(500));

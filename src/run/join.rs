@@ -5,7 +5,8 @@
 //! when its actors have the run's final policy.
 
 use crate::Outcome;
-use crate::supervisor::{self, LinkArgs, MAX_RESTARTS, Proc, Role, Spawner};
+use crate::run::restart::{MAX_RESTARTS, Proc, said_done};
+use crate::run::supervisor::{self, LinkArgs, Role, Spawner};
 use anyhow::{Context, Result, bail};
 use protocol::run_folder::{CONFIG, RunFolder, SUMMARY};
 use protocol::transport::{self, Domain};
@@ -40,7 +41,7 @@ fn host_id(run_dir: &Path) -> Result<String> {
     {
         return Ok(id.trim().to_string());
     }
-    let id = format!("{:016x}", crate::random_run_id());
+    let id = format!("{:016x}", crate::run::random_run_id());
     protocol::tensorfile::write_atomic(&path, id.as_bytes())?;
     Ok(id)
 }
@@ -91,7 +92,7 @@ impl Host {
                 continue;
             };
             p.child = None;
-            if supervisor::said_done(&status) && matches!(r, Role::Actor(_)) {
+            if said_done(&status) && matches!(r, Role::Actor(_)) {
                 p.done_early = true;
                 continue;
             }
@@ -172,10 +173,10 @@ fn join_in(o: &JoinOptions) -> Result<Outcome> {
             d.trim_end_matches('_')
         );
     }
-    let run_dir = o
-        .run_dir
-        .clone()
-        .unwrap_or_else(|| o.runs_root.join(format!("join-{}", crate::timestamp())));
+    let run_dir = o.run_dir.clone().unwrap_or_else(|| {
+        o.runs_root
+            .join(format!("join-{}", crate::run::timestamp()))
+    });
     std::fs::create_dir_all(RunFolder(&run_dir).logs())?;
     std::fs::create_dir_all(RunFolder(&run_dir).pids())?;
     let bin_dir = match &o.bin_dir {
@@ -202,7 +203,7 @@ fn join_in(o: &JoinOptions) -> Result<Outcome> {
             config: config.clone(),
             learner_threads: 1,
             // A host started again draws episodes its earlier start did not.
-            incarnation_base: (crate::random_run_id() as u32)
+            incarnation_base: (crate::run::random_run_id() as u32)
                 & !(supervisor::INCARNATIONS_PER_LAUNCH - 1),
             link: Some(LinkArgs {
                 args: [

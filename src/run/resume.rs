@@ -14,7 +14,7 @@ use protocol::transport;
 use std::path::Path;
 
 use crate::outputs::{LaunchRecord, MetricsLine, Outcome, Summary};
-use crate::supervisor::Earlier;
+use crate::run::supervisor::Earlier;
 
 /// The settings a resumed run may change: its budget, to go on further.
 const RESUMABLE_KEYS: [&str; 1] = ["run.total_env_steps"];

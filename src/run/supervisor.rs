@@ -2,8 +2,10 @@
 //! (with a growing delay), notices a run that makes no progress, turns
 //! stats into metrics lines, and stops everything however the run ends.
 
-use crate::metrics::Aggregator;
-use crate::{Outcome, curve};
+use crate::Outcome;
+use crate::run::curve;
+use crate::run::metrics::Aggregator;
+use crate::run::restart::{MAX_RESTARTS, Proc, said_done};
 use anyhow::{Context, Result};
 use protocol::RunConfig;
 use protocol::run_folder::{CURVE, METRICS, RunFolder, SUMMARY};
@@ -18,13 +20,6 @@ use std::time::{Duration, Instant};
 
 type Stats = protocol::transport::Subscriber<protocol::StatsMsg>;
 
-/// Restarts of one process before the run is given up.
-pub(crate) const MAX_RESTARTS: u32 = 20;
-/// First restart delay; it doubles with every failure in a row, up to MAX_DELAY.
-const FIRST_DELAY: Duration = Duration::from_millis(250);
-const MAX_DELAY: Duration = Duration::from_secs(30);
-/// A process that lived this long before it died starts a fresh series of delays.
-const HEALTHY: Duration = Duration::from_secs(60);
 /// How long a process that exits 0 ("done") before the run has ended may
 /// wait for the learner's final word before that exit counts as a crash.
 const DONE_GRACE: Duration = Duration::from_secs(30);
@@ -76,49 +71,6 @@ impl Role {
             Role::Evaluator => "evaluator".into(),
             Role::Link => "link".into(),
         }
-    }
-}
-
-pub(crate) struct Proc {
-    pub child: Option<Child>,
-    /// Restarts over the whole run.
-    pub restarts: u32,
-    /// Failures in a row, for the restart delay.
-    pub in_a_row: u32,
-    pub started: Instant,
-    /// When a restart is due (after its back-off delay).
-    pub restart_at: Option<Instant>,
-    /// It exited 0 before the run ended (restarted unless the run ends soon).
-    pub done_early: bool,
-}
-
-impl Proc {
-    /// A process just started, with its restart counts so far.
-    pub(crate) fn started(child: Child, restarts: u32, in_a_row: u32) -> Proc {
-        Proc {
-            child: Some(child),
-            restarts,
-            in_a_row,
-            started: Instant::now(),
-            restart_at: None,
-            done_early: false,
-        }
-    }
-
-    /// Books a failed exit: schedules the restart after its back-off and
-    /// returns the delay, or None when it has failed MAX_RESTARTS times in a
-    /// row. A process that lived HEALTHY or longer starts a fresh series.
-    pub(crate) fn crashed(&mut self) -> Option<Duration> {
-        if self.started.elapsed() >= HEALTHY {
-            self.in_a_row = 0;
-        }
-        if self.in_a_row >= MAX_RESTARTS {
-            return None;
-        }
-        self.in_a_row += 1;
-        let delay = backoff(self.in_a_row);
-        self.restart_at = Some(Instant::now() + delay);
-        Some(delay)
     }
 }
 
@@ -397,18 +349,6 @@ pub(crate) fn stop_all(procs: &mut HashMap<Role, Proc>) {
     }
 }
 
-/// Delay before restart number `n` in a row (1-based).
-fn backoff(n: u32) -> Duration {
-    let d = FIRST_DELAY.saturating_mul(1u32 << n.saturating_sub(1).min(16));
-    d.min(MAX_DELAY)
-}
-
-/// How a child's exit is read: 0 means it says its work is done; every
-/// process exits 130 when a signal stopped it, and non-zero on failure.
-pub(crate) fn said_done(s: &ExitStatus) -> bool {
-    s.success()
-}
-
 struct Supervisor<'a> {
     cfg: &'a RunConfig,
     run_dir: &'a Path,
@@ -419,7 +359,7 @@ struct Supervisor<'a> {
     metrics: File,
     /// The same lines as TensorBoard scalars; None once it cannot be
     /// written (a view of the metrics must not end a run).
-    tensorboard: Option<crate::tensorboard::EventWriter>,
+    tensorboard: Option<crate::run::tensorboard::EventWriter>,
     curve: Vec<(f64, f64, Option<f64>)>,
     quiet: bool,
     learner_done: Option<Instant>,
@@ -428,7 +368,7 @@ struct Supervisor<'a> {
     finished_at: Option<Instant>,
     /// With actors behind a link only: a local actor takes the final
     /// snapshot from the learner itself.
-    relay: Option<crate::relay::FinalRelay>,
+    relay: Option<crate::run::relay::FinalRelay>,
     /// The run's progress (env steps the replay took in) and when it last moved.
     progress: (f64, Instant),
     /// Foreign processes already told to leave the run's domain.
@@ -837,8 +777,8 @@ pub(crate) fn supervise(
             .create(true)
             .append(true)
             .open(run_dir.join(METRICS))?,
-        tensorboard: crate::tensorboard::EventWriter::create(
-            &run_dir.join(crate::tensorboard::DIR),
+        tensorboard: crate::run::tensorboard::EventWriter::create(
+            &run_dir.join(crate::run::tensorboard::DIR),
         )
         .inspect_err(|e| tracing::warn!("no TensorBoard events for this launch: {e:#}"))
         .ok(),
@@ -851,7 +791,7 @@ pub(crate) fn supervise(
         learner_done: None,
         finished_at: None,
         relay: (local_actors < cfg.run.actors)
-            .then(|| crate::relay::FinalRelay::new(&domain, cfg))
+            .then(|| crate::run::relay::FinalRelay::new(&domain, cfg))
             .transpose()?,
         progress: (0.0, Instant::now()),
         stopped_foreign: Default::default(),
@@ -881,43 +821,4 @@ pub(crate) fn supervise(
     let outcome = run?;
     finished?;
     Ok(outcome)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn exited(lived: Duration) -> Proc {
-        Proc {
-            child: None,
-            restarts: 0,
-            in_a_row: 0,
-            started: Instant::now() - lived,
-            restart_at: None,
-            done_early: false,
-        }
-    }
-
-    #[test]
-    fn crashes_in_a_row_back_off_and_give_up_at_the_limit() {
-        let mut p = exited(Duration::ZERO);
-        let mut delays = Vec::new();
-        while let Some(d) = p.crashed() {
-            delays.push(d);
-            assert!(p.restart_at.is_some());
-        }
-        assert_eq!(delays.len(), MAX_RESTARTS as usize);
-        assert_eq!(delays[0], FIRST_DELAY);
-        assert_eq!(delays[1], FIRST_DELAY * 2);
-        assert!(delays.windows(2).all(|w| w[1] >= w[0]));
-        assert_eq!(*delays.last().unwrap(), MAX_DELAY);
-    }
-
-    #[test]
-    fn a_process_that_lived_long_enough_starts_a_fresh_series() {
-        let mut p = exited(HEALTHY);
-        p.in_a_row = MAX_RESTARTS;
-        assert_eq!(p.crashed(), Some(FIRST_DELAY));
-        assert_eq!(p.in_a_row, 1);
-    }
 }

@@ -6,9 +6,9 @@
 //! `results.md` and `curve.png` (mean test success with a band across
 //! seeds, one line per configuration).
 
-use crate::curve::{describe, unshown};
-use crate::metrics::Evaluation;
+use crate::outputs::Evaluation;
 use crate::outputs::{MetricsLine, Summary, read_json};
+use crate::run::curve::{describe, unshown};
 use crate::stats::{
     FINAL_EPOCHS, OverSeeds, SMOOTHING, SOLVED, median_if_all, one_per_epoch, range, thousands,
 };

@@ -99,7 +99,7 @@ pub fn soak(o: &SoakOptions) -> Result<SoakReport> {
         cmd.arg("--set").arg(s);
     }
     // Stopping the soak (Ctrl-C, SIGTERM, a crash) stops its run too.
-    crate::supervisor::dies_with_parent(&mut cmd, libc::SIGTERM);
+    crate::run::supervisor::dies_with_parent(&mut cmd, libc::SIGTERM);
     let mut launcher = cmd.spawn().context("cannot start the launcher")?;
     let mut rng = SmallRng::seed_from_u64(o.seed);
     let start = Instant::now();

@@ -7,7 +7,7 @@ use protocol::{
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::time::Instant;
 
-pub use crate::outputs::{Evaluation, RESTART_KINDS};
+use crate::outputs::{Evaluation, RESTART_KINDS};
 use crate::outputs::{MetricsLine, Outcome, RejectedBy, RemoteFigures, Restarts, Summary};
 use crate::stats::{FINAL_EPOCHS, final_test_success, one_per_epoch, solved_at};
 

@@ -3,9 +3,9 @@
 //! reference implementation wrote with the same keys), with a table of
 //! their headline figures beside it.
 
-use crate::metrics::Evaluation;
+use crate::outputs::Evaluation;
 use crate::stats::mean;
-use crate::sweep::{
+use crate::tools::sweep::{
     Aggregate, EVALUATE, RunResult, read_evaluations, read_final_policy, seed_lines,
     seed_lines_caption, table_header, table_legend,
 };
