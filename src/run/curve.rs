@@ -7,6 +7,11 @@ use protocol::RunConfig;
 use protocol::config::{EnvKind, HerStrategy};
 use std::path::Path;
 
+/// A metrics line's point on the curve: (env steps, test success, train success).
+pub fn point(l: &crate::outputs::MetricsLine) -> (f64, f64, Option<f64>) {
+    (l.env_steps as f64, l.test_success, l.train_success)
+}
+
 /// "push, HER future (k = 4)" or "bitflip n = 15, no HER": what a run trains.
 pub fn describe(cfg: &RunConfig) -> String {
     let task = match cfg.env.kind {

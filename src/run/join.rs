@@ -158,15 +158,7 @@ pub fn join(o: &JoinOptions) -> Result<Outcome> {
 }
 
 fn join_in(o: &JoinOptions) -> Result<Outcome> {
-    protocol::hosts::check_endpoint("--head", &o.head, o.cert_sha256.is_none())?;
-    protocol::hosts::check_token(&o.token).context("--token")?;
-    match &o.cert_sha256 {
-        Some(fp) => protocol::hosts::check_fingerprint(fp)?,
-        None => eprintln!("{}", protocol::hosts::PLAIN_TCP_WARNING),
-    }
-    if o.actors == 0 {
-        bail!("--actors 0: an actor host runs at least one actor");
-    }
+    let bin_dir = checked(o)?;
     for d in transport::remove_stale_domains() {
         eprintln!(
             "removed the shared memory of a dead run ({})",
@@ -179,18 +171,6 @@ fn join_in(o: &JoinOptions) -> Result<Outcome> {
     });
     std::fs::create_dir_all(RunFolder(&run_dir).logs())?;
     std::fs::create_dir_all(RunFolder(&run_dir).pids())?;
-    let bin_dir = match &o.bin_dir {
-        Some(d) => d.clone(),
-        None => crate::default_bin_dir()?,
-    };
-    for b in ["actor", "link"] {
-        if !bin_dir.join(b).is_file() {
-            bail!(
-                "{} is missing: build first with `cargo build --release -p hindsight-actor -p hindsight-link`",
-                bin_dir.join(b).display()
-            );
-        }
-    }
     let token_file = run_dir.join(crate::TOKEN_FILE);
     protocol::hosts::write_secret(&token_file, &o.token)?;
     let config = run_dir.join(CONFIG);
@@ -206,25 +186,7 @@ fn join_in(o: &JoinOptions) -> Result<Outcome> {
             incarnation_base: (crate::run::random_run_id() as u32)
                 & !(supervisor::INCARNATIONS_PER_LAUNCH - 1),
             link: Some(LinkArgs {
-                args: [
-                    "--head".into(),
-                    o.head.clone(),
-                    "--token-file".into(),
-                    token_file.display().to_string(),
-                ]
-                .into_iter()
-                .chain([
-                    "--actor-ids".to_string(),
-                    format!("{}..{}", o.first_actor, o.first_actor + o.actors),
-                    "--host-id".to_string(),
-                    host_id(&run_dir)?,
-                ])
-                .chain(match &o.cert_sha256 {
-                    Some(fp) => ["--cert-sha256".to_string(), fp.clone()],
-                    None => ["--plain-tcp".to_string(), String::new()],
-                })
-                .filter(|a| !a.is_empty())
-                .collect(),
+                args: link_args(o, &token_file, &run_dir)?,
                 actors_remote: true,
             }),
             keys: supervisor::RunKeys {
@@ -258,6 +220,52 @@ fn join_in(o: &JoinOptions) -> Result<Outcome> {
         println!("actor host {:?}: {}", outcome, run_dir.display());
     }
     result
+}
+
+/// The options checked before anything starts; the folder of the binaries.
+fn checked(o: &JoinOptions) -> Result<PathBuf> {
+    protocol::hosts::check_endpoint("--head", &o.head, o.cert_sha256.is_none())?;
+    protocol::hosts::check_token(&o.token).context("--token")?;
+    match &o.cert_sha256 {
+        Some(fp) => protocol::hosts::check_fingerprint(fp)?,
+        None => eprintln!("{}", protocol::hosts::PLAIN_TCP_WARNING),
+    }
+    if o.actors == 0 {
+        bail!("--actors 0: an actor host runs at least one actor");
+    }
+    let bin_dir = match &o.bin_dir {
+        Some(d) => d.clone(),
+        None => crate::default_bin_dir()?,
+    };
+    for b in ["actor", "link"] {
+        if !bin_dir.join(b).is_file() {
+            bail!(
+                "{} is missing: build first with `cargo build --release -p hindsight-actor -p hindsight-link`",
+                bin_dir.join(b).display()
+            );
+        }
+    }
+    Ok(bin_dir)
+}
+
+/// The link's flags: the head, the token, this host's actor ids and id,
+/// and how the head is authenticated.
+fn link_args(o: &JoinOptions, token_file: &Path, run_dir: &Path) -> Result<Vec<String>> {
+    let mut args = vec![
+        "--head".to_string(),
+        o.head.clone(),
+        "--token-file".into(),
+        token_file.display().to_string(),
+        "--actor-ids".into(),
+        format!("{}..{}", o.first_actor, o.first_actor + o.actors),
+        "--host-id".into(),
+        host_id(run_dir)?,
+    ];
+    match &o.cert_sha256 {
+        Some(fp) => args.extend(["--cert-sha256".to_string(), fp.clone()]),
+        None => args.push("--plain-tcp".into()),
+    }
+    Ok(args)
 }
 
 /// Waits until the link has the head's configuration of the run (it
@@ -326,8 +334,7 @@ fn run_actors(
     run_dir: &Path,
 ) -> Result<Outcome> {
     // A gymnasium run's actors step its env under this host's Python.
-    host.spawner.python =
-        (cfg.env.kind == protocol::config::EnvKind::Gymnasium).then(|| cfg.env.python.clone());
+    host.spawner.python = supervisor::actor_python(cfg);
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "launcher")?;
     refuse_the_heads_machine(host, cfg)?;
     let stats = domain.stats_subscriber()?;
@@ -347,7 +354,7 @@ fn run_actors(
     }
     // This host's actors' newest counters, per (id, pid). The head's
     // processes' stats come over the link too; they are the head's to count.
-    let mut latest: HashMap<(u32, u32), (u64, ActorStats)> = HashMap::new();
+    let mut latest = Latest::new();
     let mut last_report = Instant::now();
     // The head's processes' stats come over the link: word that it is there.
     let mut head_heard = Instant::now();
@@ -356,21 +363,8 @@ fn run_actors(
         if !domain.sleep(Duration::from_millis(100)) {
             break Outcome::Interrupted;
         }
-        for _ in 0..4096 {
-            let Ok(Some(s)) = stats.receive() else { break };
-            let m = s.payload();
-            if protocol::validate_stats(m, cfg.run.run_id).is_err() {
-                continue;
-            }
-            let ours = m.source == Source::Actor as u32 && ids.contains(&m.source_id);
-            if !ours {
-                head_heard = Instant::now();
-                continue;
-            }
-            let e = latest.entry((m.source_id, m.pid)).or_default();
-            if m.seq > e.0 {
-                *e = (m.seq, ActorStats::decode(&m.values));
-            }
+        if take_stats(&stats, cfg.run.run_id, &ids, &mut latest) {
+            head_heard = Instant::now();
         }
         host.check()?;
         if host.actors_done() {
@@ -390,10 +384,54 @@ fn run_actors(
             println!("{}", report(&latest));
         }
     };
+    let restarts = host.procs.values().map(|p| p.restarts).sum::<u32>();
+    let summary = host_summary(outcome, cfg.run.run_id, &ids, &latest, restarts);
+    crate::outputs::write_json(&run_dir.join(SUMMARY), &summary)?;
+    Ok(outcome)
+}
+
+/// This host's actors' newest counters, per (id, pid), from the stats
+/// waiting: whether any came from the head's processes (over the link).
+fn take_stats(
+    stats: &protocol::transport::Subscriber<protocol::StatsMsg>,
+    run_id: u64,
+    ids: &std::ops::Range<u32>,
+    latest: &mut Latest,
+) -> bool {
+    let mut head_heard = false;
+    for _ in 0..4096 {
+        let Ok(Some(s)) = stats.receive() else { break };
+        let m = s.payload();
+        if protocol::validate_stats(m, run_id).is_err() {
+            continue;
+        }
+        let ours = m.source == Source::Actor as u32 && ids.contains(&m.source_id);
+        if !ours {
+            head_heard = true;
+            continue;
+        }
+        let e = latest.entry((m.source_id, m.pid)).or_default();
+        if m.seq > e.0 {
+            *e = (m.seq, ActorStats::decode(&m.values));
+        }
+    }
+    head_heard
+}
+
+/// Per (actor id, pid): the newest stats' sequence number and counters.
+type Latest = HashMap<(u32, u32), (u64, ActorStats)>;
+
+fn host_summary(
+    outcome: Outcome,
+    run_id: u64,
+    ids: &std::ops::Range<u32>,
+    latest: &Latest,
+    restarts: u32,
+) -> crate::outputs::HostSummary {
     let sum = |f: &dyn Fn(&ActorStats) -> u64| latest.values().map(|(_, a)| f(a)).sum::<u64>();
-    let summary = crate::outputs::HostSummary {
+    crate::outputs::HostSummary {
         outcome,
-        run_id: cfg.run.run_id,
+        run_id,
         actors: [ids.start, ids.end],
         env_steps: sum(&|a| a.env_steps),
         episodes: sum(&|a| a.episodes),
@@ -401,14 +439,12 @@ fn run_actors(
         resent_episodes: sum(&|a| a.resent),
         unacked_episodes: sum(&|a| a.unacked),
         rejected: sum(&|a| a.rejected),
-        restarts: host.procs.values().map(|p| p.restarts).sum::<u32>(),
-    };
-    crate::outputs::write_json(&run_dir.join(SUMMARY), &summary)?;
-    Ok(outcome)
+        restarts,
+    }
 }
 
 /// One line on how this host's actors stand.
-fn report(latest: &HashMap<(u32, u32), (u64, ActorStats)>) -> String {
+fn report(latest: &Latest) -> String {
     let a = latest.values().map(|(_, a)| a);
     let (mut steps, mut published, mut unacked, mut resent) = (0, 0, 0, 0);
     let mut version = u64::MAX;

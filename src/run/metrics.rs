@@ -350,40 +350,8 @@ impl Aggregator {
 
     /// Records one message; returns a metrics line when it is an evaluation report.
     pub fn take(&mut self, m: &StatsMsg) -> Option<Line> {
-        let src = match protocol::validate_stats(m, self.run_id) {
-            Ok(s) => s,
-            Err(r) => {
-                self.rejects.record("stats message", r);
-                return None;
-            }
-        };
-        if let Some(keys) = &self.stats_keys
-            && !keys
-                .get(&(m.source, m.source_id))
-                .is_some_and(|k| protocol::auth::is_tagged(m, &[], k))
-        {
-            self.rejects
-                .record("stats message", protocol::Reject::Unauthenticated);
-            return None;
-        }
+        let src = self.admit(m)?;
         let key = (m.source, m.source_id, m.pid);
-        if !self.allowed.contains(&key)
-            && src == Source::Actor
-            && self.remote.contains(&m.source_id)
-        {
-            // An actor on another host, new to us or restarted there.
-            if self.started.contains_key(&(m.source, m.source_id)) {
-                self.count_restart("actor");
-            }
-            self.started(src, m.source_id, m.pid);
-        }
-        if !self.allowed.contains(&key) {
-            // Not a process this launcher started: its numbers do not count,
-            // and the table stays bounded by what the launcher started.
-            self.rejects
-                .record("stats message", protocol::Reject::Identity);
-            return None;
-        }
         if self.latest.get(&key).is_some_and(|old| old.seq >= m.seq) {
             return None;
         }
@@ -419,24 +387,70 @@ impl Aggregator {
         }
         self.latest.insert(key, *m);
         self.newest.insert((m.source, m.source_id), m.pid);
-        let counter = match src {
-            Source::Actor => Some(ActorStats::decode(&m.values).env_steps as f64),
-            Source::Learner => Some(LearnerStats::decode(&m.values).updates as f64),
-            Source::Replay => Some(ReplayStats::decode(&m.values).inserted_transitions as f64),
-            _ => None,
-        };
-        if let Some(c) = counter {
-            let now = Instant::now();
-            let e = self
-                .progress
-                .entry((m.source, m.source_id))
-                .or_insert((c, now, now));
-            if c != e.0 {
-                (e.0, e.1) = (c, now);
-            }
-            e.2 = now;
-        }
+        self.note_progress(src, m);
         eval.map(|e| self.line(&e))
+    }
+
+    /// The source of a message that counts: valid, tagged with the key of
+    /// the process it names, from a process this launcher started (or a
+    /// remote actor, new or restarted there). Anything else is refused,
+    /// counted by reason.
+    fn admit(&mut self, m: &StatsMsg) -> Option<Source> {
+        let src = match protocol::validate_stats(m, self.run_id) {
+            Ok(s) => s,
+            Err(r) => {
+                self.rejects.record("stats message", r);
+                return None;
+            }
+        };
+        if let Some(keys) = &self.stats_keys
+            && !keys
+                .get(&(m.source, m.source_id))
+                .is_some_and(|k| protocol::auth::is_tagged(m, &[], k))
+        {
+            self.rejects
+                .record("stats message", protocol::Reject::Unauthenticated);
+            return None;
+        }
+        let key = (m.source, m.source_id, m.pid);
+        if !self.allowed.contains(&key)
+            && src == Source::Actor
+            && self.remote.contains(&m.source_id)
+        {
+            // An actor on another host, new to us or restarted there.
+            if self.started.contains_key(&(m.source, m.source_id)) {
+                self.count_restart("actor");
+            }
+            self.started(src, m.source_id, m.pid);
+        }
+        if !self.allowed.contains(&key) {
+            // Not a process this launcher started: its numbers do not count,
+            // and the table stays bounded by what the launcher started.
+            self.rejects
+                .record("stats message", protocol::Reject::Identity);
+            return None;
+        }
+        Some(src)
+    }
+
+    /// The watchdog's view: when each process's progress counter last
+    /// moved, and when it last spoke.
+    fn note_progress(&mut self, src: Source, m: &StatsMsg) {
+        let counter = match src {
+            Source::Actor => ActorStats::decode(&m.values).env_steps as f64,
+            Source::Learner => LearnerStats::decode(&m.values).updates as f64,
+            Source::Replay => ReplayStats::decode(&m.values).inserted_transitions as f64,
+            _ => return,
+        };
+        let now = Instant::now();
+        let e = self
+            .progress
+            .entry((m.source, m.source_id))
+            .or_insert((counter, now, now));
+        if counter != e.0 {
+            (e.0, e.1) = (counter, now);
+        }
+        e.2 = now;
     }
 
     /// (steps/s, updates/s, train success) since the last line. Rates come
@@ -608,20 +622,7 @@ impl Aggregator {
             restarts: self.restarts(),
             remote: remote.as_ref().map(|(r, _)| *r),
         };
-        let progress = format!(
-            "epoch {:>4} | env steps {:>9} | test success {:.2} | train {} | {:>7.0} steps/s | {:>6.0} updates/s | policy lag {:.1}{}{}",
-            e.epoch,
-            e.env_steps,
-            test,
-            train_success
-                .map(|t| format!("{t:.2}"))
-                .unwrap_or_else(|| "  - ".into()),
-            steps_per_s,
-            updates_per_s,
-            lag,
-            remote.as_ref().map(|(_, p)| p.as_str()).unwrap_or(""),
-            if final_ { " | final" } else { "" }
-        );
+        let progress = progress(&metrics, remote.as_ref().map_or("", |(_, p)| p.as_str()));
         Line {
             metrics,
             progress,
@@ -698,6 +699,23 @@ impl Aggregator {
             self.start.elapsed().as_secs_f64()
         )
     }
+}
+
+/// The line a launch prints per epoch; `remote`: the remote actors' part.
+fn progress(l: &MetricsLine, remote: &str) -> String {
+    format!(
+        "epoch {:>4} | env steps {:>9} | test success {:.2} | train {} | {:>7.0} steps/s | {:>6.0} updates/s | policy lag {:.1}{remote}{}",
+        l.epoch,
+        l.env_steps,
+        l.test_success,
+        l.train_success
+            .map(|t| format!("{t:.2}"))
+            .unwrap_or_else(|| "  - ".into()),
+        l.steps_per_s,
+        l.updates_per_s,
+        l.policy_lag,
+        if l.is_final { " | final" } else { "" }
+    )
 }
 
 /// The mean of `f` over `actors` (0 with none).

@@ -230,6 +230,54 @@ pub fn launch(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
     result
 }
 
+/// A new run's configuration (its Gymnasium env probed, its algorithm's
+/// settings checked and filled in, fresh ids) and its folder, which must
+/// hold no run.
+fn new_run(opts: &LaunchOptions) -> Result<(RunConfig, PathBuf, supervisor::Earlier)> {
+    let mut cfg = RunConfig::load(&opts.preset, &opts.overrides)?;
+    if cfg.env.kind == protocol::config::EnvKind::Gymnasium && cfg.env.spec.is_none() {
+        // Before anything is written or started: a bad env is refused here.
+        cfg.env.spec = Some(gymnasium::probe(&cfg)?);
+        cfg.validate()
+            .with_context(|| format!("the probed spec of {}", cfg.env.id))?;
+    }
+    // The algorithm, its fit to the env and its settings, defaults
+    // filled in so that config.toml shows all it trains with.
+    algos::check(&mut cfg)?;
+    cfg.run.run_id = random_run_id();
+    // The learner this run's actors take snapshots from (see PolicyHeader).
+    cfg.run.learner_id = random_run_id() | 1;
+    let run_dir = match &opts.run_dir {
+        Some(d) => d.clone(),
+        None => opts
+            .runs_root
+            .join(format!("{}-{}", cfg.run.name, timestamp())),
+    };
+    resume::check_fresh(&run_dir)?;
+    let first = supervisor::Earlier {
+        launch: 0,
+        lines: Vec::new(),
+    };
+    Ok((cfg, run_dir, first))
+}
+
+/// The folder of the run's binaries, each there.
+fn run_bin_dir(opts: &LaunchOptions) -> Result<PathBuf> {
+    let bin_dir = match &opts.bin_dir {
+        Some(d) => d.clone(),
+        None => default_bin_dir()?,
+    };
+    for b in ["replay", "learner", "actor"] {
+        if !bin_dir.join(b).is_file() {
+            bail!(
+                "{} is missing: build first with `cargo build --release`",
+                bin_dir.join(b).display()
+            );
+        }
+    }
+    Ok(bin_dir)
+}
+
 fn launch_in(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
     // A run killed outright (launcher included) could not clean up: do it now.
     for d in transport::remove_stale_domains() {
@@ -246,31 +294,7 @@ fn launch_in(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
         let (cfg, earlier) = resume::resumable(&run_dir, &opts.overrides)?;
         (cfg, run_dir, earlier)
     } else {
-        let mut cfg = RunConfig::load(&opts.preset, &opts.overrides)?;
-        if cfg.env.kind == protocol::config::EnvKind::Gymnasium && cfg.env.spec.is_none() {
-            // Before anything is written or started: a bad env is refused here.
-            cfg.env.spec = Some(gymnasium::probe(&cfg)?);
-            cfg.validate()
-                .with_context(|| format!("the probed spec of {}", cfg.env.id))?;
-        }
-        // The algorithm, its fit to the env and its settings, defaults
-        // filled in so that config.toml shows all it trains with.
-        algos::check(&mut cfg)?;
-        cfg.run.run_id = random_run_id();
-        // The learner this run's actors take snapshots from (see PolicyHeader).
-        cfg.run.learner_id = random_run_id() | 1;
-        let run_dir = match &opts.run_dir {
-            Some(d) => d.clone(),
-            None => opts
-                .runs_root
-                .join(format!("{}-{}", cfg.run.name, timestamp())),
-        };
-        resume::check_fresh(&run_dir)?;
-        let first = supervisor::Earlier {
-            launch: 0,
-            lines: Vec::new(),
-        };
-        (cfg, run_dir, first)
+        new_run(opts)?
     };
     std::fs::create_dir_all(RunFolder(&run_dir).logs())?;
     std::fs::create_dir_all(RunFolder(&run_dir).pids())?;
@@ -282,18 +306,7 @@ fn launch_in(opts: &LaunchOptions) -> Result<(Outcome, PathBuf)> {
     let config_path = run_dir.join(CONFIG);
     protocol::tensorfile::write_atomic(&config_path, cfg.to_toml().as_bytes())?;
     resume::record_launch(&run_dir, &earlier)?;
-    let bin_dir = match &opts.bin_dir {
-        Some(d) => d.clone(),
-        None => default_bin_dir()?,
-    };
-    for b in ["replay", "learner", "actor"] {
-        if !bin_dir.join(b).is_file() {
-            bail!(
-                "{} is missing: build first with `cargo build --release`",
-                bin_dir.join(b).display()
-            );
-        }
-    }
+    let bin_dir = run_bin_dir(opts)?;
     let head = match &opts.head {
         Some(h) => Some(head_link(h, &cfg, &run_dir, &bin_dir)?),
         None => None,

@@ -191,11 +191,15 @@ pub(crate) struct LinkArgs {
 pub(crate) const INCARNATIONS_PER_LAUNCH: u32 = 1 << 20;
 
 impl Spawner {
-    /// `incarnation`: how often this role was restarted before.
-    /// `env_steps_seen`: the replay's last reported count, for a learner.
-    pub(crate) fn spawn(&self, role: Role, incarnation: u32, env_steps_seen: u64) -> Result<Child> {
+    /// The binary that runs `role`, and its flags beyond `--config`.
+    fn program(
+        &self,
+        role: Role,
+        incarnation: u32,
+        env_steps_seen: u64,
+    ) -> (&'static str, Vec<String>) {
         let incarnation = self.incarnation_base.saturating_add(incarnation);
-        let (bin, extra): (&str, Vec<String>) = match role {
+        match role {
             Role::Replay => (
                 "replay",
                 vec![
@@ -232,7 +236,13 @@ impl Spawner {
                     .map(|l| l.args.clone())
                     .unwrap_or_default(),
             ),
-        };
+        }
+    }
+
+    /// Starts `role`. `incarnation`: how often this role was restarted
+    /// before. `env_steps_seen`: the replay's last reported count, for a learner.
+    pub(crate) fn spawn(&self, role: Role, incarnation: u32, env_steps_seen: u64) -> Result<Child> {
+        let (bin, extra) = self.program(role, incarnation, env_steps_seen);
         let exe = self.bin_dir.join(bin);
         let python = self.python.as_ref().filter(|_| bin == "actor");
         let log = OpenOptions::new()
@@ -717,6 +727,54 @@ pub(crate) struct Folders<'a> {
     pub bin_dir: &'a Path,
 }
 
+/// The processes a launch runs: its actors `0..local_actors`, and the
+/// link when actors join from other hosts.
+fn roles(local_actors: usize, link: bool) -> Vec<Role> {
+    let mut roles = vec![Role::Replay, Role::Learner];
+    roles.extend((0..local_actors as u32).map(Role::Actor));
+    roles.push(Role::Evaluator);
+    if link {
+        roles.push(Role::Link);
+    }
+    roles
+}
+
+/// The Python a Gymnasium run's actors run in (`python -m hindsight.actor`).
+pub(crate) fn actor_python(cfg: &RunConfig) -> Option<String> {
+    (cfg.env.kind == protocol::config::EnvKind::Gymnasium).then(|| cfg.env.python.clone())
+}
+
+/// The launch's aggregator: actors `remote` report over the link, and
+/// every message must carry its process's key.
+fn aggregator(cfg: &RunConfig, keys: &RunKeys, remote: std::ops::Range<u32>) -> Aggregator {
+    let mut agg = Aggregator::new(cfg);
+    agg.remote_actors(remote.clone());
+    agg.require_tags(keys.stats_keys(cfg.run.actors as u32, remote));
+    agg
+}
+
+/// What a launch says first.
+fn headline(cfg: &RunConfig, run_dir: &Path) -> String {
+    format!(
+        "run {} ({}): {} actors x {} envs, budget {} env steps, folder {}",
+        cfg.run.name,
+        cfg.domain().trim_end_matches('_'),
+        cfg.run.actors,
+        cfg.run.envs_per_actor,
+        cfg.run.total_env_steps,
+        run_dir.display()
+    )
+}
+
+/// This launch's TensorBoard events; none (said once) where the folder
+/// cannot hold them, which must not stop a run.
+fn event_writer(run_dir: &Path) -> Option<crate::run::tensorboard::EventWriter> {
+    let dir = run_dir.join(crate::run::tensorboard::DIR);
+    crate::run::tensorboard::EventWriter::create(&dir)
+        .inspect_err(|e| tracing::warn!("no TensorBoard events for this launch: {e:#}"))
+        .ok()
+}
+
 pub(crate) fn supervise(
     cfg: &RunConfig,
     folders: Folders,
@@ -733,12 +791,7 @@ pub(crate) fn supervise(
     let domain = Domain::join(&cfg.domain(), cfg.run.run_id, "launcher")?;
     let stats = domain.stats_subscriber()?;
     let local_actors = head.as_ref().map_or(cfg.run.actors, |h| h.local_actors);
-    let mut roles = vec![Role::Replay, Role::Learner];
-    roles.extend((0..local_actors as u32).map(Role::Actor));
-    roles.push(Role::Evaluator);
-    if head.is_some() {
-        roles.push(Role::Link);
-    }
+    let roles = roles(local_actors, head.is_some());
     let remote = local_actors as u32..cfg.run.actors as u32;
     let keys = RunKeys {
         secret,
@@ -748,9 +801,7 @@ pub(crate) fn supervise(
         actors: cfg.run.actors as u32,
         remote: remote.clone(),
     };
-    let mut agg = Aggregator::new(cfg);
-    agg.remote_actors(remote.clone());
-    agg.require_tags(keys.stats_keys(cfg.run.actors as u32, remote));
+    let agg = aggregator(cfg, &keys, remote);
     let mut s = Supervisor {
         cfg,
         run_dir,
@@ -765,8 +816,7 @@ pub(crate) fn supervise(
                 actors_remote: false,
             }),
             keys,
-            python: (cfg.env.kind == protocol::config::EnvKind::Gymnasium)
-                .then(|| cfg.env.python.clone()),
+            python: actor_python(cfg),
         },
         roles,
         procs: HashMap::new(),
@@ -777,16 +827,8 @@ pub(crate) fn supervise(
             .create(true)
             .append(true)
             .open(run_dir.join(METRICS))?,
-        tensorboard: crate::run::tensorboard::EventWriter::create(
-            &run_dir.join(crate::run::tensorboard::DIR),
-        )
-        .inspect_err(|e| tracing::warn!("no TensorBoard events for this launch: {e:#}"))
-        .ok(),
-        curve: earlier
-            .lines
-            .iter()
-            .map(|l| (l.env_steps as f64, l.test_success, l.train_success))
-            .collect(),
+        tensorboard: event_writer(run_dir),
+        curve: earlier.lines.iter().map(curve::point).collect(),
         quiet,
         learner_done: None,
         finished_at: None,
@@ -800,15 +842,7 @@ pub(crate) fn supervise(
     // Whatever goes wrong inside, every process is stopped and the summary written.
     let run = s.start_all().and_then(|()| {
         if !quiet {
-            println!(
-                "run {} ({}): {} actors x {} envs, budget {} env steps, folder {}",
-                cfg.run.name,
-                cfg.domain().trim_end_matches('_'),
-                cfg.run.actors,
-                cfg.run.envs_per_actor,
-                cfg.run.total_env_steps,
-                run_dir.display()
-            );
+            println!("{}", headline(cfg, run_dir));
         }
         loop {
             if let Some(o) = s.step(&domain, &stats)? {

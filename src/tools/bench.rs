@@ -138,34 +138,7 @@ fn replay_bench(o: &BenchOptions, bits: usize) -> Result<ReplayFigures> {
         let elapsed = start.elapsed().as_secs_f64().max(o.seconds);
         let rate = inserted / elapsed;
 
-        let requests = domain.request_publisher()?;
-        let batches = domain.batch_subscriber()?;
-        let learner_wake = domain.listener(transport::LEARNER_WAKE)?;
-        let mut lat = Vec::new();
-        for b in [128usize, 256] {
-            let mut ms = Vec::new();
-            for seq in 0..2000u64 {
-                // The replay was started by hand, as its learner would be (id 0).
-                let req = BatchRequest::new(id, 0, b, seq);
-                let sent_ns = req.sent_ns;
-                if transport::send_value(&requests, req)? == Delivery::NoReceiver {
-                    domain.sleep(Duration::from_millis(10));
-                    continue;
-                }
-                let _ = wake_replay.notify();
-                loop {
-                    if let Some(s) = batches.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
-                        protocol::validate_batch(s.user_header(), s.payload(), &d, id, b)
-                            .map_err(|r| anyhow::anyhow!("bad batch: {}", r.name()))?;
-                        ms.push(protocol::now_ns().saturating_sub(sent_ns) as f64 / 1e6);
-                        break;
-                    }
-                    transport::wait_for(&learner_wake, Duration::from_millis(100));
-                }
-            }
-            let (p50, p99) = percentiles(ms);
-            lat.push((b, p50, p99));
-        }
+        let lat = batch_latencies(&domain, &d, id, &wake_replay)?;
         Ok(ReplayFigures {
             episodes_per_s: rate,
             sent,
@@ -175,6 +148,44 @@ fn replay_bench(o: &BenchOptions, bits: usize) -> Result<ReplayFigures> {
     stop(replay);
     transport::remove_domain_files(&config(bits, id)?.domain());
     result
+}
+
+/// Minibatch latency from the replay, p50 and p99 in ms, at batch 128 and 256.
+fn batch_latencies(
+    domain: &Domain,
+    d: &Dims,
+    id: u64,
+    wake_replay: &transport::Notifier,
+) -> Result<Vec<(usize, f64, f64)>> {
+    let requests = domain.request_publisher()?;
+    let batches = domain.batch_subscriber()?;
+    let learner_wake = domain.listener(transport::LEARNER_WAKE)?;
+    let mut lat = Vec::new();
+    for b in [128usize, 256] {
+        let mut ms = Vec::new();
+        for seq in 0..2000u64 {
+            // The replay was started by hand, as its learner would be (id 0).
+            let req = BatchRequest::new(id, 0, b, seq);
+            let sent_ns = req.sent_ns;
+            if transport::send_value(&requests, req)? == Delivery::NoReceiver {
+                domain.sleep(Duration::from_millis(10));
+                continue;
+            }
+            let _ = wake_replay.notify();
+            loop {
+                if let Some(s) = batches.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+                    protocol::validate_batch(s.user_header(), s.payload(), d, id, b)
+                        .map_err(|r| anyhow::anyhow!("bad batch: {}", r.name()))?;
+                    ms.push(protocol::now_ns().saturating_sub(sent_ns) as f64 / 1e6);
+                    break;
+                }
+                transport::wait_for(&learner_wake, Duration::from_millis(100));
+            }
+        }
+        let (p50, p99) = percentiles(ms);
+        lat.push((b, p50, p99));
+    }
+    Ok(lat)
 }
 
 /// Snapshot delivery to `n` subscriber processes: learner-side send to

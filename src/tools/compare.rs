@@ -106,19 +106,41 @@ fn pace(runs: &[&[Evaluation]], budget: u64) -> Vec<Option<f64>> {
 }
 
 /// Draws the figure and writes the table; returns the table.
-pub fn compare(o: &CompareOptions) -> Result<String> {
-    let mut lines = Vec::new();
-    let mut pace_table = format!(
+/// The pace table's heading: one column per part of the budget.
+fn pace_header(budget: u64) -> String {
+    format!(
         "\n## Test success along the budget\n\nEach seed's mean test success over its epochs in each part of the budget (env steps), then the mean over seeds: how fast each series learns per env step.\n\n| series |{}\n| --- |{}\n",
         (0..PARTS)
             .map(|p| format!(
                 " {} – {} |",
-                plot::short_number((p * o.budget / PARTS) as f64),
-                plot::short_number(((p + 1) * o.budget / PARTS) as f64)
+                plot::short_number((p * budget / PARTS) as f64),
+                plot::short_number(((p + 1) * budget / PARTS) as f64)
             ))
             .collect::<String>(),
         " --- |".repeat(PARTS as usize)
-    );
+    )
+}
+
+/// A series' runs, one per file, each with its final policy's score where
+/// one lies beside it.
+fn read_series(s: &Series) -> Result<Aggregate> {
+    let mut runs = Vec::new();
+    for (i, f) in s.files.iter().enumerate() {
+        let evals = read_evaluations(f)?;
+        if evals.is_empty() {
+            bail!("series {:?}: {} holds no evaluations", s.label, f.display());
+        }
+        runs.push(RunResult::new(seed_of(f, i), &evals, final_policy_of(f)?));
+    }
+    Ok(Aggregate {
+        label: s.label.clone(),
+        runs,
+    })
+}
+
+pub fn compare(o: &CompareOptions) -> Result<String> {
+    let mut lines = Vec::new();
+    let mut pace_table = pace_header(o.budget);
     let mut table = format!(
         "# {}\n\n{}\n\n{}",
         o.title,
@@ -130,19 +152,8 @@ pub fn compare(o: &CompareOptions) -> Result<String> {
     let colours = plot::method_colour_of(&labels);
     let mut most_seeds = 0;
     for (s, colour) in o.series.iter().zip(colours) {
-        let mut runs = Vec::new();
-        for (i, f) in s.files.iter().enumerate() {
-            let evals = read_evaluations(f)?;
-            if evals.is_empty() {
-                bail!("series {:?}: {} holds no evaluations", s.label, f.display());
-            }
-            runs.push(RunResult::new(seed_of(f, i), &evals, final_policy_of(f)?));
-        }
-        most_seeds = most_seeds.max(runs.len());
-        let agg = Aggregate {
-            label: s.label.clone(),
-            runs,
-        };
+        let agg = read_series(s)?;
+        most_seeds = most_seeds.max(agg.runs.len());
         let _ = writeln!(table, "{}", agg.md_row());
         let slices: Vec<&[Evaluation]> =
             agg.runs.iter().map(|r| r.evaluations.as_slice()).collect();

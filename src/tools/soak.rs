@@ -89,18 +89,7 @@ pub fn soak(o: &SoakOptions) -> Result<SoakReport> {
     if !(o.kill_every_s.is_finite() && o.kill_every_s > 0.0) {
         bail!("--kill-every-s must be a positive number of seconds");
     }
-    let mut cmd = Command::new(o.bin_dir.join("hindsight"));
-    cmd.args(["launch", "--preset", &o.preset, "--quiet", "--run-dir"])
-        .arg(&o.run_dir)
-        .arg("--bin-dir")
-        .arg(&o.bin_dir)
-        .stdin(Stdio::null());
-    for s in &o.overrides {
-        cmd.arg("--set").arg(s);
-    }
-    // Stopping the soak (Ctrl-C, SIGTERM, a crash) stops its run too.
-    crate::run::supervisor::dies_with_parent(&mut cmd, libc::SIGTERM);
-    let mut launcher = cmd.spawn().context("cannot start the launcher")?;
+    let mut launcher = start_run(o)?;
     let mut rng = SmallRng::seed_from_u64(o.seed);
     let start = Instant::now();
     let mut kills: BTreeMap<String, u64> = BTreeMap::new();
@@ -123,17 +112,7 @@ pub fn soak(o: &SoakOptions) -> Result<SoakReport> {
         } else {
             None
         };
-        for (role, pid) in pids(&o.run_dir) {
-            if let Some(kib) = rss_kib(pid) {
-                let p = peaks.entry(kind_of(&role).to_string()).or_default();
-                p.all = p.all.max(kib);
-                match quarter {
-                    Some(true) => p.early = p.early.max(kib),
-                    Some(false) => p.late = p.late.max(kib),
-                    None => {}
-                }
-            }
-        }
+        record_memory(&mut peaks, &o.run_dir, quarter);
         if t >= o.duration + o.finish_within {
             // Past the time allowed: stop it like Ctrl-C.
             // SAFETY: kill(2) on the launcher we started.
@@ -157,14 +136,59 @@ pub fn soak(o: &SoakOptions) -> Result<SoakReport> {
         Some(s) => s,
         None => launcher.wait()?,
     };
+    let report = report(o, &status, start.elapsed(), kills, &peaks);
+    write_json(&RunFolder(&o.run_dir).soak(), &report)?;
+    Ok(report)
+}
+
+/// The soak's run: `hindsight launch` of the preset, which stopping the
+/// soak (Ctrl-C, SIGTERM, a crash) stops too.
+fn start_run(o: &SoakOptions) -> Result<std::process::Child> {
+    let mut cmd = Command::new(o.bin_dir.join("hindsight"));
+    cmd.args(["launch", "--preset", &o.preset, "--quiet", "--run-dir"])
+        .arg(&o.run_dir)
+        .arg("--bin-dir")
+        .arg(&o.bin_dir)
+        .stdin(Stdio::null());
+    for s in &o.overrides {
+        cmd.arg("--set").arg(s);
+    }
+    crate::run::supervisor::dies_with_parent(&mut cmd, libc::SIGTERM);
+    cmd.spawn().context("cannot start the launcher")
+}
+
+/// Each live process's resident memory into its kind's peaks: `quarter`
+/// says whether now is in the soak's first (true) or last (false) quarter.
+fn record_memory(peaks: &mut BTreeMap<String, Peaks>, run_dir: &Path, quarter: Option<bool>) {
+    for (role, pid) in pids(run_dir) {
+        if let Some(kib) = rss_kib(pid) {
+            let p = peaks.entry(kind_of(&role).to_string()).or_default();
+            p.all = p.all.max(kib);
+            match quarter {
+                Some(true) => p.early = p.early.max(kib),
+                Some(false) => p.late = p.late.max(kib),
+                None => {}
+            }
+        }
+    }
+}
+
+/// The report of a soak that ended with `status` after `wall`.
+fn report(
+    o: &SoakOptions,
+    status: &std::process::ExitStatus,
+    wall: Duration,
+    kills: BTreeMap<String, u64>,
+    peaks: &BTreeMap<String, Peaks>,
+) -> SoakReport {
     let summary = read_json::<Summary>(&RunFolder(&o.run_dir).summary()).ok();
     let n = |f: fn(&Summary) -> u64| summary.as_ref().map_or(0, f);
     let mib = |v: u64| (v as f64 / 1024.0 * 10.0).round() / 10.0;
-    let report = SoakReport {
+    SoakReport {
         preset: o.preset.clone(),
         overrides: o.overrides.clone(),
         soak_s: o.duration.as_secs_f64(),
-        wall_s: start.elapsed().as_secs_f64(),
+        wall_s: wall.as_secs_f64(),
         kill_every_s: o.kill_every_s,
         launcher_exit: status.code(),
         outcome: summary.as_ref().map(|s| s.outcome),
@@ -190,7 +214,5 @@ pub fn soak(o: &SoakOptions) -> Result<SoakReport> {
                 (k.clone(), peak)
             })
             .collect(),
-    };
-    write_json(&RunFolder(&o.run_dir).soak(), &report)?;
-    Ok(report)
+    }
 }

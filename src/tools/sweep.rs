@@ -242,6 +242,53 @@ fn failed_aside(run_dir: &Path) -> PathBuf {
 
 /// Runs every (seed, variant) not yet finished, then writes the aggregate.
 pub fn sweep(o: &SweepOptions) -> Result<Outcome> {
+    let manifest = check_plan(o)?;
+    if o.aggregate_only {
+        // Writes the aggregate alone: a folder of published results
+        // (docs/results/NAME) gets no manifest.
+        print!("{}", aggregate(o)?);
+        return Ok(Outcome::Finished);
+    }
+    write_atomic(
+        &manifest,
+        (serde_json::to_string_pretty(&o.plan)? + "\n").as_bytes(),
+    )?;
+
+    let total = o.seeds.len() * o.plan.variants.len();
+    let mut done = 0;
+    let mut failed = Vec::new();
+    for &seed in &o.seeds {
+        for v in &o.plan.variants {
+            done += 1;
+            let name = format!("{} seed {seed}", v.name());
+            let Some(launch) = next_launch(o, v, seed, &format!("[{done}/{total}] {name}"))? else {
+                continue;
+            };
+            match crate::launch(&launch)?.0 {
+                Outcome::Finished => {}
+                Outcome::Interrupted => {
+                    aggregate(o)?;
+                    println!("sweep interrupted; finished runs are kept, a rerun skips them");
+                    return Ok(Outcome::Interrupted);
+                }
+                Outcome::Failed => failed.push(name),
+            }
+            aggregate(o)?;
+        }
+    }
+    let table = aggregate(o)?;
+    print!("{table}");
+    if failed.is_empty() {
+        Ok(Outcome::Finished)
+    } else {
+        eprintln!("runs that failed (see their logs/): {}", failed.join(", "));
+        Ok(Outcome::Failed)
+    }
+}
+
+/// Every configuration resolved and the folder's manifest (if any) this
+/// sweep's, before the first run starts; the manifest's path.
+fn check_plan(o: &SweepOptions) -> Result<PathBuf> {
     if o.seeds.is_empty() {
         bail!("--seeds lists no seed");
     }
@@ -266,82 +313,55 @@ pub fn sweep(o: &SweepOptions) -> Result<Outcome> {
             );
         }
     }
-    if o.aggregate_only {
-        // Writes the aggregate alone: a folder of published results
-        // (docs/results/NAME) gets no manifest.
-        print!("{}", aggregate(o)?);
-        return Ok(Outcome::Finished);
-    }
-    write_atomic(
-        &manifest,
-        (serde_json::to_string_pretty(&o.plan)? + "\n").as_bytes(),
-    )?;
+    Ok(manifest)
+}
 
-    let total = o.seeds.len() * o.plan.variants.len();
-    let mut done = 0;
-    let mut failed = Vec::new();
-    for &seed in &o.seeds {
-        for v in &o.plan.variants {
-            done += 1;
-            let run_dir = o.plan.run_dir(&o.dir, v, seed);
-            let name = format!("{} seed {seed}", v.name());
-            if read_run(&run_dir, seed)?.is_some() {
-                println!("[{done}/{total}] {name}: finished before, skipped");
-                continue;
-            }
-            let resume = resumable(&run_dir);
-            if run_dir.exists() && !resume {
-                // What a failed run, or one stopped before it saved
-                // anything, left: kept aside (its logs say why), and the
-                // run starts afresh.
-                let aside = failed_aside(&run_dir);
-                std::fs::rename(&run_dir, &aside)
-                    .with_context(|| format!("cannot move {} aside", run_dir.display()))?;
-                println!(
-                    "  what an earlier attempt left is kept in {}",
-                    aside.display()
-                );
-            }
-            println!(
-                "[{done}/{total}] {name}: {}{}",
-                run_dir.display(),
-                if resume { " (resumed)" } else { "" }
-            );
-            let launch = LaunchOptions {
-                preset: o.plan.preset.clone(),
-                // A resumed run keeps the settings in its folder (this plan's).
-                overrides: if resume {
-                    Vec::new()
-                } else {
-                    o.plan.overrides(v, seed)
-                },
-                run_dir: Some(run_dir.clone()),
-                runs_root: o.dir.clone(),
-                bin_dir: o.bin_dir.clone(),
-                quiet: o.quiet,
-                resume,
-                head: None,
-            };
-            match crate::launch(&launch)?.0 {
-                Outcome::Finished => {}
-                Outcome::Interrupted => {
-                    aggregate(o)?;
-                    println!("sweep interrupted; finished runs are kept, a rerun skips them");
-                    return Ok(Outcome::Interrupted);
-                }
-                Outcome::Failed => failed.push(name),
-            }
-            aggregate(o)?;
-        }
+/// How seed `seed` of configuration `v` is to be launched: None when it
+/// finished before; resumed where it was stopped after saving its state;
+/// afresh otherwise, what an earlier attempt left kept aside.
+fn next_launch(
+    o: &SweepOptions,
+    v: &Variant,
+    seed: u64,
+    name: &str,
+) -> Result<Option<LaunchOptions>> {
+    let run_dir = o.plan.run_dir(&o.dir, v, seed);
+    if read_run(&run_dir, seed)?.is_some() {
+        println!("{name}: finished before, skipped");
+        return Ok(None);
     }
-    let table = aggregate(o)?;
-    print!("{table}");
-    if failed.is_empty() {
-        Ok(Outcome::Finished)
-    } else {
-        eprintln!("runs that failed (see their logs/): {}", failed.join(", "));
-        Ok(Outcome::Failed)
+    let resume = resumable(&run_dir);
+    if run_dir.exists() && !resume {
+        // What a failed run, or one stopped before it saved anything,
+        // left: kept aside (its logs say why), and the run starts afresh.
+        let aside = failed_aside(&run_dir);
+        std::fs::rename(&run_dir, &aside)
+            .with_context(|| format!("cannot move {} aside", run_dir.display()))?;
+        println!(
+            "  what an earlier attempt left is kept in {}",
+            aside.display()
+        );
     }
+    println!(
+        "{name}: {}{}",
+        run_dir.display(),
+        if resume { " (resumed)" } else { "" }
+    );
+    Ok(Some(LaunchOptions {
+        preset: o.plan.preset.clone(),
+        // A resumed run keeps the settings in its folder (this plan's).
+        overrides: if resume {
+            Vec::new()
+        } else {
+            o.plan.overrides(v, seed)
+        },
+        run_dir: Some(run_dir),
+        runs_root: o.dir.clone(),
+        bin_dir: o.bin_dir.clone(),
+        quiet: o.quiet,
+        resume,
+        head: None,
+    }))
 }
 
 /// The figures of one configuration across its finished seeds.
@@ -674,6 +694,46 @@ fn panel_key(v: &Variant) -> Vec<String> {
 /// Mean test success per configuration, each seed thin under it: one
 /// panel, or with axes other than the strategy a panel per setting of them
 /// (bit flipping: a panel per n), each spanning its own budget.
+/// A configuration's label in its panel: what sets it apart there.
+fn line_label(plan: &Plan, cfg: &RunConfig, panel: &[String], v: &Variant) -> String {
+    if plan.variants.len() == 1 {
+        return describe(cfg);
+    }
+    let own: Vec<&str> = v
+        .overrides
+        .iter()
+        .filter(|o| !panel.contains(o))
+        .map(String::as_str)
+        .collect();
+    if own.is_empty() {
+        v.name().to_string()
+    } else {
+        own.join(" ")
+    }
+}
+
+/// The sweep figure's title: what was trained, by which axes, which seeds,
+/// and the settings no panel shows.
+fn figure_title(plan: &Plan, cfg: &RunConfig, seeds: &str) -> String {
+    let title = if plan.variants.len() == 1 {
+        format!("{}, seeds {seeds}", describe(cfg))
+    } else {
+        let by: Vec<&str> = plan.variants[0]
+            .overrides
+            .iter()
+            .filter_map(|o| o.split_once('=').map(|(k, _)| k))
+            .filter(|k| !k.starts_with("run."))
+            .collect();
+        format!("{} by {}, seeds {seeds}", cfg.env.kind, by.join(", "))
+    };
+    let unshown = unshown(&plan.overrides);
+    if unshown.is_empty() {
+        title
+    } else {
+        format!("{title}; {}", unshown.join(" "))
+    }
+}
+
 fn draw_mean_curves(
     aggs: &[Aggregate],
     cfg: &RunConfig,
@@ -698,24 +758,10 @@ fn draw_mean_curves(
             .zip(aggs)
             .filter(|(v, _)| &panel_key(v) == key)
             .collect();
-        let label_of = |v: &Variant| {
-            if plan.variants.len() == 1 {
-                describe(cfg)
-            } else {
-                let own: Vec<&str> = v
-                    .overrides
-                    .iter()
-                    .filter(|o| !key.contains(o))
-                    .map(String::as_str)
-                    .collect();
-                if own.is_empty() {
-                    v.name().to_string()
-                } else {
-                    own.join(" ")
-                }
-            }
-        };
-        let labels: Vec<String> = members.iter().map(|(v, _)| label_of(v)).collect();
+        let labels: Vec<String> = members
+            .iter()
+            .map(|(v, _)| line_label(plan, cfg, key, v))
+            .collect();
         let colours =
             plot::method_colour_of(&labels.iter().map(String::as_str).collect::<Vec<_>>());
         let mut lines = Vec::new();
@@ -748,22 +794,7 @@ fn draw_mean_curves(
             },
         });
     }
-    let seeds = seeds_drawn(aggs, seeds);
-    let mut title = if plan.variants.len() == 1 {
-        format!("{}, seeds {seeds}", describe(cfg))
-    } else {
-        let by: Vec<&str> = plan.variants[0]
-            .overrides
-            .iter()
-            .filter_map(|o| o.split_once('=').map(|(k, _)| k))
-            .filter(|k| !k.starts_with("run."))
-            .collect();
-        format!("{} by {}, seeds {seeds}", cfg.env.kind, by.join(", "))
-    };
-    let unshown = unshown(&plan.overrides);
-    if !unshown.is_empty() {
-        title = format!("{title}; {}", unshown.join(" "));
-    }
+    let title = figure_title(plan, cfg, &seeds_drawn(aggs, seeds));
     if charts.len() == 1 {
         let mut chart = charts.pop().expect("one chart");
         chart.title = title;
