@@ -373,6 +373,20 @@ pub struct SoakReport {
     pub peak_rss_mib: BTreeMap<String, PeakRss>,
 }
 
+/// Each file's records display as they are written: one JSON object.
+macro_rules! display_as_json {
+    ($($t:ty),*) => {$(
+        impl std::fmt::Display for $t {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                let text = serde_json::to_string(self).map_err(|_| std::fmt::Error)?;
+                f.write_str(&text)
+            }
+        }
+    )*};
+}
+
+display_as_json!(MetricsLine, Summary, HostSummary, LaunchRecord, SoakReport);
+
 /// A float written as null where it was not finite (serde_json's way).
 fn nan_if_null<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))

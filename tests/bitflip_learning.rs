@@ -22,7 +22,7 @@ fn run(strategy: &str) -> f64 {
     let png = std::fs::read(dir.0.join("curve.png")).expect("run folder has curve.png");
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     assert!(
-        dir.0.join("checkpoints/policy-final.safetensors").is_file(),
+        RunFolder(&dir.0).final_policy().is_file(),
         "final checkpoint written"
     );
     let last = lines.last().expect("at least one metrics line");
@@ -33,6 +33,9 @@ fn run(strategy: &str) -> f64 {
     assert_eq!(last.epoch, BUDGET / config(&dir.0).run.epoch_env_steps);
     assert!(last.env_steps >= BUDGET);
     assert!(last.env_steps < BUDGET + 1_000, "budget respected");
+    // As written in the file, every key a reader looks for.
+    let text = std::fs::read_to_string(RunFolder(&dir.0).metrics()).unwrap();
+    let raw: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
     for key in [
         "episodes",
         "updates",
@@ -46,16 +49,13 @@ fn run(strategy: &str) -> f64 {
         "replay_size",
         "rejected",
     ] {
-        assert!(last.get(key).is_some(), "metrics line lacks {key}: {last}");
+        assert!(raw.get(key).is_some(), "metrics line lacks {key}: {raw}");
     }
     assert_eq!(last.rejected, 0, "nothing malformed in a clean run");
     // The final policy on fresh test episodes after the run agrees with
     // what the evaluator saw.
     let e = evaluate(&dir.0, 200, None);
-    assert_eq!(
-        (e.task.as_str(), Some(e.all.episodes)),
-        (Some("bitflip"), Some(200))
-    );
+    assert_eq!((e.task.as_str(), e.all.episodes), ("bitflip", 200));
     let after = e.all.success;
     let f = final_success(&dir.0);
     assert!(

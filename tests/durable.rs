@@ -172,7 +172,7 @@ fn a_run_whose_launcher_was_killed_goes_on_with_resume() {
     assert_eq!(launches.lines().count(), 2, "{launches}");
     let summary = summary(&dir.0);
     assert_eq!(summary.outcome, Outcome::Finished);
-    assert!(summary.epochs as usize == lines.len(), "{summary:?}");
+    assert!(summary.epochs == lines.len(), "{summary:?}");
     assert!(final_success(&dir.0) >= 0.9, "{summary:?}");
 
     // A finished run is not resumed, nor one asked to change its settings.
@@ -252,8 +252,8 @@ fn a_full_disk_is_said_and_leaves_the_last_snapshot_and_state_loadable() {
             e.file_name()
         );
     }
-    if RunFolder(run_dir).summary().exists() {
-        let summary = summary(run_dir);
+    if RunFolder(&run_dir).summary().exists() {
+        let summary = summary(&run_dir);
         assert!(
             summary.replay_snapshot_failures > 0,
             "{status}: {summary:?}"

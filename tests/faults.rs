@@ -233,7 +233,7 @@ fn inject_garbage(cfg: &protocol::RunConfig, run_dir: &std::path::Path) -> Intru
     // The learner's inbox overwrites its oldest batch when full, so a forged
     // one may be lost among replay's: send both kinds until the learner's
     // log shows it refused them (it logs the first of every reason).
-    let log = RunFolder(&run_dir).log("learner");
+    let log = RunFolder(run_dir).log("learner");
     let t = Instant::now();
     loop {
         transport::send_slice(&batches, forged, &payload).unwrap();

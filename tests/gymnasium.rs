@@ -35,7 +35,7 @@ fn refused(run_dir: &Path, sets: &[&str]) -> String {
         t.elapsed()
     );
     assert!(
-        !RunFolder(&run_dir).config().exists(),
+        !RunFolder(run_dir).config().exists(),
         "a refused launch wrote a run: {said}"
     );
     said

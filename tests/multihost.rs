@@ -222,7 +222,7 @@ fn bitflip15_learns_with_every_actor_on_another_host_and_outlives_a_cut_link() {
         "the head saw both remote actors: {last:?}"
     );
     assert!(
-        remote_published(last) > remote_published(before),
+        remote_published(last) > remote_published(&before),
         "episodes came after the link was back"
     );
     let head_summary = summary(&head_dir.0);

@@ -2,6 +2,7 @@
 //! 5-epoch moving mean of test success ≥ 0.9) within 10,000 environment
 //! steps (the reference implementation's README: under 5,000), and a final
 //! test success (mean of the last epochs, fresh test episodes each) ≥ 0.9.
+//! TD3 and SAC with HER solve it too, and their runs resume.
 
 mod common;
 use common::*;
@@ -104,6 +105,65 @@ fn ddpg_her_solves_reach_within_10k_steps() {
     assert!(said.contains("2 episodes"), "{said}");
     let bytes = std::fs::read(&gif).unwrap();
     assert_eq!(&bytes[..6], b"GIF89a");
+}
+
+/// Each of the other continuous slices, end to end: solved within 15,000
+/// env steps, its final policy (SAC's: the mean action) scored on fresh
+/// episodes, and its run resumed from its learner state (twin critics,
+/// their targets, the Adam states and SAC's temperature) to a raised budget.
+#[test]
+fn td3_and_sac_with_her_solve_reach_and_their_runs_resume() {
+    for (algo, head) in [("td3", "ddpg-actor"), ("sac", "squashed-gaussian")] {
+        let dir = TempDir::new(&format!("reach-{algo}"));
+        let with = format!("learner.algo={algo}");
+        let sets = [
+            "run.total_env_steps=15000",
+            "run.epoch_env_steps=1000",
+            &with,
+        ];
+        let mut child = launch(&dir.0, "reach", &sets);
+        let status =
+            wait_timeout(&mut child, Duration::from_secs(900)).expect("run finished in time");
+        assert!(status.success(), "{algo}: launcher exit: {status}");
+        assert_clean(&dir.0);
+        assert_eq!(config(&dir.0).learner.algo, algo);
+        let s = summary(&dir.0);
+        assert!(
+            s.solved_at.is_some_and(|e| e.env_steps <= 15_100),
+            "{algo} did not solve Reach within 15,000 env steps: {s:?}"
+        );
+        assert_eq!(metadata(&RunFolder(&dir.0).final_policy())["kind"], head);
+        let e = evaluate(&dir.0, 100, None);
+        assert!(
+            e.all.success >= 0.9,
+            "{algo}: final policy on 100 fresh episodes: {e:?}"
+        );
+
+        let run_dir = dir.0.display().to_string();
+        let out = hindsight(&["launch", "--resume", &run_dir, "--quiet"])
+            .args(["--set", "run.total_env_steps=17000"])
+            .output()
+            .unwrap();
+        let said = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{algo}: resume failed: {said}");
+        assert_clean(&dir.0);
+        let s = summary(&dir.0);
+        assert_eq!(s.outcome, Outcome::Finished, "{algo}: {s:?}");
+        assert!(s.env_steps >= 17_000, "{algo}: {s:?}");
+        assert_eq!((s.learner_rollbacks, s.rejected), (0, 0), "{algo}: {s:?}");
+        // Went on from where it was: still solved, no relearning from scratch.
+        let after = metrics(&dir.0);
+        let resumed: Vec<f64> = after
+            .iter()
+            .filter(|l| l.env_steps > 15_100)
+            .map(|l| l.test_success)
+            .collect();
+        assert!(!resumed.is_empty(), "{algo}: no epoch after the resume");
+        assert!(
+            resumed.iter().sum::<f64>() / resumed.len() as f64 >= 0.8,
+            "{algo}: test success after the resume {resumed:?}"
+        );
+    }
 }
 
 /// A safetensors file's `__metadata__`.

@@ -37,7 +37,7 @@ fn a_soaked_run_finishes_learned_and_its_report_counts_the_kills() {
     assert_clean(&run_dir);
     let r: hindsight::outputs::SoakReport =
         hindsight::outputs::read_json(&RunFolder(&run_dir).soak()).unwrap();
-    assert_eq!(r.outcome, Outcome::Finished, "{r:?}");
+    assert_eq!(r.outcome, Some(Outcome::Finished), "{r:?}");
     let kills: u64 = r.kills.values().sum();
     let restarts = r.restarts.total();
     assert!(kills >= 4, "{r:?}");

@@ -36,7 +36,7 @@ fn a_runs_event_files_hold_its_metrics_lines() {
         String::from_utf8_lossy(&out.stderr)
     );
     let read: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    for (tag, _) in hindsight::tensorboard::SCALARS {
+    for (tag, _) in hindsight::run::tensorboard::SCALARS {
         let points = read[tag]
             .as_array()
             .unwrap_or_else(|| panic!("no scalar {tag} in {read}"));
@@ -44,7 +44,7 @@ fn a_runs_event_files_hold_its_metrics_lines() {
         let want: Vec<(u64, f64)> = lines
             .iter()
             .filter_map(|l| {
-                let v = hindsight::tensorboard::scalars_of(l)
+                let v = hindsight::run::tensorboard::scalars_of(l)
                     .into_iter()
                     .find(|(t, _)| *t == tag)?
                     .1;
@@ -85,7 +85,7 @@ fn a_runs_event_files_hold_its_metrics_lines() {
         .output()
         .unwrap();
     let again: serde_json::Value = serde_json::from_slice(&again.stdout).unwrap();
-    for (tag, _) in hindsight::tensorboard::SCALARS {
+    for (tag, _) in hindsight::run::tensorboard::SCALARS {
         let steps = |v: &serde_json::Value| -> Vec<u64> {
             v[tag]
                 .as_array()

@@ -171,7 +171,7 @@ fn join_in(o: &JoinOptions) -> Result<Outcome> {
     });
     std::fs::create_dir_all(RunFolder(&run_dir).logs())?;
     std::fs::create_dir_all(RunFolder(&run_dir).pids())?;
-    let token_file = run_dir.join(crate::TOKEN_FILE);
+    let token_file = run_dir.join(crate::run::TOKEN_FILE);
     protocol::hosts::write_secret(&token_file, &o.token)?;
     let config = run_dir.join(CONFIG);
     // The head's configuration, not an earlier run's.

@@ -1,5 +1,6 @@
 //! Helpers for the process-level tests: they start the real binaries.
-#![allow(dead_code)]
+// Each test binary uses its own part of these.
+#![allow(dead_code, unused_imports)]
 
 pub use actor::evaluate::Evaluation;
 pub use hindsight::outputs::{MetricsLine, Outcome, Summary};
@@ -271,10 +272,7 @@ pub fn interrupted_run_holding(
     child.wait().unwrap();
     assert_all_exit(&pids);
     assert!(
-        metrics(run_dir).last().unwrap()["env_steps"]
-            .as_u64()
-            .unwrap()
-            < budget,
+        metrics(run_dir).last().unwrap().env_steps < budget,
         "killed before the end"
     );
 }
