@@ -14,7 +14,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use sim::animate::{Renderer, SIZE, bitflip_frame};
-use sim::{BitFlip, EnvKind, EnvSpec, GoalEnv, Obs, StepInfo};
+use sim::{BitFlip, EnvKind, EnvSpec, GoalEnv, Obs, StepInfo, Task};
 
 fn kind_of(task: &str) -> PyResult<EnvKind> {
     EnvKind::parse(task).ok_or_else(|| {
@@ -45,7 +45,7 @@ fn spec_dict<'py>(py: Python<'py>, kind: EnvKind, s: &EnvSpec) -> PyResult<Bound
     d.set_item("max_steps", s.max_steps)?;
     d.set_item("terminate_on_success", s.terminate_on_success)?;
     d.set_item("reward_range", s.reward_range)?;
-    let threshold = kind.task().map(|_| sim::arm::DISTANCE_THRESHOLD);
+    let threshold = Task::of(kind).map(|_| sim::arm::DISTANCE_THRESHOLD);
     d.set_item("distance_threshold", threshold)?;
     d.set_item("render_size", (SIZE.1, SIZE.0))?;
     Ok(d)
@@ -140,7 +140,7 @@ enum Scene {
 
 impl Scene {
     fn new(kind: EnvKind, bits: usize) -> Scene {
-        match kind.task() {
+        match Task::of(kind) {
             Some(t) => Scene::Arm(Box::new(sim::Fetch::new(t))),
             None => Scene::Bits(BitFlip::new(bits)),
         }
@@ -240,7 +240,7 @@ impl Env {
     /// The scene now as an RGB picture, (height, width, 3) bytes.
     fn render<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArray3<u8>>> {
         let err = |e: anyhow::Error| PyValueError::new_err(format!("{e:#}"));
-        let px = match (&self.scene, self.kind.task()) {
+        let px = match (&self.scene, Task::of(self.kind)) {
             (Scene::Arm(arm), Some(task)) => {
                 let renderer = self.renderer.get_or_insert_with(|| Renderer::new(task));
                 renderer

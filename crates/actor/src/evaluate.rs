@@ -144,7 +144,7 @@ pub fn evaluate_policy_with(
     let [table, air] = by_goal;
     let split = table.0 > 0 && air.0 > 0;
     Ok(Evaluation {
-        task: match cfg.env.kind.task() {
+        task: match cfg.env.kind.native().and_then(sim::Task::of) {
             Some(task) => task.name().to_string(),
             None if cfg.env.kind == EnvKind::Gymnasium => cfg.env.id.clone(),
             None => cfg.env.kind.to_string(),
@@ -161,7 +161,7 @@ pub fn evaluate_policy_with(
 /// our object tasks, and a Gymnasium env with 3-D goals and more to observe
 /// than the gripper (Fetch's Push, Slide and PickAndPlace, not Reach).
 fn has_object(cfg: &protocol::RunConfig) -> bool {
-    match (cfg.env.kind.task(), cfg.env.spec) {
+    match (cfg.env.kind.native().and_then(sim::Task::of), cfg.env.spec) {
         (Some(task), _) => task.has_object(),
         (None, Some(spec)) => {
             cfg.env.kind == EnvKind::Gymnasium && spec.goal_dim == 3 && spec.obs_dim > 10

@@ -29,12 +29,8 @@ pub type MakeEnv<'a> = &'a dyn Fn(bool) -> Result<Box<dyn sim::GoalEnv>>;
 
 /// The simulator's environment of the run's kind.
 pub fn native_env(cfg: &RunConfig, training: bool) -> Result<Box<dyn sim::GoalEnv>> {
-    let env = if training {
-        cfg.env.make_native_training()
-    } else {
-        cfg.env.make_native()
-    };
-    env.with_context(|| {
+    let settings = cfg.env.native(training);
+    settings.map(|s| sim::make(&s)).with_context(|| {
         format!(
             "env.kind \"{}\" is stepped through Python: its actors run as `{} -m hindsight.actor`",
             cfg.env.kind, cfg.env.python

@@ -189,7 +189,7 @@ mod tests {
             env!("CARGO_MANIFEST_DIR")
         );
         let cfg = protocol::RunConfig::load(&path, &["env.bits=4".into()]).unwrap();
-        let env = cfg.env.make_native().unwrap();
+        let env = sim::make(&cfg.env.native(false).unwrap());
         let (head, n_out) = algos::acting(&cfg).unwrap();
         let dims = cfg.shape().dims;
         let net = PolicyNet::new(

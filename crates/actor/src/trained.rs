@@ -20,7 +20,7 @@ impl TrainedArmPolicy {
     /// is given; refused when either is missing or they do not fit.
     pub fn load(config: &Path, checkpoint: &Path) -> Result<Self> {
         let cfg = run_config(config)?;
-        let Some(task) = cfg.env.kind.task() else {
+        let Some(task) = cfg.env.kind.native().and_then(Task::of) else {
             bail!(
                 "this command plays the arm tasks; this run's env.kind is {}",
                 cfg.env.kind

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use crate::messages::Dims;
-pub use sim::{EnvSpec, Reward};
+pub use spec::{EnvSettings, EnvSpec, Reward};
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -74,20 +74,15 @@ pub enum EnvKind {
 
 impl EnvKind {
     /// The simulator's environment of this kind; None for `gymnasium`.
-    pub fn native(self) -> Option<sim::EnvKind> {
+    pub fn native(self) -> Option<spec::EnvKind> {
         Some(match self {
-            EnvKind::Bitflip => sim::EnvKind::Bitflip,
-            EnvKind::Reach => sim::EnvKind::Reach,
-            EnvKind::Push => sim::EnvKind::Push,
-            EnvKind::Slide => sim::EnvKind::Slide,
-            EnvKind::PickAndPlace => sim::EnvKind::PickAndPlace,
+            EnvKind::Bitflip => spec::EnvKind::Bitflip,
+            EnvKind::Reach => spec::EnvKind::Reach,
+            EnvKind::Push => spec::EnvKind::Push,
+            EnvKind::Slide => spec::EnvKind::Slide,
+            EnvKind::PickAndPlace => spec::EnvKind::PickAndPlace,
             EnvKind::Gymnasium => return None,
         })
-    }
-
-    /// The simulator's arm task of this kind.
-    pub fn task(self) -> Option<sim::Task> {
-        self.native()?.task()
     }
 
     pub fn name(self) -> &'static str {
@@ -145,18 +140,16 @@ impl EnvSection {
         }
     }
 
-    /// A test environment of a simulator kind (None for `gymnasium`).
-    pub fn make_native(&self) -> Option<Box<dyn sim::GoalEnv>> {
-        Some(self.kind.native()?.make(self.bits))
-    }
-
-    /// A training actor's environment of a simulator kind.
-    pub fn make_native_training(&self) -> Option<Box<dyn sim::GoalEnv>> {
-        Some(
-            self.kind
-                .native()?
-                .make_training(self.bits, self.grasped_start),
-        )
+    /// What the simulator makes a training actor's (`training`) or a test
+    /// environment of this section from (`sim::make`); None for
+    /// `gymnasium`, whose environments Python makes.
+    pub fn native(&self, training: bool) -> Option<EnvSettings> {
+        Some(EnvSettings {
+            kind: self.kind.native()?,
+            bits: self.bits,
+            // Test episodes always start as Fetch's do.
+            grasped_start: if training { self.grasped_start } else { 0.0 },
+        })
     }
 }
 

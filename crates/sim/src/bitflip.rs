@@ -1,7 +1,7 @@
 //! Bit flipping (HER paper §3.1): state and goal in {0,1}^n, an action flips
 //! one bit, reward `-[s != g]`, at most n steps.
 
-use crate::{EnvSpec, GoalEnv, Obs, Reward, StepInfo};
+use crate::{EnvSpec, GoalEnv, Obs, StepInfo};
 use rand::{Rng, SeedableRng, rngs::SmallRng};
 
 pub struct BitFlip {
@@ -11,24 +11,6 @@ pub struct BitFlip {
 }
 
 impl BitFlip {
-    /// The spec of bit flipping with `n` bits.
-    pub fn spec_of(n: usize) -> EnvSpec {
-        EnvSpec {
-            obs_dim: n,
-            goal_dim: n,
-            act_dim: 1,
-            discrete_actions: Some(n),
-            max_steps: n,
-            // The paper counts reaching the goal at any step; the episode ends there.
-            terminate_on_success: true,
-            // Bits are 0 or 1.
-            value_bound: 1.0,
-            // Sparse: 0 on reaching the goal, -1 otherwise.
-            reward_range: (-1.0, 0.0),
-            reward: Reward::Equal,
-        }
-    }
-
     pub fn new(n: usize) -> Self {
         assert!(n >= 1, "bit flipping needs at least one bit");
         BitFlip {
@@ -41,7 +23,7 @@ impl BitFlip {
 
 impl GoalEnv for BitFlip {
     fn spec(&self) -> EnvSpec {
-        BitFlip::spec_of(self.n)
+        spec::bitflip(self.n)
     }
 
     fn reset(&mut self, seed: u64) -> &Obs {

@@ -9,61 +9,9 @@ pub mod render;
 pub use arm::{Fetch, Task};
 pub use bitflip::BitFlip;
 
-/// Sizes of an environment's vectors. Serialised as a run's `env.spec`
-/// when the environment is not the simulator's.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EnvSpec {
-    pub obs_dim: usize,
-    pub goal_dim: usize,
-    /// Floats per action; 1 for a discrete action given as its index.
-    pub act_dim: usize,
-    /// `Some(n)`: actions are indices in `0..n`.
-    pub discrete_actions: Option<usize>,
-    /// Time limit (truncation).
-    pub max_steps: usize,
-    /// Whether reaching the goal ends the episode (then learning targets
-    /// must not bootstrap past it).
-    pub terminate_on_success: bool,
-    /// No observation or goal entry of a real episode is larger than this
-    /// in magnitude: replay refuses episodes that hold more.
-    pub value_bound: f32,
-    /// Every reward `compute_reward` gives lies in this closed range.
-    pub reward_range: (f32, f32),
-    /// What `compute_reward` computes, as data.
-    pub reward: Reward,
-}
-
-/// A sparse goal reward as data, so that a process that never steps the
-/// environment (the replay, relabelling goals) computes the very reward the
-/// environment gives: 0 on reaching the goal, -1 otherwise.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum Reward {
-    /// `-(‖achieved − desired‖ > threshold)`, the Euclidean distance in f32:
-    /// Fetch's.
-    WithinDistance { threshold: f32 },
-    /// `-(achieved ≠ desired)`: bit flipping's.
-    Equal,
-}
-
-impl Reward {
-    #[inline]
-    pub fn of(&self, achieved: &[f32], desired: &[f32]) -> f32 {
-        let missed = match *self {
-            Reward::WithinDistance { threshold } => {
-                let d2: f32 = achieved
-                    .iter()
-                    .zip(desired)
-                    .map(|(x, y)| (x - y) * (x - y))
-                    .sum();
-                d2.sqrt() > threshold
-            }
-            Reward::Equal => achieved != desired,
-        };
-        -(missed as u8 as f32)
-    }
-}
+// The spec side of an environment lives in its own crate, so that the
+// protocol knows it without building the physics.
+pub use spec::{EnvKind, EnvSettings, EnvSpec, Reward};
 
 /// What the agent sees.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -112,79 +60,16 @@ pub trait GoalEnv: Send {
     }
 }
 
-/// `env.kind`: the environments a run can train on, as configuration
-/// files spell them (`bitflip`, `reach`, `push`, `slide`, `pick_and_place`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum EnvKind {
-    Bitflip,
-    Reach,
-    Push,
-    Slide,
-    PickAndPlace,
-}
-
-impl EnvKind {
-    pub const ALL: [EnvKind; 5] = [
-        EnvKind::Bitflip,
-        EnvKind::Reach,
-        EnvKind::Push,
-        EnvKind::Slide,
-        EnvKind::PickAndPlace,
-    ];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            EnvKind::Bitflip => "bitflip",
-            EnvKind::Reach => "reach",
-            EnvKind::Push => "push",
-            EnvKind::Slide => "slide",
-            EnvKind::PickAndPlace => "pick_and_place",
+/// A new environment, as `settings` describe it. PickAndPlace with a
+/// grasped start starts that share of its episodes with the cube held
+/// ([`Fetch::with_grasped_start`]); other kinds ignore the share.
+pub fn make(settings: &EnvSettings) -> Box<dyn GoalEnv> {
+    match Task::of(settings.kind) {
+        Some(Task::PickAndPlace) if settings.grasped_start > 0.0 => {
+            Box::new(Fetch::with_grasped_start(settings.grasped_start))
         }
-    }
-
-    pub fn parse(name: &str) -> Option<EnvKind> {
-        EnvKind::ALL.into_iter().find(|k| k.name() == name)
-    }
-
-    /// The arm task, for every kind but bit flipping.
-    pub fn task(self) -> Option<Task> {
-        Task::ALL.into_iter().find(|t| t.kind() == self)
-    }
-
-    /// The spec of this environment (`bits`: bit flipping's n), known
-    /// without building it.
-    pub fn spec(self, bits: usize) -> EnvSpec {
-        match self.task() {
-            Some(t) => t.spec(),
-            None => BitFlip::spec_of(bits),
-        }
-    }
-
-    /// A new environment of this kind.
-    pub fn make(self, bits: usize) -> Box<dyn GoalEnv> {
-        match self.task() {
-            Some(t) => Box::new(Fetch::new(t)),
-            None => Box::new(BitFlip::new(bits)),
-        }
-    }
-
-    /// A training actor's environment: as [`EnvKind::make`], but with
-    /// PickAndPlace starting that share of its episodes with the cube held
-    /// ([`Fetch::with_grasped_start`]). Test episodes come from `make`.
-    pub fn make_training(self, bits: usize, grasped_start: f64) -> Box<dyn GoalEnv> {
-        match self.task() {
-            Some(Task::PickAndPlace) if grasped_start > 0.0 => {
-                Box::new(Fetch::with_grasped_start(grasped_start))
-            }
-            _ => self.make(bits),
-        }
-    }
-}
-
-impl std::fmt::Display for EnvKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
+        Some(t) => Box::new(Fetch::new(t)),
+        None => Box::new(BitFlip::new(settings.bits)),
     }
 }
 
@@ -194,28 +79,32 @@ mod tests {
 
     #[test]
     fn a_declared_reward_is_the_one_its_environment_gives() {
-        let r = Reward::WithinDistance { threshold: 0.05 };
-        assert_eq!(r.of(&[0.0, 0.0, 0.0], &[0.0, 0.03, 0.04]), 0.0);
-        assert_eq!(r.of(&[0.0, 0.0, 0.0], &[0.0, 0.0, 0.0501]), -1.0);
-        assert_eq!(Reward::Equal.of(&[1.0, 0.0], &[1.0, 0.0]), 0.0);
-        assert_eq!(Reward::Equal.of(&[1.0, 0.0], &[1.0, 1.0]), -1.0);
         for kind in EnvKind::ALL {
-            let mut env = kind.make(8);
+            let settings = EnvSettings {
+                kind,
+                bits: 8,
+                ..Default::default()
+            };
+            let mut env = make(&settings);
             let spec = env.spec();
+            // What the protocol reads without building the environment.
+            assert_eq!(spec, settings.spec(), "{kind}");
             let o = env.reset(4).clone();
             let (a, d) = (&o.achieved_goal, &o.desired_goal);
             assert_eq!(env.compute_reward(a, d), spec.reward.of(a, d), "{kind}");
             assert_eq!(env.compute_reward(a, a), 0.0, "{kind}");
         }
-        // As a run's configuration spells it.
-        let text = r#"{"kind":"within_distance","threshold":0.05}"#;
-        assert_eq!(serde_json::from_str::<Reward>(text).unwrap(), r);
     }
 
     #[test]
     fn training_envs_start_held_only_where_asked_and_test_envs_never() {
-        let mut held = EnvKind::PickAndPlace.make_training(0, 1.0);
-        let mut test = EnvKind::PickAndPlace.make(0);
+        let pick = |grasped_start| EnvSettings {
+            kind: EnvKind::PickAndPlace,
+            grasped_start,
+            ..Default::default()
+        };
+        let mut held = make(&pick(1.0));
+        let mut test = make(&pick(0.0));
         for seed in 0..5 {
             let rel = held.reset(seed).observation[6..9].to_vec();
             assert!(rel.iter().all(|v| v.abs() < 0.005), "{rel:?}");
@@ -223,7 +112,7 @@ mod tests {
             let rel = &test.reset(seed).observation[6..9];
             assert!(rel[0].hypot(rel[1]) >= arm::MIN_OBJECT_GRIP_DISTANCE - 1e-3);
         }
-        let mut plain = EnvKind::PickAndPlace.make_training(0, 0.0);
+        let mut plain = Fetch::new(Task::PickAndPlace);
         assert_eq!(plain.reset(3), test.reset(3));
     }
 }

@@ -14,7 +14,7 @@ pub mod fingers;
 pub mod kinematics;
 pub mod scripted;
 
-use crate::{EnvSpec, GoalEnv, Obs, Reward, StepInfo};
+use crate::{EnvSpec, GoalEnv, Obs, StepInfo};
 use fingers::FingerModel;
 use kinematics::{Q, fk, ik};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -43,7 +43,8 @@ pub const CONTROL_DT: f32 = 0.04;
 /// makes, not the one Fetch asks for.
 pub const GRIP_STEP: f32 = 0.033;
 const SUBSTEPS: usize = 7;
-pub const DISTANCE_THRESHOLD: f32 = 0.05;
+/// The time limit and the goal's radius are the spec's.
+pub use spec::arm::{DISTANCE_THRESHOLD, MAX_STEPS};
 /// How much a Slide strike gives back: the pad–puck pair's restitution at
 /// approach speed `v` (m/s), `STRIKE_BOUNCE.0 · v^STRIKE_BOUNCE.1`, at most
 /// `STRIKE_BOUNCE_MAX`. Fetch's puck leaves a strike at 1.32 times the
@@ -100,7 +101,6 @@ const FINGER_MAX_FORCE: f32 = 20.0;
 const HAND_STIFFNESS: f32 = 6000.0;
 const HAND_DAMPING: f32 = 150.0;
 const HAND_MAX_FORCE: f32 = 40.0;
-pub const MAX_STEPS: usize = 50;
 /// Where the grip point starts in the table plane. Fetch's arm is larger
 /// than this one, so its start (1.342, 0.749) is moved into this arm's
 /// reach; every other position (table, objects, goals) is placed relative
@@ -126,7 +126,11 @@ impl Task {
     pub const ALL: [Task; 4] = [Task::Reach, Task::Push, Task::Slide, Task::PickAndPlace];
 
     pub fn parse(name: &str) -> Option<Task> {
-        crate::EnvKind::parse(name)?.task()
+        Task::of(crate::EnvKind::parse(name)?)
+    }
+    /// The arm task of an `env.kind`: every kind but bit flipping.
+    pub fn of(kind: crate::EnvKind) -> Option<Task> {
+        Task::ALL.into_iter().find(|t| t.kind() == kind)
     }
     pub fn name(self) -> &'static str {
         self.kind().name()
@@ -146,9 +150,6 @@ impl Task {
     pub fn gripper_free(self) -> bool {
         self == Task::PickAndPlace
     }
-    pub fn obs_dim(self) -> usize {
-        if self.has_object() { 25 } else { 10 }
-    }
     /// Whether a reset's goal lies above where the object rests (more than
     /// 1 mm): such a goal needs the object carried, not pushed. Only
     /// PickAndPlace draws them.
@@ -158,22 +159,7 @@ impl Task {
 
     /// The task's spec, known without building its world.
     pub fn spec(self) -> EnvSpec {
-        EnvSpec {
-            obs_dim: self.obs_dim(),
-            goal_dim: 3,
-            act_dim: 4,
-            discrete_actions: None,
-            max_steps: MAX_STEPS,
-            terminate_on_success: false,
-            // Positions within a few metres (the floor, the arm's reach),
-            // angles within pi, velocities per step: far below this.
-            value_bound: 100.0,
-            // Sparse: 0 on reaching the goal, -1 otherwise.
-            reward_range: (-1.0, 0.0),
-            reward: Reward::WithinDistance {
-                threshold: DISTANCE_THRESHOLD,
-            },
-        }
+        self.kind().spec(0)
     }
 
     /// The grip point at reset. Fetch lifts its gripper by
