@@ -44,7 +44,11 @@ pub fn cpu_model() -> String {
 /// A minibatch payload of the run's shapes: random observations and goals
 /// in [-1, 1], valid actions, rewards of 0 or -1, no dones, and normaliser
 /// means and stds of 1.
-pub fn synthetic_batch(dims: &protocol::Dims, spec: &sim::EnvSpec, b: usize) -> Vec<f32> {
+pub fn synthetic_batch(
+    dims: &protocol::Dims,
+    spec: &protocol::config::EnvSpec,
+    b: usize,
+) -> Vec<f32> {
     let mut rng = SmallRng::seed_from_u64(7);
     let mut p: Vec<f32> = (0..protocol::batch_len(dims, b))
         .map(|_| rng.random_range(-1.0..1.0))

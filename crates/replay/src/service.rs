@@ -99,7 +99,7 @@ impl Ports {
 /// What the replay holds and counts.
 struct Replay<'a> {
     cfg: &'a RunConfig,
-    spec: sim::EnvSpec,
+    spec: protocol::config::EnvSpec,
     dims: Dims,
     ports: Ports,
     store: Store,
