@@ -14,7 +14,7 @@ pub mod fingers;
 pub mod kinematics;
 pub mod scripted;
 
-use crate::{EnvSpec, GoalEnv, Obs, StepInfo};
+use crate::{EnvKind, EnvSpec, GoalEnv, Obs, StepInfo};
 use fingers::FingerModel;
 use kinematics::{Q, fk, ik};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -122,33 +122,144 @@ pub enum Task {
     PickAndPlace,
 }
 
+/// What a task moves: Fetch's object0, a box for Push and PickAndPlace, a
+/// cylinder (the puck) for Slide.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Object {
+    Cube,
+    Puck,
+}
+
+impl Object {
+    /// The centre's height above the table when it rests there.
+    pub fn rest_height(self) -> f32 {
+        match self {
+            Object::Cube => CUBE_HALF,
+            Object::Puck => PUCK_HALF_HEIGHT,
+        }
+    }
+}
+
+/// Everything that sets one arm task apart from the others, as data; the
+/// rest of the scene and the control are the same for all four.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TaskParams {
+    /// The `env.kind` that names the task.
+    pub kind: EnvKind,
+    /// What the task moves; Reach moves nothing, its goal is the gripper's.
+    pub object: Option<Object>,
+    /// The fingers move (PickAndPlace only); the other tasks block them
+    /// closed, as Fetch does.
+    pub gripper_free: bool,
+    /// The grip point's height at reset. Fetch lifts its gripper by
+    /// `gripper_extra_height` (0.2 for Reach and PickAndPlace: 0.1347 above
+    /// the table; 0 for Push and −0.02 for Slide: fingers down on the
+    /// table, where these pads just clear it).
+    pub grip_start_z: f32,
+    /// The table's centre (x, y) from the grip point's start, and its half
+    /// extents, placed as Fetch's table0 is from its initial gripper (0.5 x
+    /// 0.7 m; Slide's 1.25 x 0.9 m, reaching 0.96 m ahead of the gripper).
+    pub table_from_grip: [f32; 2],
+    pub table_half: [f32; 2],
+    /// Friction of the table top, and of the puck. Slide's is Fetch's 0.1.
+    /// Fetch's is 1 elsewhere; here 0.5, so the cube (friction 1) meets the
+    /// table with 0.75 (rapier averages the two). At 1 a cube pushed by
+    /// these pads, which reach up to its middle where Fetch's fingertips
+    /// push it lower, sticks more often (scripted Push 0.94 against 0.97;
+    /// docs/FETCH.md).
+    pub friction: f32,
+    /// Fetch's `obj_range`, `target_range` and `target_offset` (x).
+    pub obj_range: f32,
+    pub target_range: f32,
+    pub target_offset: f32,
+    /// Half of the goals are lifted, up to 0.45 m (PickAndPlace's).
+    pub goals_in_the_air: bool,
+    /// The pads give the puck back some of a strike (`StrikeBounce`).
+    pub strike_bounce: bool,
+    /// Contacts are made within `PREDICTION_DISTANCE`.
+    pub close_contacts: bool,
+}
+
+const REACH: TaskParams = TaskParams {
+    kind: EnvKind::Reach,
+    object: None,
+    gripper_free: false,
+    grip_start_z: TABLE_TOP + 0.1347,
+    table_from_grip: [-0.0418, 0.0009],
+    table_half: [0.25, 0.35],
+    friction: 0.5,
+    obj_range: 0.15,
+    target_range: 0.15,
+    target_offset: 0.0,
+    goals_in_the_air: false,
+    strike_bounce: false,
+    close_contacts: false,
+};
+
+// The other tasks as they differ from Reach.
+const PUSH: TaskParams = TaskParams {
+    kind: EnvKind::Push,
+    object: Some(Object::Cube),
+    grip_start_z: GRIP_MIN_Z,
+    table_from_grip: [-0.0455, 0.0009],
+    ..REACH
+};
+
+const SLIDE: TaskParams = TaskParams {
+    kind: EnvKind::Slide,
+    object: Some(Object::Puck),
+    grip_start_z: GRIP_MIN_Z,
+    table_from_grip: [0.3317, 0.0011],
+    table_half: [0.625, 0.45],
+    friction: 0.1,
+    obj_range: 0.1,
+    target_range: 0.3,
+    target_offset: 0.4,
+    strike_bounce: true,
+    close_contacts: true,
+    ..REACH
+};
+
+const PICK_AND_PLACE: TaskParams = TaskParams {
+    kind: EnvKind::PickAndPlace,
+    object: Some(Object::Cube),
+    gripper_free: true,
+    goals_in_the_air: true,
+    close_contacts: true,
+    ..REACH
+};
+
 impl Task {
     pub const ALL: [Task; 4] = [Task::Reach, Task::Push, Task::Slide, Task::PickAndPlace];
 
+    /// The task's figures.
+    pub fn params(self) -> &'static TaskParams {
+        match self {
+            Task::Reach => &REACH,
+            Task::Push => &PUSH,
+            Task::Slide => &SLIDE,
+            Task::PickAndPlace => &PICK_AND_PLACE,
+        }
+    }
     pub fn parse(name: &str) -> Option<Task> {
-        Task::of(crate::EnvKind::parse(name)?)
+        Task::of(EnvKind::parse(name)?)
     }
     /// The arm task of an `env.kind`: every kind but bit flipping.
-    pub fn of(kind: crate::EnvKind) -> Option<Task> {
+    pub fn of(kind: EnvKind) -> Option<Task> {
         Task::ALL.into_iter().find(|t| t.kind() == kind)
     }
     pub fn name(self) -> &'static str {
         self.kind().name()
     }
     /// The `env.kind` that names this task.
-    pub fn kind(self) -> crate::EnvKind {
-        match self {
-            Task::Reach => crate::EnvKind::Reach,
-            Task::Push => crate::EnvKind::Push,
-            Task::Slide => crate::EnvKind::Slide,
-            Task::PickAndPlace => crate::EnvKind::PickAndPlace,
-        }
+    pub fn kind(self) -> EnvKind {
+        self.params().kind
     }
     pub fn has_object(self) -> bool {
-        self != Task::Reach
+        self.params().object.is_some()
     }
     pub fn gripper_free(self) -> bool {
-        self == Task::PickAndPlace
+        self.params().gripper_free
     }
     /// Whether a reset's goal lies above where the object rests (more than
     /// 1 mm): such a goal needs the object carried, not pushed. Only
@@ -162,45 +273,26 @@ impl Task {
         self.kind().spec(0)
     }
 
-    /// The grip point at reset. Fetch lifts its gripper by
-    /// `gripper_extra_height` (0.2 for Reach and PickAndPlace: 0.1347 above
-    /// the table; 0 for Push and −0.02 for Slide: fingers down on the table).
+    /// The grip point at reset.
     pub fn grip_start(self) -> [f32; 3] {
-        let z = match self {
-            Task::Reach | Task::PickAndPlace => TABLE_TOP + 0.1347,
-            // Fetch's fingertips rest on the table; these pads just clear it.
-            Task::Push | Task::Slide => GRIP_MIN_Z,
-        };
-        [GRIP_START_XY[0], GRIP_START_XY[1], z]
+        [
+            GRIP_START_XY[0],
+            GRIP_START_XY[1],
+            self.params().grip_start_z,
+        ]
     }
 
-    /// The table: centre (x, y) and half extents, placed from the initial
-    /// gripper as Fetch's table0 is (0.5 x 0.7 m; Slide's 1.25 x 0.9 m,
-    /// reaching 0.96 m ahead of the gripper).
+    /// The table: centre (x, y) and half extents.
     pub fn table(self) -> ([f32; 2], [f32; 2]) {
-        let [x, y] = GRIP_START_XY;
-        match self {
-            Task::Slide => ([x + 0.3317, y + 0.0011], [0.625, 0.45]),
-            Task::Push => ([x - 0.0455, y + 0.0009], [0.25, 0.35]),
-            Task::Reach | Task::PickAndPlace => ([x - 0.0418, y + 0.0009], [0.25, 0.35]),
-        }
-    }
-
-    /// Friction of the table top. Slide's is Fetch's 0.1 (the puck's too).
-    /// Fetch's is 1 elsewhere; here 0.5, so the cube (friction 1) meets the
-    /// table with 0.75 (rapier averages the two). At 1 a cube pushed by these
-    /// pads, which reach up to its middle where Fetch's fingertips push it
-    /// lower, sticks more often (scripted Push 0.94 against 0.97; docs/FETCH.md).
-    fn friction(self) -> f32 {
-        if self == Task::Slide { 0.1 } else { 0.5 }
+        let ([x, y], p) = (GRIP_START_XY, self.params());
+        let [dx, dy] = p.table_from_grip;
+        ([x + dx, y + dy], p.table_half)
     }
 
     /// Fetch's `obj_range`, `target_range` and `target_offset` (x).
     pub fn ranges(self) -> (f32, f32, f32) {
-        match self {
-            Task::Slide => (0.1, 0.3, 0.4),
-            _ => (0.15, 0.15, 0.0),
-        }
+        let p = self.params();
+        (p.obj_range, p.target_range, p.target_offset)
     }
 }
 
@@ -345,15 +437,15 @@ impl Fetch {
             // through a held cube, where Fetch's stop on its faces.
             w.integration_parameters.contact_softness.natural_frequency = 200.0;
         }
-        let slide = self.task == Task::Slide;
-        if matches!(self.task, Task::Slide | Task::PickAndPlace) {
+        let p = self.task.params();
+        if p.close_contacts {
             w.integration_parameters.normalized_prediction_distance = PREDICTION_DISTANCE;
         }
         let (centre, half) = self.task.table();
         let table =
             RigidBodyBuilder::fixed().translation(Vec3::new(centre[0], centre[1], TABLE_TOP - 0.2));
         let table_col = ColliderBuilder::cuboid(half[0], half[1], 0.2)
-            .friction(self.task.friction())
+            .friction(p.friction)
             .collision_groups(groups(G_TABLE, G_HAND | G_OBJECT));
         w.insert(table, table_col);
         let floor = RigidBodyBuilder::fixed().translation(Vec3::new(0.0, 0.0, FLOOR - 0.5));
@@ -415,7 +507,7 @@ impl Fetch {
             let col = ColliderBuilder::cuboid(PAD_HALF[0], PAD_HALF[1], PAD_HALF[2])
                 .translation(axis * PAD_HALF[1])
                 .friction(1.5)
-                .active_hooks(if slide {
+                .active_hooks(if p.strike_bounce {
                     ActiveHooks::MODIFY_SOLVER_CONTACTS
                 } else {
                     ActiveHooks::empty()
@@ -453,19 +545,14 @@ impl Fetch {
             self.finger_joints[k] = w.insert_impulse_joint(self.palm, h, joint);
             self.fingers[k] = h;
         }
-        self.object = object.map(|place| {
-            let (col, z) = if slide {
-                (
-                    ColliderBuilder::cylinder(PUCK_HALF_HEIGHT, PUCK_RADIUS)
-                        .rotation(Vec3::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0))
-                        .friction(self.task.friction()),
-                    PUCK_HALF_HEIGHT,
-                )
-            } else {
-                (
-                    ColliderBuilder::cuboid(CUBE_HALF, CUBE_HALF, CUBE_HALF).friction(1.0),
-                    CUBE_HALF,
-                )
+        self.object = object.zip(p.object).map(|(place, shape)| {
+            let col = match shape {
+                Object::Puck => ColliderBuilder::cylinder(PUCK_HALF_HEIGHT, PUCK_RADIUS)
+                    .rotation(Vec3::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0))
+                    .friction(p.friction),
+                Object::Cube => {
+                    ColliderBuilder::cuboid(CUBE_HALF, CUBE_HALF, CUBE_HALF).friction(1.0)
+                }
             };
             let col = col
                 .density(600.0)
@@ -473,7 +560,9 @@ impl Fetch {
                 .collision_groups(groups(G_OBJECT, G_TABLE | G_ARM | G_HAND));
             // Held: square to the pads, as a grasp leaves it.
             let pose = match place {
-                Place::Table([x, y]) => Pose::from_translation(Vec3::new(x, y, TABLE_TOP + z)),
+                Place::Table([x, y]) => {
+                    Pose::from_translation(Vec3::new(x, y, TABLE_TOP + shape.rest_height()))
+                }
                 Place::Held => Pose::from_parts(grip, tool),
             };
             let body = RigidBodyBuilder::dynamic().pose(pose).can_sleep(false);
@@ -596,7 +685,7 @@ impl Fetch {
         let b = &self.world.bodies[h];
         let p = b.translation();
         let r = b.rotation();
-        let lowest = if self.task == Task::Slide {
+        let lowest = if self.task.params().object == Some(Object::Puck) {
             // Disc rim: centre z minus the extent of the half height along the axis and the radius across it.
             let axis = *r * Vec3::Z;
             p.z - PUCK_HALF_HEIGHT * axis.z.abs()
@@ -662,34 +751,30 @@ impl Fetch {
     /// the gripper for Reach.
     fn sample(&mut self, seed: u64) {
         let mut rng = SmallRng::seed_from_u64(seed);
+        let p = self.task.params();
         let [gx, gy, gz] = self.task.grip_start();
         let (obj_range, target_range, offset) = self.task.ranges();
         let mut u = |r: f32| rng.random_range(-r..r);
-        let (obj, goal) = if self.task.has_object() {
+        let (obj, goal) = if let Some(shape) = p.object {
             let obj = loop {
                 let (dx, dy) = (u(obj_range), u(obj_range));
                 if (dx * dx + dy * dy).sqrt() >= MIN_OBJECT_GRIP_DISTANCE {
                     break [gx + dx, gy + dy];
                 }
             };
-            let rest = TABLE_TOP
-                + if self.task == Task::Slide {
-                    PUCK_HALF_HEIGHT
-                } else {
-                    CUBE_HALF
-                };
+            let rest = TABLE_TOP + shape.rest_height();
             let mut goal = [gx + offset + u(target_range), gy + u(target_range), rest];
             let mut place = Place::Table(obj);
-            if self.task == Task::PickAndPlace {
+            if p.goals_in_the_air {
                 let (coin, lift) = (rng.random_bool(0.5), rng.random_range(0.0..0.45f32));
                 if coin {
                     goal[2] += lift;
                 }
-                // Drawn last, and only when asked for: every other reset
-                // stays the one its seed always made.
-                if self.grasped_start > 0.0 && rng.random_bool(self.grasped_start) {
-                    place = Place::Held;
-                }
+            }
+            // Drawn last, and only when asked for (PickAndPlace's training
+            // envs): every other reset stays the one its seed always made.
+            if self.grasped_start > 0.0 && rng.random_bool(self.grasped_start) {
+                place = Place::Held;
             }
             (Some(place), goal)
         } else {
