@@ -374,6 +374,81 @@ fn groups(member: Group, filter: Group) -> InteractionGroups {
     InteractionGroups::new(member, filter, InteractionTestMode::And)
 }
 
+/// A world with the figures every task shares, and its task's contacts.
+fn world(p: &TaskParams) -> PhysicsWorld {
+    let mut w = PhysicsWorld::new();
+    w.gravity = Vec3::new(0.0, 0.0, -9.81);
+    w.integration_parameters.dt = CONTROL_DT / SUBSTEPS as f32;
+    w.integration_parameters.num_solver_iterations = 4;
+    // No CCD: nothing here moves more than a pad's thickness in one
+    // substep (the physics tests pass with the same figures without it),
+    // and rapier's CCD pass allocates three buffers every substep.
+    w.integration_parameters.max_ccd_substeps = 0;
+    w.integration_parameters.friction_model = FrictionModel::Coulomb;
+    w.integration_parameters.normalized_allowed_linear_error = 0.001;
+    // Stiffer contacts with the (fixed) table: a tipped cube pressed by
+    // the hand must not sink into it.
+    w.integration_parameters
+        .static_contact_softness
+        .natural_frequency = 200.0;
+    if p.gripper_free {
+        // As stiff between bodies: at rapier's default (30 Hz, scaled
+        // by the bodies' masses) fingers squeezing at their 20 N sank
+        // through a held cube, where Fetch's stop on its faces.
+        w.integration_parameters.contact_softness.natural_frequency = 200.0;
+    }
+    if p.close_contacts {
+        w.integration_parameters.normalized_prediction_distance = PREDICTION_DISTANCE;
+    }
+    w
+}
+
+/// The task's table, and the floor below it.
+fn add_table(w: &mut PhysicsWorld, task: Task) {
+    let (centre, half) = task.table();
+    let table =
+        RigidBodyBuilder::fixed().translation(Vec3::new(centre[0], centre[1], TABLE_TOP - 0.2));
+    let table_col = ColliderBuilder::cuboid(half[0], half[1], 0.2)
+        .friction(task.params().friction)
+        .collision_groups(groups(G_TABLE, G_HAND | G_OBJECT));
+    w.insert(table, table_col);
+    let floor = RigidBodyBuilder::fixed().translation(Vec3::new(0.0, 0.0, FLOOR - 0.5));
+    let floor_col = ColliderBuilder::cuboid(10.0, 10.0, 0.5)
+        .friction(1.0)
+        .collision_groups(groups(G_TABLE, G_OBJECT));
+    w.insert(floor, floor_col);
+}
+
+/// The object, resting on the table or held square to the pads at the
+/// start pose (`grip`, `tool`), as a grasp leaves it.
+fn add_object(
+    w: &mut PhysicsWorld,
+    p: &TaskParams,
+    shape: Object,
+    place: Place,
+    grip: Vec3,
+    tool: Quat,
+) -> RigidBodyHandle {
+    let col = match shape {
+        Object::Puck => ColliderBuilder::cylinder(PUCK_HALF_HEIGHT, PUCK_RADIUS)
+            .rotation(Vec3::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0))
+            .friction(p.friction),
+        Object::Cube => ColliderBuilder::cuboid(CUBE_HALF, CUBE_HALF, CUBE_HALF).friction(1.0),
+    };
+    let col = col
+        .density(600.0)
+        .restitution(0.0)
+        .collision_groups(groups(G_OBJECT, G_TABLE | G_ARM | G_HAND));
+    let pose = match place {
+        Place::Table([x, y]) => {
+            Pose::from_translation(Vec3::new(x, y, TABLE_TOP + shape.rest_height()))
+        }
+        Place::Held => Pose::from_parts(grip, tool),
+    };
+    let body = RigidBodyBuilder::dynamic().pose(pose).can_sleep(false);
+    w.insert(body, col).0
+}
+
 impl Fetch {
     pub fn new(task: Task) -> Self {
         let mut env = Fetch {
@@ -415,46 +490,33 @@ impl Fetch {
 
     /// Builds the scene afresh: resets are exact because nothing survives
     /// them. `Held` puts the cube between the fingers, which squeeze it.
+    /// The parts are inserted in this order, always: rapier's handles, and
+    /// with them the simulation, follow the order of insertion.
     fn build(&mut self, object: Option<Place>) {
-        let mut w = PhysicsWorld::new();
-        w.gravity = Vec3::new(0.0, 0.0, -9.81);
-        w.integration_parameters.dt = CONTROL_DT / SUBSTEPS as f32;
-        w.integration_parameters.num_solver_iterations = 4;
-        // No CCD: nothing here moves more than a pad's thickness in one
-        // substep (the physics tests pass with the same figures without it),
-        // and rapier's CCD pass allocates three buffers every substep.
-        w.integration_parameters.max_ccd_substeps = 0;
-        w.integration_parameters.friction_model = FrictionModel::Coulomb;
-        w.integration_parameters.normalized_allowed_linear_error = 0.001;
-        // Stiffer contacts with the (fixed) table: a tipped cube pressed by
-        // the hand must not sink into it.
-        w.integration_parameters
-            .static_contact_softness
-            .natural_frequency = 200.0;
-        if self.task.gripper_free() {
-            // As stiff between bodies: at rapier's default (30 Hz, scaled
-            // by the bodies' masses) fingers squeezing at their 20 N sank
-            // through a held cube, where Fetch's stop on its faces.
-            w.integration_parameters.contact_softness.natural_frequency = 200.0;
-        }
         let p = self.task.params();
-        if p.close_contacts {
-            w.integration_parameters.normalized_prediction_distance = PREDICTION_DISTANCE;
+        let mut w = world(p);
+        add_table(&mut w, self.task);
+        let (grip, tool) = self.add_arm(&mut w);
+        let held = object == Some(Place::Held);
+        self.add_hand(&mut w, grip, tool);
+        self.add_fingers(&mut w, grip, tool, held);
+        self.object = object
+            .zip(p.object)
+            .map(|(place, shape)| add_object(&mut w, p, shape, place, grip, tool));
+        self.world = w;
+        self.grip = Vector3::new(grip.x, grip.y, grip.z);
+        if held {
+            // One control period at the start pose: the squeeze takes hold
+            // before the first observation.
+            let ctrl = self.finger_model.command(self.finger_openings(), -1.0);
+            self.advance(self.grip, ctrl);
         }
-        let (centre, half) = self.task.table();
-        let table =
-            RigidBodyBuilder::fixed().translation(Vec3::new(centre[0], centre[1], TABLE_TOP - 0.2));
-        let table_col = ColliderBuilder::cuboid(half[0], half[1], 0.2)
-            .friction(p.friction)
-            .collision_groups(groups(G_TABLE, G_HAND | G_OBJECT));
-        w.insert(table, table_col);
-        let floor = RigidBodyBuilder::fixed().translation(Vec3::new(0.0, 0.0, FLOOR - 0.5));
-        let floor_col = ColliderBuilder::cuboid(10.0, 10.0, 0.5)
-            .friction(1.0)
-            .collision_groups(groups(G_TABLE, G_OBJECT));
-        w.insert(floor, floor_col);
+        self.prev_grip = self.grip;
+    }
 
-        // Arm: solve IK for the start pose, place links by FK.
+    /// The arm at the start pose: IK for the task's start, the links placed
+    /// by FK. Returns the grip point and the tool's rotation there.
+    fn add_arm(&mut self, w: &mut PhysicsWorld) -> (Vec3, Quat) {
         self.q = Q::from(kinematics::REST);
         let [sx, sy, sz] = self.task.grip_start();
         let start = Vector3::new(sx as f64, sy as f64, sz as f64);
@@ -471,12 +533,14 @@ impl Fetch {
                 .collision_groups(groups(G_ARM, G_OBJECT));
             self.links[i] = w.insert(body, col).0;
         }
-        let grip = v3(&f.points[7]);
-        let tool = quat(&f.tool);
-        // The hand is a dynamic body pulled to the kinematic mocap target by
-        // force-limited linear motors (orientation locked): it follows the
-        // arm closely, yet pushes on what it meets with bounded force, as a
-        // real arm (and Fetch's soft mocap weld) does.
+        (v3(&f.points[7]), quat(&f.tool))
+    }
+
+    /// The hand is a dynamic body pulled to the kinematic mocap target by
+    /// force-limited linear motors (orientation locked): it follows the
+    /// arm closely, yet pushes on what it meets with bounded force, as a
+    /// real arm (and Fetch's soft mocap weld) does.
+    fn add_hand(&mut self, w: &mut PhysicsWorld, grip: Vec3, tool: Quat) {
         let start_pose = Pose::from_parts(grip, tool);
         self.mocap = w.insert_body(RigidBodyBuilder::kinematic_velocity_based().pose(start_pose));
         let palm_body = RigidBodyBuilder::dynamic()
@@ -497,9 +561,13 @@ impl Fetch {
                 .motor_max_force(axis, HAND_MAX_FORCE);
         }
         w.insert_impulse_joint(self.mocap, self.palm, weld);
-        // Fingers start closed, as Fetch's finger joints start at 0; on a
-        // held cube's faces, squeezing, when it starts in the gripper.
-        let held = object == Some(Place::Held);
+    }
+
+    /// The finger pads. They start closed, as Fetch's finger joints start
+    /// at 0; on a held cube's faces, squeezing, when it starts in the
+    /// gripper.
+    fn add_fingers(&mut self, w: &mut PhysicsWorld, grip: Vec3, tool: Quat, held: bool) {
+        let p = self.task.params();
         let open = if held { CUBE_HALF } else { 0.0 };
         self.finger_model = FingerModel::at([open; 2]);
         for (k, side) in [1.0f32, -1.0].into_iter().enumerate() {
@@ -514,13 +582,9 @@ impl Fetch {
                 })
                 // Free fingers as heavy as the cube and more: a light pad
                 // jitters on a squeezed cube, which then creeps out.
-                .density(if self.task.gripper_free() {
-                    8000.0
-                } else {
-                    800.0
-                })
+                .density(if p.gripper_free { 8000.0 } else { 800.0 })
                 .collision_groups(groups(G_HAND, G_OBJECT | G_TABLE));
-            if !self.task.gripper_free() {
+            if !p.gripper_free {
                 // Blocked closed, as Fetch blocks them for these tasks: the
                 // pads are part of the hand, and no finger joints need solving.
                 w.insert_collider(col, Some(self.palm));
@@ -545,38 +609,6 @@ impl Fetch {
             self.finger_joints[k] = w.insert_impulse_joint(self.palm, h, joint);
             self.fingers[k] = h;
         }
-        self.object = object.zip(p.object).map(|(place, shape)| {
-            let col = match shape {
-                Object::Puck => ColliderBuilder::cylinder(PUCK_HALF_HEIGHT, PUCK_RADIUS)
-                    .rotation(Vec3::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0))
-                    .friction(p.friction),
-                Object::Cube => {
-                    ColliderBuilder::cuboid(CUBE_HALF, CUBE_HALF, CUBE_HALF).friction(1.0)
-                }
-            };
-            let col = col
-                .density(600.0)
-                .restitution(0.0)
-                .collision_groups(groups(G_OBJECT, G_TABLE | G_ARM | G_HAND));
-            // Held: square to the pads, as a grasp leaves it.
-            let pose = match place {
-                Place::Table([x, y]) => {
-                    Pose::from_translation(Vec3::new(x, y, TABLE_TOP + shape.rest_height()))
-                }
-                Place::Held => Pose::from_parts(grip, tool),
-            };
-            let body = RigidBodyBuilder::dynamic().pose(pose).can_sleep(false);
-            w.insert(body, col).0
-        });
-        self.world = w;
-        self.grip = Vector3::new(grip.x, grip.y, grip.z);
-        if held {
-            // One control period at the start pose: the squeeze takes hold
-            // before the first observation.
-            let ctrl = self.finger_model.command(self.finger_openings(), -1.0);
-            self.advance(self.grip, ctrl);
-        }
-        self.prev_grip = self.grip;
     }
 
     fn object_pos(&self) -> [f32; 3] {
