@@ -14,7 +14,7 @@ pub mod fingers;
 pub mod kinematics;
 pub mod scripted;
 
-use crate::{EnvSpec, GoalEnv, Obs, Reward, StepInfo};
+use crate::{EnvKind, EnvSpec, GoalEnv, Obs, StepInfo};
 use fingers::FingerModel;
 use kinematics::{Q, fk, ik};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -43,7 +43,8 @@ pub const CONTROL_DT: f32 = 0.04;
 /// makes, not the one Fetch asks for.
 pub const GRIP_STEP: f32 = 0.033;
 const SUBSTEPS: usize = 7;
-pub const DISTANCE_THRESHOLD: f32 = 0.05;
+/// The time limit and the goal's radius are the spec's.
+pub use spec::arm::{DISTANCE_THRESHOLD, MAX_STEPS};
 /// How much a Slide strike gives back: the pad–puck pair's restitution at
 /// approach speed `v` (m/s), `STRIKE_BOUNCE.0 · v^STRIKE_BOUNCE.1`, at most
 /// `STRIKE_BOUNCE_MAX`. Fetch's puck leaves a strike at 1.32 times the
@@ -100,7 +101,6 @@ const FINGER_MAX_FORCE: f32 = 20.0;
 const HAND_STIFFNESS: f32 = 6000.0;
 const HAND_DAMPING: f32 = 150.0;
 const HAND_MAX_FORCE: f32 = 40.0;
-pub const MAX_STEPS: usize = 50;
 /// Where the grip point starts in the table plane. Fetch's arm is larger
 /// than this one, so its start (1.342, 0.749) is moved into this arm's
 /// reach; every other position (table, objects, goals) is placed relative
@@ -122,32 +122,144 @@ pub enum Task {
     PickAndPlace,
 }
 
+/// What a task moves: Fetch's object0, a box for Push and PickAndPlace, a
+/// cylinder (the puck) for Slide.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Object {
+    Cube,
+    Puck,
+}
+
+impl Object {
+    /// The centre's height above the table when it rests there.
+    pub fn rest_height(self) -> f32 {
+        match self {
+            Object::Cube => CUBE_HALF,
+            Object::Puck => PUCK_HALF_HEIGHT,
+        }
+    }
+}
+
+/// Everything that sets one arm task apart from the others, as data; the
+/// rest of the scene and the control are the same for all four.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TaskParams {
+    /// The `env.kind` that names the task.
+    pub kind: EnvKind,
+    /// What the task moves; Reach moves nothing, its goal is the gripper's.
+    pub object: Option<Object>,
+    /// The fingers move (PickAndPlace only); the other tasks block them
+    /// closed, as Fetch does.
+    pub gripper_free: bool,
+    /// The grip point's height at reset. Fetch lifts its gripper by
+    /// `gripper_extra_height` (0.2 for Reach and PickAndPlace: 0.1347 above
+    /// the table; 0 for Push and −0.02 for Slide: fingers down on the
+    /// table, where these pads just clear it).
+    pub grip_start_z: f32,
+    /// The table's centre (x, y) from the grip point's start, and its half
+    /// extents, placed as Fetch's table0 is from its initial gripper (0.5 x
+    /// 0.7 m; Slide's 1.25 x 0.9 m, reaching 0.96 m ahead of the gripper).
+    pub table_from_grip: [f32; 2],
+    pub table_half: [f32; 2],
+    /// Friction of the table top, and of the puck. Slide's is Fetch's 0.1.
+    /// Fetch's is 1 elsewhere; here 0.5, so the cube (friction 1) meets the
+    /// table with 0.75 (rapier averages the two). At 1 a cube pushed by
+    /// these pads, which reach up to its middle where Fetch's fingertips
+    /// push it lower, sticks more often (scripted Push 0.94 against 0.97;
+    /// docs/FETCH.md).
+    pub friction: f32,
+    /// Fetch's `obj_range`, `target_range` and `target_offset` (x).
+    pub obj_range: f32,
+    pub target_range: f32,
+    pub target_offset: f32,
+    /// Half of the goals are lifted, up to 0.45 m (PickAndPlace's).
+    pub goals_in_the_air: bool,
+    /// The pads give the puck back some of a strike (`StrikeBounce`).
+    pub strike_bounce: bool,
+    /// Contacts are made within `PREDICTION_DISTANCE`.
+    pub close_contacts: bool,
+}
+
+const REACH: TaskParams = TaskParams {
+    kind: EnvKind::Reach,
+    object: None,
+    gripper_free: false,
+    grip_start_z: TABLE_TOP + 0.1347,
+    table_from_grip: [-0.0418, 0.0009],
+    table_half: [0.25, 0.35],
+    friction: 0.5,
+    obj_range: 0.15,
+    target_range: 0.15,
+    target_offset: 0.0,
+    goals_in_the_air: false,
+    strike_bounce: false,
+    close_contacts: false,
+};
+
+// The other tasks as they differ from Reach.
+const PUSH: TaskParams = TaskParams {
+    kind: EnvKind::Push,
+    object: Some(Object::Cube),
+    grip_start_z: GRIP_MIN_Z,
+    table_from_grip: [-0.0455, 0.0009],
+    ..REACH
+};
+
+const SLIDE: TaskParams = TaskParams {
+    kind: EnvKind::Slide,
+    object: Some(Object::Puck),
+    grip_start_z: GRIP_MIN_Z,
+    table_from_grip: [0.3317, 0.0011],
+    table_half: [0.625, 0.45],
+    friction: 0.1,
+    obj_range: 0.1,
+    target_range: 0.3,
+    target_offset: 0.4,
+    strike_bounce: true,
+    close_contacts: true,
+    ..REACH
+};
+
+const PICK_AND_PLACE: TaskParams = TaskParams {
+    kind: EnvKind::PickAndPlace,
+    object: Some(Object::Cube),
+    gripper_free: true,
+    goals_in_the_air: true,
+    close_contacts: true,
+    ..REACH
+};
+
 impl Task {
     pub const ALL: [Task; 4] = [Task::Reach, Task::Push, Task::Slide, Task::PickAndPlace];
 
+    /// The task's figures.
+    pub fn params(self) -> &'static TaskParams {
+        match self {
+            Task::Reach => &REACH,
+            Task::Push => &PUSH,
+            Task::Slide => &SLIDE,
+            Task::PickAndPlace => &PICK_AND_PLACE,
+        }
+    }
     pub fn parse(name: &str) -> Option<Task> {
-        crate::EnvKind::parse(name)?.task()
+        Task::of(EnvKind::parse(name)?)
+    }
+    /// The arm task of an `env.kind`: every kind but bit flipping.
+    pub fn of(kind: EnvKind) -> Option<Task> {
+        Task::ALL.into_iter().find(|t| t.kind() == kind)
     }
     pub fn name(self) -> &'static str {
         self.kind().name()
     }
     /// The `env.kind` that names this task.
-    pub fn kind(self) -> crate::EnvKind {
-        match self {
-            Task::Reach => crate::EnvKind::Reach,
-            Task::Push => crate::EnvKind::Push,
-            Task::Slide => crate::EnvKind::Slide,
-            Task::PickAndPlace => crate::EnvKind::PickAndPlace,
-        }
+    pub fn kind(self) -> EnvKind {
+        self.params().kind
     }
     pub fn has_object(self) -> bool {
-        self != Task::Reach
+        self.params().object.is_some()
     }
     pub fn gripper_free(self) -> bool {
-        self == Task::PickAndPlace
-    }
-    pub fn obs_dim(self) -> usize {
-        if self.has_object() { 25 } else { 10 }
+        self.params().gripper_free
     }
     /// Whether a reset's goal lies above where the object rests (more than
     /// 1 mm): such a goal needs the object carried, not pushed. Only
@@ -158,63 +270,29 @@ impl Task {
 
     /// The task's spec, known without building its world.
     pub fn spec(self) -> EnvSpec {
-        EnvSpec {
-            obs_dim: self.obs_dim(),
-            goal_dim: 3,
-            act_dim: 4,
-            discrete_actions: None,
-            max_steps: MAX_STEPS,
-            terminate_on_success: false,
-            // Positions within a few metres (the floor, the arm's reach),
-            // angles within pi, velocities per step: far below this.
-            value_bound: 100.0,
-            // Sparse: 0 on reaching the goal, -1 otherwise.
-            reward_range: (-1.0, 0.0),
-            reward: Reward::WithinDistance {
-                threshold: DISTANCE_THRESHOLD,
-            },
-        }
+        self.kind().spec(0)
     }
 
-    /// The grip point at reset. Fetch lifts its gripper by
-    /// `gripper_extra_height` (0.2 for Reach and PickAndPlace: 0.1347 above
-    /// the table; 0 for Push and −0.02 for Slide: fingers down on the table).
+    /// The grip point at reset.
     pub fn grip_start(self) -> [f32; 3] {
-        let z = match self {
-            Task::Reach | Task::PickAndPlace => TABLE_TOP + 0.1347,
-            // Fetch's fingertips rest on the table; these pads just clear it.
-            Task::Push | Task::Slide => GRIP_MIN_Z,
-        };
-        [GRIP_START_XY[0], GRIP_START_XY[1], z]
+        [
+            GRIP_START_XY[0],
+            GRIP_START_XY[1],
+            self.params().grip_start_z,
+        ]
     }
 
-    /// The table: centre (x, y) and half extents, placed from the initial
-    /// gripper as Fetch's table0 is (0.5 x 0.7 m; Slide's 1.25 x 0.9 m,
-    /// reaching 0.96 m ahead of the gripper).
+    /// The table: centre (x, y) and half extents.
     pub fn table(self) -> ([f32; 2], [f32; 2]) {
-        let [x, y] = GRIP_START_XY;
-        match self {
-            Task::Slide => ([x + 0.3317, y + 0.0011], [0.625, 0.45]),
-            Task::Push => ([x - 0.0455, y + 0.0009], [0.25, 0.35]),
-            Task::Reach | Task::PickAndPlace => ([x - 0.0418, y + 0.0009], [0.25, 0.35]),
-        }
-    }
-
-    /// Friction of the table top. Slide's is Fetch's 0.1 (the puck's too).
-    /// Fetch's is 1 elsewhere; here 0.5, so the cube (friction 1) meets the
-    /// table with 0.75 (rapier averages the two). At 1 a cube pushed by these
-    /// pads, which reach up to its middle where Fetch's fingertips push it
-    /// lower, sticks more often (scripted Push 0.94 against 0.97; docs/FETCH.md).
-    fn friction(self) -> f32 {
-        if self == Task::Slide { 0.1 } else { 0.5 }
+        let ([x, y], p) = (GRIP_START_XY, self.params());
+        let [dx, dy] = p.table_from_grip;
+        ([x + dx, y + dy], p.table_half)
     }
 
     /// Fetch's `obj_range`, `target_range` and `target_offset` (x).
     pub fn ranges(self) -> (f32, f32, f32) {
-        match self {
-            Task::Slide => (0.1, 0.3, 0.4),
-            _ => (0.15, 0.15, 0.0),
-        }
+        let p = self.params();
+        (p.obj_range, p.target_range, p.target_offset)
     }
 }
 
@@ -296,6 +374,81 @@ fn groups(member: Group, filter: Group) -> InteractionGroups {
     InteractionGroups::new(member, filter, InteractionTestMode::And)
 }
 
+/// A world with the figures every task shares, and its task's contacts.
+fn world(p: &TaskParams) -> PhysicsWorld {
+    let mut w = PhysicsWorld::new();
+    w.gravity = Vec3::new(0.0, 0.0, -9.81);
+    w.integration_parameters.dt = CONTROL_DT / SUBSTEPS as f32;
+    w.integration_parameters.num_solver_iterations = 4;
+    // No CCD: nothing here moves more than a pad's thickness in one
+    // substep (the physics tests pass with the same figures without it),
+    // and rapier's CCD pass allocates three buffers every substep.
+    w.integration_parameters.max_ccd_substeps = 0;
+    w.integration_parameters.friction_model = FrictionModel::Coulomb;
+    w.integration_parameters.normalized_allowed_linear_error = 0.001;
+    // Stiffer contacts with the (fixed) table: a tipped cube pressed by
+    // the hand must not sink into it.
+    w.integration_parameters
+        .static_contact_softness
+        .natural_frequency = 200.0;
+    if p.gripper_free {
+        // As stiff between bodies: at rapier's default (30 Hz, scaled
+        // by the bodies' masses) fingers squeezing at their 20 N sank
+        // through a held cube, where Fetch's stop on its faces.
+        w.integration_parameters.contact_softness.natural_frequency = 200.0;
+    }
+    if p.close_contacts {
+        w.integration_parameters.normalized_prediction_distance = PREDICTION_DISTANCE;
+    }
+    w
+}
+
+/// The task's table, and the floor below it.
+fn add_table(w: &mut PhysicsWorld, task: Task) {
+    let (centre, half) = task.table();
+    let table =
+        RigidBodyBuilder::fixed().translation(Vec3::new(centre[0], centre[1], TABLE_TOP - 0.2));
+    let table_col = ColliderBuilder::cuboid(half[0], half[1], 0.2)
+        .friction(task.params().friction)
+        .collision_groups(groups(G_TABLE, G_HAND | G_OBJECT));
+    w.insert(table, table_col);
+    let floor = RigidBodyBuilder::fixed().translation(Vec3::new(0.0, 0.0, FLOOR - 0.5));
+    let floor_col = ColliderBuilder::cuboid(10.0, 10.0, 0.5)
+        .friction(1.0)
+        .collision_groups(groups(G_TABLE, G_OBJECT));
+    w.insert(floor, floor_col);
+}
+
+/// The object, resting on the table or held square to the pads at the
+/// start pose (`grip`, `tool`), as a grasp leaves it.
+fn add_object(
+    w: &mut PhysicsWorld,
+    p: &TaskParams,
+    shape: Object,
+    place: Place,
+    grip: Vec3,
+    tool: Quat,
+) -> RigidBodyHandle {
+    let col = match shape {
+        Object::Puck => ColliderBuilder::cylinder(PUCK_HALF_HEIGHT, PUCK_RADIUS)
+            .rotation(Vec3::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0))
+            .friction(p.friction),
+        Object::Cube => ColliderBuilder::cuboid(CUBE_HALF, CUBE_HALF, CUBE_HALF).friction(1.0),
+    };
+    let col = col
+        .density(600.0)
+        .restitution(0.0)
+        .collision_groups(groups(G_OBJECT, G_TABLE | G_ARM | G_HAND));
+    let pose = match place {
+        Place::Table([x, y]) => {
+            Pose::from_translation(Vec3::new(x, y, TABLE_TOP + shape.rest_height()))
+        }
+        Place::Held => Pose::from_parts(grip, tool),
+    };
+    let body = RigidBodyBuilder::dynamic().pose(pose).can_sleep(false);
+    w.insert(body, col).0
+}
+
 impl Fetch {
     pub fn new(task: Task) -> Self {
         let mut env = Fetch {
@@ -337,46 +490,33 @@ impl Fetch {
 
     /// Builds the scene afresh: resets are exact because nothing survives
     /// them. `Held` puts the cube between the fingers, which squeeze it.
+    /// The parts are inserted in this order, always: rapier's handles, and
+    /// with them the simulation, follow the order of insertion.
     fn build(&mut self, object: Option<Place>) {
-        let mut w = PhysicsWorld::new();
-        w.gravity = Vec3::new(0.0, 0.0, -9.81);
-        w.integration_parameters.dt = CONTROL_DT / SUBSTEPS as f32;
-        w.integration_parameters.num_solver_iterations = 4;
-        // No CCD: nothing here moves more than a pad's thickness in one
-        // substep (the physics tests pass with the same figures without it),
-        // and rapier's CCD pass allocates three buffers every substep.
-        w.integration_parameters.max_ccd_substeps = 0;
-        w.integration_parameters.friction_model = FrictionModel::Coulomb;
-        w.integration_parameters.normalized_allowed_linear_error = 0.001;
-        // Stiffer contacts with the (fixed) table: a tipped cube pressed by
-        // the hand must not sink into it.
-        w.integration_parameters
-            .static_contact_softness
-            .natural_frequency = 200.0;
-        if self.task.gripper_free() {
-            // As stiff between bodies: at rapier's default (30 Hz, scaled
-            // by the bodies' masses) fingers squeezing at their 20 N sank
-            // through a held cube, where Fetch's stop on its faces.
-            w.integration_parameters.contact_softness.natural_frequency = 200.0;
+        let p = self.task.params();
+        let mut w = world(p);
+        add_table(&mut w, self.task);
+        let (grip, tool) = self.add_arm(&mut w);
+        let held = object == Some(Place::Held);
+        self.add_hand(&mut w, grip, tool);
+        self.add_fingers(&mut w, grip, tool, held);
+        self.object = object
+            .zip(p.object)
+            .map(|(place, shape)| add_object(&mut w, p, shape, place, grip, tool));
+        self.world = w;
+        self.grip = Vector3::new(grip.x, grip.y, grip.z);
+        if held {
+            // One control period at the start pose: the squeeze takes hold
+            // before the first observation.
+            let ctrl = self.finger_model.command(self.finger_openings(), -1.0);
+            self.advance(self.grip, ctrl);
         }
-        let slide = self.task == Task::Slide;
-        if matches!(self.task, Task::Slide | Task::PickAndPlace) {
-            w.integration_parameters.normalized_prediction_distance = PREDICTION_DISTANCE;
-        }
-        let (centre, half) = self.task.table();
-        let table =
-            RigidBodyBuilder::fixed().translation(Vec3::new(centre[0], centre[1], TABLE_TOP - 0.2));
-        let table_col = ColliderBuilder::cuboid(half[0], half[1], 0.2)
-            .friction(self.task.friction())
-            .collision_groups(groups(G_TABLE, G_HAND | G_OBJECT));
-        w.insert(table, table_col);
-        let floor = RigidBodyBuilder::fixed().translation(Vec3::new(0.0, 0.0, FLOOR - 0.5));
-        let floor_col = ColliderBuilder::cuboid(10.0, 10.0, 0.5)
-            .friction(1.0)
-            .collision_groups(groups(G_TABLE, G_OBJECT));
-        w.insert(floor, floor_col);
+        self.prev_grip = self.grip;
+    }
 
-        // Arm: solve IK for the start pose, place links by FK.
+    /// The arm at the start pose: IK for the task's start, the links placed
+    /// by FK. Returns the grip point and the tool's rotation there.
+    fn add_arm(&mut self, w: &mut PhysicsWorld) -> (Vec3, Quat) {
         self.q = Q::from(kinematics::REST);
         let [sx, sy, sz] = self.task.grip_start();
         let start = Vector3::new(sx as f64, sy as f64, sz as f64);
@@ -393,12 +533,14 @@ impl Fetch {
                 .collision_groups(groups(G_ARM, G_OBJECT));
             self.links[i] = w.insert(body, col).0;
         }
-        let grip = v3(&f.points[7]);
-        let tool = quat(&f.tool);
-        // The hand is a dynamic body pulled to the kinematic mocap target by
-        // force-limited linear motors (orientation locked): it follows the
-        // arm closely, yet pushes on what it meets with bounded force, as a
-        // real arm (and Fetch's soft mocap weld) does.
+        (v3(&f.points[7]), quat(&f.tool))
+    }
+
+    /// The hand is a dynamic body pulled to the kinematic mocap target by
+    /// force-limited linear motors (orientation locked): it follows the
+    /// arm closely, yet pushes on what it meets with bounded force, as a
+    /// real arm (and Fetch's soft mocap weld) does.
+    fn add_hand(&mut self, w: &mut PhysicsWorld, grip: Vec3, tool: Quat) {
         let start_pose = Pose::from_parts(grip, tool);
         self.mocap = w.insert_body(RigidBodyBuilder::kinematic_velocity_based().pose(start_pose));
         let palm_body = RigidBodyBuilder::dynamic()
@@ -419,9 +561,13 @@ impl Fetch {
                 .motor_max_force(axis, HAND_MAX_FORCE);
         }
         w.insert_impulse_joint(self.mocap, self.palm, weld);
-        // Fingers start closed, as Fetch's finger joints start at 0; on a
-        // held cube's faces, squeezing, when it starts in the gripper.
-        let held = object == Some(Place::Held);
+    }
+
+    /// The finger pads. They start closed, as Fetch's finger joints start
+    /// at 0; on a held cube's faces, squeezing, when it starts in the
+    /// gripper.
+    fn add_fingers(&mut self, w: &mut PhysicsWorld, grip: Vec3, tool: Quat, held: bool) {
+        let p = self.task.params();
         let open = if held { CUBE_HALF } else { 0.0 };
         self.finger_model = FingerModel::at([open; 2]);
         for (k, side) in [1.0f32, -1.0].into_iter().enumerate() {
@@ -429,20 +575,16 @@ impl Fetch {
             let col = ColliderBuilder::cuboid(PAD_HALF[0], PAD_HALF[1], PAD_HALF[2])
                 .translation(axis * PAD_HALF[1])
                 .friction(1.5)
-                .active_hooks(if slide {
+                .active_hooks(if p.strike_bounce {
                     ActiveHooks::MODIFY_SOLVER_CONTACTS
                 } else {
                     ActiveHooks::empty()
                 })
                 // Free fingers as heavy as the cube and more: a light pad
                 // jitters on a squeezed cube, which then creeps out.
-                .density(if self.task.gripper_free() {
-                    8000.0
-                } else {
-                    800.0
-                })
+                .density(if p.gripper_free { 8000.0 } else { 800.0 })
                 .collision_groups(groups(G_HAND, G_OBJECT | G_TABLE));
-            if !self.task.gripper_free() {
+            if !p.gripper_free {
                 // Blocked closed, as Fetch blocks them for these tasks: the
                 // pads are part of the hand, and no finger joints need solving.
                 w.insert_collider(col, Some(self.palm));
@@ -467,41 +609,6 @@ impl Fetch {
             self.finger_joints[k] = w.insert_impulse_joint(self.palm, h, joint);
             self.fingers[k] = h;
         }
-        self.object = object.map(|place| {
-            let (col, z) = if slide {
-                (
-                    ColliderBuilder::cylinder(PUCK_HALF_HEIGHT, PUCK_RADIUS)
-                        .rotation(Vec3::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0))
-                        .friction(self.task.friction()),
-                    PUCK_HALF_HEIGHT,
-                )
-            } else {
-                (
-                    ColliderBuilder::cuboid(CUBE_HALF, CUBE_HALF, CUBE_HALF).friction(1.0),
-                    CUBE_HALF,
-                )
-            };
-            let col = col
-                .density(600.0)
-                .restitution(0.0)
-                .collision_groups(groups(G_OBJECT, G_TABLE | G_ARM | G_HAND));
-            // Held: square to the pads, as a grasp leaves it.
-            let pose = match place {
-                Place::Table([x, y]) => Pose::from_translation(Vec3::new(x, y, TABLE_TOP + z)),
-                Place::Held => Pose::from_parts(grip, tool),
-            };
-            let body = RigidBodyBuilder::dynamic().pose(pose).can_sleep(false);
-            w.insert(body, col).0
-        });
-        self.world = w;
-        self.grip = Vector3::new(grip.x, grip.y, grip.z);
-        if held {
-            // One control period at the start pose: the squeeze takes hold
-            // before the first observation.
-            let ctrl = self.finger_model.command(self.finger_openings(), -1.0);
-            self.advance(self.grip, ctrl);
-        }
-        self.prev_grip = self.grip;
     }
 
     fn object_pos(&self) -> [f32; 3] {
@@ -610,7 +717,7 @@ impl Fetch {
         let b = &self.world.bodies[h];
         let p = b.translation();
         let r = b.rotation();
-        let lowest = if self.task == Task::Slide {
+        let lowest = if self.task.params().object == Some(Object::Puck) {
             // Disc rim: centre z minus the extent of the half height along the axis and the radius across it.
             let axis = *r * Vec3::Z;
             p.z - PUCK_HALF_HEIGHT * axis.z.abs()
@@ -676,34 +783,30 @@ impl Fetch {
     /// the gripper for Reach.
     fn sample(&mut self, seed: u64) {
         let mut rng = SmallRng::seed_from_u64(seed);
+        let p = self.task.params();
         let [gx, gy, gz] = self.task.grip_start();
         let (obj_range, target_range, offset) = self.task.ranges();
         let mut u = |r: f32| rng.random_range(-r..r);
-        let (obj, goal) = if self.task.has_object() {
+        let (obj, goal) = if let Some(shape) = p.object {
             let obj = loop {
                 let (dx, dy) = (u(obj_range), u(obj_range));
                 if (dx * dx + dy * dy).sqrt() >= MIN_OBJECT_GRIP_DISTANCE {
                     break [gx + dx, gy + dy];
                 }
             };
-            let rest = TABLE_TOP
-                + if self.task == Task::Slide {
-                    PUCK_HALF_HEIGHT
-                } else {
-                    CUBE_HALF
-                };
+            let rest = TABLE_TOP + shape.rest_height();
             let mut goal = [gx + offset + u(target_range), gy + u(target_range), rest];
             let mut place = Place::Table(obj);
-            if self.task == Task::PickAndPlace {
+            if p.goals_in_the_air {
                 let (coin, lift) = (rng.random_bool(0.5), rng.random_range(0.0..0.45f32));
                 if coin {
                     goal[2] += lift;
                 }
-                // Drawn last, and only when asked for: every other reset
-                // stays the one its seed always made.
-                if self.grasped_start > 0.0 && rng.random_bool(self.grasped_start) {
-                    place = Place::Held;
-                }
+            }
+            // Drawn last, and only when asked for (PickAndPlace's training
+            // envs): every other reset stays the one its seed always made.
+            if self.grasped_start > 0.0 && rng.random_bool(self.grasped_start) {
+                place = Place::Held;
             }
             (Some(place), goal)
         } else {
