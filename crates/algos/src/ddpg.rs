@@ -16,8 +16,8 @@ use burn::module::Module;
 use burn::optim::{AdamConfig, ModuleOptimizer};
 use burn::tensor::activation::tanh;
 use burn::tensor::{Device, Tensor};
+use protocol::BatchView;
 use protocol::config::{Closed, LearnerSection, real};
-use protocol::{BatchView, RunConfig};
 use serde::{Deserialize, Serialize};
 
 pub static SLICE: Slice = Slice {
@@ -26,7 +26,10 @@ pub static SLICE: Slice = Slice {
     head: Head::Tanh,
     keys: &["action_l2"],
     settings: crate::shared::section::<Settings>,
-    build: |cfg, device| Ok(Box::new(Ddpg::for_run(cfg, device)?)),
+    build: |cfg, device| {
+        let ddpg = crate::shared::for_run(cfg, SLICE.name, device, Ddpg::new)?;
+        Ok(Box::new(ddpg))
+    },
 };
 
 /// `[learner.ddpg]`.
@@ -76,18 +79,6 @@ pub struct Ddpg {
 }
 
 impl Ddpg {
-    fn for_run(cfg: &RunConfig, device: Device) -> Result<Self> {
-        let d = cfg.shape().dims;
-        let s = crate::shared::settings_of(cfg, SLICE.name)?;
-        Ok(Ddpg::new(
-            (d.obs, d.goal, d.act),
-            &cfg.learner,
-            s,
-            cfg.run.seed,
-            device,
-        ))
-    }
-
     pub fn new(
         dims: (usize, usize, usize),
         cfg: &LearnerSection,
@@ -319,6 +310,7 @@ mod tests {
 
     #[test]
     fn learns_a_one_step_continuous_bandit_on_flex() {
+        let _rng = crate::shared::testing::rng_lock();
         let (a, _) = bandit(Device::flex());
         assert!((a[0] - 0.5).abs() < 0.1, "action {a:?}, expected about 0.5");
     }
@@ -326,6 +318,7 @@ mod tests {
     #[cfg(feature = "ndarray")]
     #[test]
     fn learns_a_one_step_continuous_bandit_on_ndarray() {
+        let _rng = crate::shared::testing::rng_lock();
         let dev = policy::device_of(protocol::Backend::Ndarray).unwrap();
         let (a, _) = bandit(dev);
         assert!((a[0] - 0.5).abs() < 0.1, "action {a:?}, expected about 0.5");
@@ -333,6 +326,7 @@ mod tests {
 
     #[test]
     fn a_restored_learner_goes_on_exactly_where_the_saved_one_was() {
+        let _rng = crate::shared::testing::rng_lock();
         let d = DIMS;
         let b = 32;
         let mut p = vec![0.0; protocol::batch_len(&d, b)];
@@ -407,6 +401,7 @@ mod tests {
 
     #[test]
     fn targets_are_clipped_and_critic_is_alone_in_its_step() {
+        let _rng = crate::shared::testing::rng_lock();
         // gamma 0.9: targets lie in [-10, 0]; a reward of +5 must not pull Q above 0.
         let mut c = cfg();
         c.lr = 1e-2;

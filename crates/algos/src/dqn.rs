@@ -231,6 +231,7 @@ mod tests {
 
     #[test]
     fn learns_a_one_step_bandit() {
+        let _rng = crate::shared::testing::rng_lock();
         // Two actions, terminal transitions: action 1 pays 0, action 0 pays -1.
         let mut dqn = Dqn::new(1, 1, 2, &cfg(), 1, Device::flex());
         let d = Dims {

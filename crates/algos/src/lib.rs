@@ -230,6 +230,7 @@ mod tests {
 
     #[test]
     fn the_algorithm_must_fit_the_action_space() {
+        let _rng = crate::shared::testing::rng_lock();
         let e = preset("bitflip15", &["learner.algo=ddpg"]).unwrap_err();
         assert!(format!("{e:#}").contains("discrete"), "{e:#}");
         assert!(
@@ -247,6 +248,7 @@ mod tests {
 
     #[test]
     fn a_key_of_another_algorithm_s_section_is_refused_by_name() {
+        let _rng = crate::shared::testing::rng_lock();
         let e = preset("push", &["learner.sac.action_l2=0.5"]).unwrap_err();
         let said = format!("{e:#}");
         assert!(said.contains("learner.sac.action_l2"), "{said}");
@@ -270,6 +272,7 @@ mod tests {
 
     #[test]
     fn every_section_is_checked_and_the_run_s_own_is_filled_in() {
+        let _rng = crate::shared::testing::rng_lock();
         // Another algorithm's section may ride along (a sweep over
         // learner.algo keeps one preset), checked as its own.
         let c = preset("push", &["learner.algo=sac", "learner.ddpg.action_l2=0.5"]).unwrap();
@@ -296,6 +299,7 @@ mod tests {
 
     #[test]
     fn the_acting_network_has_the_algorithm_s_head() {
+        let _rng = crate::shared::testing::rng_lock();
         for (algo, head, width) in [
             ("ddpg", Head::Tanh, 4),
             ("td3", Head::Tanh, 4),

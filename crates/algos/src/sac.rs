@@ -10,8 +10,8 @@
 //! Polyak-averaged on the run's cycle.
 
 use crate::shared::{
-    Head, InputBuffers, Inputs, LOG_STD_RANGE, Mlp, NetState, Polyak, ScalarAdam, check_states,
-    mlp_sizes, q_of, restore_target, restore_trained, rows, step, take, to_flat,
+    Head, InputBuffers, Inputs, LOG_STD_RANGE, Mlp, NetState, ScalarAdam, Twin, check_states,
+    mlp_sizes, q_of, restore_trained, rows, step, take, to_flat,
 };
 use crate::{Actions, Algorithm, Slice, UpdateStats};
 use anyhow::{Result, bail};
@@ -31,7 +31,10 @@ pub static SLICE: Slice = Slice {
     head: Head::SquashedGaussian,
     keys: &["init_alpha", "learn_alpha", "target_entropy", "alpha_lr"],
     settings: crate::shared::section::<Settings>,
-    build: |cfg, device| Ok(Box::new(Sac::for_run(cfg, device)?)),
+    build: |cfg, device| {
+        let sac = crate::shared::for_run(cfg, SLICE.name, device, Sac::new)?;
+        Ok(Box::new(sac))
+    },
 };
 
 /// `[learner.sac]`: Stable-Baselines3's defaults (`ent_coef = "auto"`).
@@ -103,11 +106,8 @@ impl Settings {
 
 pub struct Sac {
     actor: Mlp,
-    critics: [Mlp; 2],
-    critic_targets: [Mlp; 2],
     actor_optim: ModuleOptimizer,
-    critic_optims: [ModuleOptimizer; 2],
-    critic_avgs: [Polyak; 2],
+    twin: Twin,
     log_alpha: ScalarAdam,
     pub actor_sizes: Vec<usize>,
     dims: (usize, usize, usize),
@@ -127,9 +127,6 @@ pub struct Sac {
     eps: Vec<f32>,
     flat: Vec<f32>,
 }
-
-const CRITICS: [&str; 2] = ["critic_1", "critic_2"];
-const CRITIC_TARGETS: [&str; 2] = ["critic_1_target", "critic_2_target"];
 
 /// `ln √(2π)`.
 const HALF_LN_2PI: f32 = 0.918_938_5;
@@ -153,18 +150,6 @@ pub(crate) fn squashed_sample(out: Tensor<2>, eps: Tensor<2>) -> (Tensor<2>, Ten
 }
 
 impl Sac {
-    fn for_run(cfg: &RunConfig, device: Device) -> Result<Self> {
-        let d = cfg.shape().dims;
-        let s = crate::shared::settings_of(cfg, SLICE.name)?;
-        Ok(Sac::new(
-            (d.obs, d.goal, d.act),
-            &cfg.learner,
-            s,
-            cfg.run.seed,
-            device,
-        ))
-    }
-
     pub fn new(
         dims: (usize, usize, usize),
         cfg: &LearnerSection,
@@ -178,20 +163,13 @@ impl Sac {
         let critic_sizes = mlp_sizes(obs + goal + act, &cfg.hidden, 1);
         let ad = device.clone().autodiff();
         let actor = Mlp::new(&actor_sizes, &ad);
-        let critics = [Mlp::new(&critic_sizes, &ad), Mlp::new(&critic_sizes, &ad)];
-        let critic_targets = [critics[0].valid(), critics[1].valid()];
         let adam = AdamConfig::new().with_epsilon(cfg.adam_epsilon);
+        let twin = Twin::new(&critic_sizes, &ad, &adam);
         Sac {
-            critic_avgs: [
-                Polyak::new(&critic_targets[0]),
-                Polyak::new(&critic_targets[1]),
-            ],
-            plain: critic_targets[0].devices()[0].clone(),
+            plain: twin.targets[0].devices()[0].clone(),
+            twin,
             actor,
-            critics,
-            critic_targets,
             actor_optim: adam.init(),
-            critic_optims: [adam.init(), adam.init()],
             log_alpha: ScalarAdam::new(s.init_alpha.ln() as f32),
             actor_sizes,
             dims,
@@ -228,25 +206,14 @@ impl Sac {
 /// The twin critics' losses against the soft target, with their values
 /// and critic 1's mean Q. `next` is the policy's sample at s' (constants).
 fn critic_losses(
-    critics: &[Mlp; 2],
-    targets: &[Mlp; 2],
+    twin: &Twin,
     inp: &Inputs,
     (a2, logp2): (Tensor<2>, Tensor<2>),
     (gamma, clip, alpha): (f32, bool, f32),
 ) -> ([Tensor<1>; 2], [f32; 2], f32) {
-    let q2 = q_of(&targets[0], &inp.x2, a2.clone()).min_pair(q_of(&targets[1], &inp.x2, a2));
+    let q2 = twin.min_target(&inp.x2, a2);
     let y = inp.target(q2 - logp2.mul_scalar(alpha), gamma, clip);
-    let loss = |c: &Mlp| {
-        let q = q_of(c, &inp.x, inp.act.clone());
-        (q.clone(), (q - y.clone()).square().mean())
-    };
-    let ((q1, l1), (_, l2)) = (loss(&critics[0]), loss(&critics[1]));
-    let mean_q = q1.mean().into_scalar::<f32>();
-    let values = [
-        l1.clone().into_scalar::<f32>(),
-        l2.clone().into_scalar::<f32>(),
-    ];
-    ([l1, l2], values, mean_q)
+    Twin::losses(&twin.nets, inp, y)
 }
 
 /// The policy's loss `mean(α log π - min Q)` through frozen critics, with
@@ -281,14 +248,11 @@ impl Algorithm for Sac {
         let alpha = self.alpha();
         // The policy's sample at s', a constant of the critics' targets.
         let next = squashed_sample(self.actor.valid().forward(inp.x2.clone()), eps2);
-        let frozen = [
-            self.critics[0].clone().no_grad(),
-            self.critics[1].clone().no_grad(),
-        ];
+        let frozen = self.twin.frozen();
         let settings = (self.gamma, self.clip_target, alpha);
-        let (critics, targets, actor) = (&self.critics, &self.critic_targets, &self.actor);
+        let (twin, actor) = (&self.twin, &self.actor);
         let ((c_losses, values, mean_q), (a_loss, actor_loss, mean_logp)) = rayon::join(
-            || critic_losses(critics, targets, &inp, next, settings),
+            || critic_losses(twin, &inp, next, settings),
             || actor_loss(actor, &frozen, &inp.x, eps, alpha),
         );
         let loss = (values[0] + values[1]) / 2.0;
@@ -298,15 +262,13 @@ impl Algorithm for Sac {
             && mean_logp.is_finite());
         if !skipped {
             let lr = self.lr;
-            let [l1, l2] = c_losses;
-            let [o1, o2] = &mut self.critic_optims;
-            let (c1, c2) = (take(&mut self.critics[0]), take(&mut self.critics[1]));
+            let twin = &mut self.twin;
             let (actor, a_optim) = (take(&mut self.actor), &mut self.actor_optim);
-            let ((c1, c2), actor) = rayon::join(
-                || (step(c1, o1, l1, lr), step(c2, o2, l2, lr)),
+            let ((), actor) = rayon::join(
+                || twin.step(c_losses, lr),
                 || step(actor, a_optim, a_loss, lr),
             );
-            (self.critics, self.actor) = ([c1, c2], actor);
+            self.actor = actor;
             if self.s.learn_alpha {
                 // d/d(log α) of -log α · (log π + target entropy).
                 let grad = -(mean_logp + self.s.target_entropy());
@@ -324,10 +286,7 @@ impl Algorithm for Sac {
     }
 
     fn update_target(&mut self) {
-        for i in 0..2 {
-            let t = take(&mut self.critic_targets[i]);
-            self.critic_targets[i] = self.critic_avgs[i].step(&self.critics[i], t, self.polyak);
-        }
+        self.twin.update_targets(self.polyak);
     }
 
     fn policy_weights(&mut self) -> &[f32] {
@@ -352,47 +311,20 @@ impl Algorithm for Sac {
             NetState::of("actor", &self.actor, Some(&self.actor_optim)),
             self.log_alpha.state("log_alpha"),
         ];
-        for i in 0..2 {
-            nets.push(NetState::of(
-                CRITICS[i],
-                &self.critics[i],
-                Some(&self.critic_optims[i]),
-            ));
-            nets.push(NetState::of(
-                CRITIC_TARGETS[i],
-                &self.critic_targets[i],
-                None,
-            ));
-        }
+        self.twin.save(&mut nets);
         nets
     }
 
     fn restore(&mut self, nets: &[NetState], updates: u64) -> Result<()> {
-        check_states(
-            nets,
-            &[
-                ("actor", &self.actor),
-                (CRITICS[0], &self.critics[0]),
-                (CRITICS[1], &self.critics[1]),
-                (CRITIC_TARGETS[0], &self.critic_targets[0]),
-                (CRITIC_TARGETS[1], &self.critic_targets[1]),
-            ],
-        )?;
+        let mut parts = vec![("actor", &self.actor)];
+        parts.extend(self.twin.parts());
+        check_states(nets, &parts)?;
         let log_alpha = ScalarAdam::restore(nets, "log_alpha")?;
         if !log_alpha.value.is_finite() {
             bail!("learner state log_alpha is not finite");
         }
         restore_trained(nets, "actor", &mut self.actor, &mut self.actor_optim)?;
-        for i in 0..2 {
-            restore_trained(
-                nets,
-                CRITICS[i],
-                &mut self.critics[i],
-                &mut self.critic_optims[i],
-            )?;
-            self.critic_avgs[i] =
-                restore_target(nets, CRITIC_TARGETS[i], &mut self.critic_targets[i])?;
-        }
+        self.twin.restore(nets)?;
         self.log_alpha = log_alpha;
         self.updates = updates;
         Ok(())
@@ -403,34 +335,11 @@ impl Algorithm for Sac {
 mod tests {
     use super::*;
     use crate::shared::from_flat;
+    use crate::shared::testing::{DIMS, batch, some_rows};
     use burn::tensor::TensorData;
-    use protocol::Dims;
-
-    const DIMS: Dims = Dims {
-        obs: 1,
-        goal: 1,
-        act: 1,
-        max_steps: 1,
-    };
 
     fn linear_cfg() -> LearnerSection {
-        let mut c = LearnerSection::defaults("sac");
-        c.hidden = vec![];
-        c.gamma = 0.5;
-        c.normalize = false;
-        c.clip_target = false;
-        c
-    }
-
-    fn batch(rows: &[(f32, f32, f32, f32, f32, f32)]) -> Vec<f32> {
-        let b = rows.len();
-        let mut p = vec![0.0; protocol::batch_len(&DIMS, b)];
-        for (i, r) in rows.iter().enumerate() {
-            for (k, v) in [r.0, r.1, r.2, r.3, r.4, r.5].into_iter().enumerate() {
-                p[k * b + i] = v;
-            }
-        }
-        p
+        crate::shared::testing::linear_cfg("sac")
     }
 
     /// The log density of a squashed Gaussian sample, by hand.
@@ -442,6 +351,7 @@ mod tests {
 
     #[test]
     fn the_squashed_sample_and_its_log_density_match_the_formula() {
+        let _rng = crate::shared::testing::rng_lock();
         let dev = Device::flex();
         // Two rows of a 2-entry action: (μ1, μ2, log σ1, log σ2).
         let out = [0.3f32, -1.0, -0.5, 0.2, 1.5, 0.0, -25.0, 1.0];
@@ -477,13 +387,14 @@ mod tests {
         let c = [[1.0, -1.0, 2.0, 0.1], [0.5, 0.5, -1.0, -0.2]];
         sac.actor = from_flat(take(&mut sac.actor), &actor);
         for (i, w) in c.iter().enumerate() {
-            sac.critics[i] = from_flat(take(&mut sac.critics[i]), w);
-            sac.critic_targets[i] = from_flat(take(&mut sac.critic_targets[i]), w);
+            sac.twin.nets[i] = from_flat(take(&mut sac.twin.nets[i]), w);
+            sac.twin.targets[i] = from_flat(take(&mut sac.twin.targets[i]), w);
         }
     }
 
     #[test]
     fn one_update_s_losses_and_temperature_step_match_hand_computed_values() {
+        let _rng = crate::shared::testing::rng_lock();
         let s = Settings {
             init_alpha: 0.5,
             ..Settings::default()
@@ -533,6 +444,7 @@ mod tests {
 
     #[test]
     fn a_fixed_temperature_stays_and_the_default_target_entropy_is_minus_the_action_size() {
+        let _rng = crate::shared::testing::rng_lock();
         let s = Settings {
             learn_alpha: false,
             ..Settings::default()
@@ -540,7 +452,7 @@ mod tests {
         let mut sac = Sac::new((1, 1, 3), &linear_cfg(), s, 1, Device::flex());
         assert_eq!(sac.s.target_entropy, Some(-3.0));
         assert_eq!(sac.s.alpha_lr, Some(1e-3));
-        let d = Dims { act: 3, ..DIMS };
+        let d = protocol::Dims { act: 3, ..DIMS };
         let p = vec![0.1; protocol::batch_len(&d, 4)];
         sac.update(&BatchView::split(&d, 4, &p));
         assert_eq!(sac.alpha(), 1.0);
@@ -548,15 +460,10 @@ mod tests {
 
     #[test]
     fn a_restored_sac_goes_on_exactly_where_the_saved_one_was() {
+        let _rng = crate::shared::testing::rng_lock();
         let mut cfg = linear_cfg();
         cfg.hidden = vec![8];
-        let rows: Vec<_> = (0..16)
-            .map(|i| {
-                let f = i as f32 / 16.0 - 0.5;
-                (f, -f, f * 0.5, -1.0, f + 0.1, 0.0)
-            })
-            .collect();
-        let p = batch(&rows);
+        let p = batch(&some_rows());
         let view = BatchView::split(&DIMS, 16, &p);
         let s = Settings::default();
         let mut first = Sac::new((1, 1, 1), &cfg, s, 3, Device::flex());

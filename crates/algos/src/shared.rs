@@ -274,6 +274,128 @@ pub fn restore_target(nets: &[NetState], name: &str, net: &mut Mlp) -> Result<Po
     Ok(Polyak::new(net))
 }
 
+/// Twin critics (TD3, SAC): two critics, each with its target, Adam state
+/// and Polyak average, saved as `critic_1`, `critic_1_target`, `critic_2`,
+/// `critic_2_target`.
+pub struct Twin {
+    pub nets: [Mlp; 2],
+    pub targets: [Mlp; 2],
+    pub optims: [ModuleOptimizer; 2],
+    avgs: [Polyak; 2],
+}
+
+const TWIN: [&str; 2] = ["critic_1", "critic_2"];
+const TWIN_TARGETS: [&str; 2] = ["critic_1_target", "critic_2_target"];
+
+impl Twin {
+    /// Two critics of `sizes` on `device`, their targets equal to them.
+    pub fn new(sizes: &[usize], device: &Device, adam: &burn::optim::AdamConfig) -> Self {
+        let nets = [Mlp::new(sizes, device), Mlp::new(sizes, device)];
+        let targets = [nets[0].valid(), nets[1].valid()];
+        Twin {
+            avgs: [Polyak::new(&targets[0]), Polyak::new(&targets[1])],
+            nets,
+            targets,
+            optims: [adam.init(), adam.init()],
+        }
+    }
+
+    /// The smaller of the two target critics' values at (`x`, `a`).
+    pub fn min_target(&self, x: &Tensor<2>, a: Tensor<2>) -> Tensor<2> {
+        q_of(&self.targets[0], x, a.clone()).min_pair(q_of(&self.targets[1], x, a))
+    }
+
+    /// Both critics with no gradient of their own, for an actor's loss.
+    pub fn frozen(&self) -> [Mlp; 2] {
+        [
+            self.nets[0].clone().no_grad(),
+            self.nets[1].clone().no_grad(),
+        ]
+    }
+
+    /// Each critic's mean squared error against `y` at the batch's (x, a),
+    /// with the errors' values and critic 1's mean Q.
+    pub fn losses(nets: &[Mlp; 2], inp: &Inputs, y: Tensor<2>) -> ([Tensor<1>; 2], [f32; 2], f32) {
+        let loss = |c: &Mlp| {
+            let q = q_of(c, &inp.x, inp.act.clone());
+            (q.clone(), (q - y.clone()).square().mean())
+        };
+        let ((q1, l1), (_, l2)) = (loss(&nets[0]), loss(&nets[1]));
+        let mean_q = q1.mean().into_scalar::<f32>();
+        let values = [
+            l1.clone().into_scalar::<f32>(),
+            l2.clone().into_scalar::<f32>(),
+        ];
+        ([l1, l2], values, mean_q)
+    }
+
+    /// One Adam step of each critic down its loss.
+    pub fn step(&mut self, [l1, l2]: [Tensor<1>; 2], lr: f64) {
+        let [o1, o2] = &mut self.optims;
+        let (c1, c2) = (take(&mut self.nets[0]), take(&mut self.nets[1]));
+        self.nets = [step(c1, o1, l1, lr), step(c2, o2, l2, lr)];
+    }
+
+    /// Both targets a Polyak step towards their critics.
+    pub fn update_targets(&mut self, polyak: f32) {
+        for i in 0..2 {
+            let t = take(&mut self.targets[i]);
+            self.targets[i] = self.avgs[i].step(&self.nets[i], t, polyak);
+        }
+    }
+
+    /// The four networks' states, appended to `nets`.
+    pub fn save(&self, nets: &mut Vec<NetState>) {
+        for i in 0..2 {
+            nets.push(NetState::of(TWIN[i], &self.nets[i], Some(&self.optims[i])));
+            nets.push(NetState::of(TWIN_TARGETS[i], &self.targets[i], None));
+        }
+    }
+
+    /// The parts a restore checks before it changes anything.
+    pub fn parts(&self) -> [(&'static str, &Mlp); 4] {
+        [
+            (TWIN[0], &self.nets[0]),
+            (TWIN[1], &self.nets[1]),
+            (TWIN_TARGETS[0], &self.targets[0]),
+            (TWIN_TARGETS[1], &self.targets[1]),
+        ]
+    }
+
+    /// Put back from `nets` (checked first with [`Twin::parts`]).
+    pub fn restore(&mut self, nets: &[NetState]) -> Result<()> {
+        for i in 0..2 {
+            restore_trained(nets, TWIN[i], &mut self.nets[i], &mut self.optims[i])?;
+            self.avgs[i] = restore_target(nets, TWIN_TARGETS[i], &mut self.targets[i])?;
+        }
+        Ok(())
+    }
+}
+
+/// An algorithm's constructor: (obs, goal, action) sizes, the learner
+/// section, its settings, the seed, the device.
+pub type New<S, A> =
+    fn((usize, usize, usize), &protocol::config::LearnerSection, S, u64, Device) -> A;
+
+/// An algorithm of a run: its settings read from the run's section, then
+/// `new` with the run's shapes, learner section and seed.
+pub fn for_run<S: Settings, A>(
+    cfg: &protocol::RunConfig,
+    name: &str,
+    device: Device,
+    new: New<S, A>,
+) -> Result<A> {
+    let d = cfg.shape().dims;
+    let s = settings_of(cfg, name)?;
+    Ok(new(
+        (d.obs, d.goal, d.act),
+        &cfg.learner,
+        s,
+        cfg.run.seed,
+        device,
+    ))
+}
+
 /// What an algorithm's settings section must say of itself.
 pub trait Settings: Serialize + DeserializeOwned + Default {
     /// Refuses a value out of its range, naming the key (`key must be ...`).
@@ -383,6 +505,7 @@ mod tests {
 
     #[test]
     fn scalar_adam_steps_as_adam_does_and_round_trips() {
+        let _rng = crate::shared::testing::rng_lock();
         let mut a = ScalarAdam::new(0.0);
         // The first bias-corrected step is lr · sign(grad), whatever its size.
         a.step(-3.0, 0.01, 1e-8);
@@ -401,5 +524,60 @@ mod tests {
         let mut bad = a.state("log_alpha");
         bad.weights.pop();
         assert!(ScalarAdam::restore(&[bad], "log_alpha").is_err());
+    }
+}
+
+/// What the algorithms' unit tests share: one-float observations, goals
+/// and actions, one-step episodes, batches written row by row.
+#[cfg(test)]
+pub mod testing {
+    use protocol::Dims;
+
+    /// Held by every test that makes networks: a backend's seed is the
+    /// process's, so tests side by side would draw each other's weights.
+    pub fn rng_lock() -> std::sync::MutexGuard<'static, ()> {
+        static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+        LOCK.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    pub const DIMS: Dims = Dims {
+        obs: 1,
+        goal: 1,
+        act: 1,
+        max_steps: 1,
+    };
+
+    /// Algorithm `name`'s learner section with linear networks (no hidden
+    /// layer), γ 0.5, nothing normalised or clipped: values a test computes by hand.
+    pub fn linear_cfg(name: &str) -> protocol::config::LearnerSection {
+        let mut c = protocol::config::LearnerSection::defaults(name);
+        c.hidden = vec![];
+        c.gamma = 0.5;
+        c.normalize = false;
+        c.clip_target = false;
+        c
+    }
+
+    /// A batch of `DIMS` from per-row (obs, goal, act, reward, next, done).
+    pub fn batch(rows: &[(f32, f32, f32, f32, f32, f32)]) -> Vec<f32> {
+        let b = rows.len();
+        let mut p = vec![0.0; protocol::batch_len(&DIMS, b)];
+        for (i, r) in rows.iter().enumerate() {
+            let cols = [r.0, r.1, r.2, r.3, r.4, r.5];
+            for (k, v) in cols.into_iter().enumerate() {
+                p[k * b + i] = v;
+            }
+        }
+        p
+    }
+
+    /// Sixteen varied rows, for tests that only need some batch.
+    pub fn some_rows() -> Vec<(f32, f32, f32, f32, f32, f32)> {
+        (0..16)
+            .map(|i| {
+                let f = i as f32 / 16.0 - 0.5;
+                (f, -f, f * 0.5, -1.0, f + 0.1, 0.0)
+            })
+            .collect()
     }
 }

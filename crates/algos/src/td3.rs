@@ -9,7 +9,7 @@
 
 use crate::ddpg::actor_loss;
 use crate::shared::{
-    Head, InputBuffers, Inputs, Mlp, NetState, Polyak, check_states, mlp_sizes, q_of,
+    Head, InputBuffers, Inputs, Mlp, NetState, Polyak, Twin, check_states, mlp_sizes,
     restore_target, restore_trained, rows, step, take, to_flat,
 };
 use crate::{Actions, Algorithm, Slice, UpdateStats};
@@ -18,8 +18,8 @@ use burn::module::Module;
 use burn::optim::{AdamConfig, ModuleOptimizer};
 use burn::tensor::activation::tanh;
 use burn::tensor::{Device, Tensor};
+use protocol::BatchView;
 use protocol::config::{Closed, LearnerSection, real};
-use protocol::{BatchView, RunConfig};
 use rand::{Rng, SeedableRng, rngs::SmallRng};
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
@@ -30,7 +30,10 @@ pub static SLICE: Slice = Slice {
     head: Head::Tanh,
     keys: &["action_l2", "policy_noise", "noise_clip", "policy_delay"],
     settings: crate::shared::section::<Settings>,
-    build: |cfg, device| Ok(Box::new(Td3::for_run(cfg, device)?)),
+    build: |cfg, device| {
+        let td3 = crate::shared::for_run(cfg, SLICE.name, device, Td3::new)?;
+        Ok(Box::new(td3))
+    },
 };
 
 /// `[learner.td3]`: the paper's values, with our DDPG's action penalty.
@@ -85,13 +88,10 @@ impl crate::shared::Settings for Settings {
 
 pub struct Td3 {
     actor: Mlp,
-    critics: [Mlp; 2],
     actor_target: Mlp,
-    critic_targets: [Mlp; 2],
     actor_optim: ModuleOptimizer,
-    critic_optims: [ModuleOptimizer; 2],
     actor_avg: Polyak,
-    critic_avgs: [Polyak; 2],
+    twin: Twin,
     pub actor_sizes: Vec<usize>,
     dims: (usize, usize, usize),
     s: Settings,
@@ -112,22 +112,7 @@ pub struct Td3 {
     flat: Vec<f32>,
 }
 
-const CRITICS: [&str; 2] = ["critic_1", "critic_2"];
-const CRITIC_TARGETS: [&str; 2] = ["critic_1_target", "critic_2_target"];
-
 impl Td3 {
-    fn for_run(cfg: &RunConfig, device: Device) -> Result<Self> {
-        let d = cfg.shape().dims;
-        let s = crate::shared::settings_of(cfg, SLICE.name)?;
-        Ok(Td3::new(
-            (d.obs, d.goal, d.act),
-            &cfg.learner,
-            s,
-            cfg.run.seed,
-            device,
-        ))
-    }
-
     pub fn new(
         dims: (usize, usize, usize),
         cfg: &LearnerSection,
@@ -141,23 +126,15 @@ impl Td3 {
         let critic_sizes = mlp_sizes(obs + goal + act, &cfg.hidden, 1);
         let ad = device.clone().autodiff();
         let actor = Mlp::new(&actor_sizes, &ad);
-        let critics = [Mlp::new(&critic_sizes, &ad), Mlp::new(&critic_sizes, &ad)];
         let actor_target = actor.valid();
-        let critic_targets = [critics[0].valid(), critics[1].valid()];
         let adam = AdamConfig::new().with_epsilon(cfg.adam_epsilon);
         Td3 {
             actor_avg: Polyak::new(&actor_target),
-            critic_avgs: [
-                Polyak::new(&critic_targets[0]),
-                Polyak::new(&critic_targets[1]),
-            ],
             plain: actor_target.devices()[0].clone(),
+            twin: Twin::new(&critic_sizes, &ad, &adam),
             actor,
-            critics,
             actor_target,
-            critic_targets,
             actor_optim: adam.init(),
-            critic_optims: [adam.init(), adam.init()],
             actor_sizes,
             dims,
             s,
@@ -192,31 +169,15 @@ impl Td3 {
 /// The twin critics' losses against one smoothed, clipped target: each
 /// critic's mean squared TD error, with their values and critic 1's mean Q.
 fn critic_losses(
-    critics: &[Mlp; 2],
-    targets: (&Mlp, &[Mlp; 2]),
+    twin: &Twin,
+    actor_target: &Mlp,
     inp: &Inputs,
     noise: Tensor<2>,
     (gamma, clip): (f32, bool),
 ) -> ([Tensor<1>; 2], [f32; 2], f32) {
-    let (actor_target, critic_targets) = targets;
     let a2 = (tanh(actor_target.forward(inp.x2.clone())) + noise).clamp(-1.0, 1.0);
-    let q2 = q_of(&critic_targets[0], &inp.x2, a2.clone()).min_pair(q_of(
-        &critic_targets[1],
-        &inp.x2,
-        a2,
-    ));
-    let y = inp.target(q2, gamma, clip);
-    let loss = |c: &Mlp| {
-        let q = q_of(c, &inp.x, inp.act.clone());
-        (q.clone(), (q - y.clone()).square().mean())
-    };
-    let ((q1, l1), (_, l2)) = (loss(&critics[0]), loss(&critics[1]));
-    let mean_q = q1.mean().into_scalar::<f32>();
-    let values = [
-        l1.clone().into_scalar::<f32>(),
-        l2.clone().into_scalar::<f32>(),
-    ];
-    ([l1, l2], values, mean_q)
+    let y = inp.target(twin.min_target(&inp.x2, a2), gamma, clip);
+    Twin::losses(&twin.nets, inp, y)
 }
 
 impl Algorithm for Td3 {
@@ -227,12 +188,12 @@ impl Algorithm for Td3 {
         let devices = (&self.device, &self.plain);
         let inp = Inputs::of(batch, self.dims, self.norm_clip, &mut self.buf, devices);
         let actor_turn = (self.updates + 1).is_multiple_of(self.s.policy_delay);
-        let frozen = self.critics[0].clone().no_grad();
-        let targets = (&self.actor_target, &self.critic_targets);
+        let frozen = self.twin.nets[0].clone().no_grad();
         let settings = (self.gamma, self.clip_target);
-        let (critics, actor, l2) = (&self.critics, &self.actor, self.s.action_l2);
+        let (twin, actor_target) = (&self.twin, &self.actor_target);
+        let (actor, l2) = (&self.actor, self.s.action_l2);
         let ((c_losses, values, mean_q), a) = rayon::join(
-            || critic_losses(critics, targets, &inp, noise, settings),
+            || critic_losses(twin, actor_target, &inp, noise, settings),
             || actor_turn.then(|| actor_loss(actor, &frozen, &inp.x, l2)),
         );
         let loss = (values[0] + values[1]) / 2.0;
@@ -240,19 +201,16 @@ impl Algorithm for Td3 {
         let skipped = !(loss.is_finite() && actor_loss.is_finite() && mean_q.is_finite());
         if !skipped {
             let lr = self.lr;
-            let [l1, l2] = c_losses;
-            let [o1, o2] = &mut self.critic_optims;
-            let (c1, c2) = (take(&mut self.critics[0]), take(&mut self.critics[1]));
-            let actor = take(&mut self.actor);
-            let a_optim = &mut self.actor_optim;
-            let ((c1, c2), actor) = rayon::join(
-                || (step(c1, o1, l1, lr), step(c2, o2, l2, lr)),
+            let twin = &mut self.twin;
+            let (actor, a_optim) = (take(&mut self.actor), &mut self.actor_optim);
+            let ((), actor) = rayon::join(
+                || twin.step(c_losses, lr),
                 || match a {
                     Some((a_loss, _)) => step(actor, a_optim, a_loss, lr),
                     None => actor,
                 },
             );
-            (self.critics, self.actor) = ([c1, c2], actor);
+            self.actor = actor;
             self.last_actor_loss = actor_loss;
             self.updates += 1;
         }
@@ -267,10 +225,7 @@ impl Algorithm for Td3 {
     fn update_target(&mut self) {
         let t = take(&mut self.actor_target);
         self.actor_target = self.actor_avg.step(&self.actor, t, self.polyak);
-        for i in 0..2 {
-            let t = take(&mut self.critic_targets[i]);
-            self.critic_targets[i] = self.critic_avgs[i].step(&self.critics[i], t, self.polyak);
-        }
+        self.twin.update_targets(self.polyak);
     }
 
     fn policy_weights(&mut self) -> &[f32] {
@@ -295,45 +250,17 @@ impl Algorithm for Td3 {
             NetState::of("actor", &self.actor, Some(&self.actor_optim)),
             NetState::of("actor_target", &self.actor_target, None),
         ];
-        for i in 0..2 {
-            nets.push(NetState::of(
-                CRITICS[i],
-                &self.critics[i],
-                Some(&self.critic_optims[i]),
-            ));
-            nets.push(NetState::of(
-                CRITIC_TARGETS[i],
-                &self.critic_targets[i],
-                None,
-            ));
-        }
+        self.twin.save(&mut nets);
         nets
     }
 
     fn restore(&mut self, nets: &[NetState], updates: u64) -> Result<()> {
-        check_states(
-            nets,
-            &[
-                ("actor", &self.actor),
-                ("actor_target", &self.actor_target),
-                (CRITICS[0], &self.critics[0]),
-                (CRITICS[1], &self.critics[1]),
-                (CRITIC_TARGETS[0], &self.critic_targets[0]),
-                (CRITIC_TARGETS[1], &self.critic_targets[1]),
-            ],
-        )?;
+        let mut parts = vec![("actor", &self.actor), ("actor_target", &self.actor_target)];
+        parts.extend(self.twin.parts());
+        check_states(nets, &parts)?;
         restore_trained(nets, "actor", &mut self.actor, &mut self.actor_optim)?;
         self.actor_avg = restore_target(nets, "actor_target", &mut self.actor_target)?;
-        for i in 0..2 {
-            restore_trained(
-                nets,
-                CRITICS[i],
-                &mut self.critics[i],
-                &mut self.critic_optims[i],
-            )?;
-            self.critic_avgs[i] =
-                restore_target(nets, CRITIC_TARGETS[i], &mut self.critic_targets[i])?;
-        }
+        self.twin.restore(nets)?;
         self.updates = updates;
         Ok(())
     }
@@ -343,36 +270,10 @@ impl Algorithm for Td3 {
 mod tests {
     use super::*;
     use crate::shared::from_flat;
-    use protocol::Dims;
-
-    /// One-float observations, goals and actions; one-step episodes.
-    const DIMS: Dims = Dims {
-        obs: 1,
-        goal: 1,
-        act: 1,
-        max_steps: 1,
-    };
+    use crate::shared::testing::{DIMS, batch, some_rows};
 
     fn linear_cfg() -> LearnerSection {
-        let mut c = LearnerSection::defaults("td3");
-        c.hidden = vec![];
-        c.gamma = 0.5;
-        c.normalize = false;
-        c.clip_target = false;
-        c
-    }
-
-    /// A batch of `b` rows from per-row (obs, goal, act, reward, next, done).
-    fn batch(rows: &[(f32, f32, f32, f32, f32, f32)]) -> Vec<f32> {
-        let b = rows.len();
-        let mut p = vec![0.0; protocol::batch_len(&DIMS, b)];
-        for (i, r) in rows.iter().enumerate() {
-            let cols = [r.0, r.1, r.2, r.3, r.4, r.5];
-            for (k, v) in cols.into_iter().enumerate() {
-                p[k * b + i] = v;
-            }
-        }
-        p
+        crate::shared::testing::linear_cfg("td3")
     }
 
     /// Sets every network to known linear weights: actor `u = 0.5 o + 0.2 g`,
@@ -383,13 +284,14 @@ mod tests {
         td3.actor = from_flat(take(&mut td3.actor), &actor);
         td3.actor_target = from_flat(take(&mut td3.actor_target), &actor);
         for (i, w) in c.iter().enumerate() {
-            td3.critics[i] = from_flat(take(&mut td3.critics[i]), w);
-            td3.critic_targets[i] = from_flat(take(&mut td3.critic_targets[i]), w);
+            td3.twin.nets[i] = from_flat(take(&mut td3.twin.nets[i]), w);
+            td3.twin.targets[i] = from_flat(take(&mut td3.twin.targets[i]), w);
         }
     }
 
     #[test]
     fn the_critic_target_is_the_smaller_twin_at_the_smoothed_target_action() {
+        let _rng = crate::shared::testing::rng_lock();
         let s = Settings {
             action_l2: 0.0,
             policy_noise: 0.0,
@@ -430,6 +332,7 @@ mod tests {
 
     #[test]
     fn the_actor_s_loss_on_its_turn_is_minus_the_first_critic_at_its_action() {
+        let _rng = crate::shared::testing::rng_lock();
         let s = Settings {
             action_l2: 0.5,
             policy_noise: 0.0,
@@ -456,6 +359,7 @@ mod tests {
 
     #[test]
     fn smoothing_noise_is_clipped() {
+        let _rng = crate::shared::testing::rng_lock();
         let s = Settings {
             policy_noise: 5.0,
             noise_clip: 0.3,
@@ -476,15 +380,10 @@ mod tests {
 
     #[test]
     fn a_restored_td3_goes_on_exactly_where_the_saved_one_was() {
+        let _rng = crate::shared::testing::rng_lock();
         let mut cfg = linear_cfg();
         cfg.hidden = vec![8];
-        let rows: Vec<_> = (0..16)
-            .map(|i| {
-                let f = i as f32 / 16.0 - 0.5;
-                (f, -f, f * 0.5, -1.0, f + 0.1, 0.0)
-            })
-            .collect();
-        let p = batch(&rows);
+        let p = batch(&some_rows());
         let view = BatchView::split(&DIMS, 16, &p);
         let s = Settings {
             policy_noise: 0.0,

@@ -78,11 +78,14 @@ impl LearnerState {
         let num = |k: &str| f.num(k);
         let mut nets = Vec::new();
         for name in get("nets")?.split(',').filter(|n| !n.is_empty()) {
-            let ids = get(&format!("{name}.ids"))?
-                .split(',')
-                .map(|v| v.parse::<u64>())
-                .collect::<Result<Vec<_>, _>>()
-                .with_context(|| format!("parameter ids of {name}"))?;
+            // A state of no parameters (SAC's temperature) has none.
+            let ids = get(&format!("{name}.ids"))?;
+            let ids: Result<Vec<u64>, _> = if ids.is_empty() {
+                Ok(Vec::new())
+            } else {
+                ids.split(',').map(str::parse).collect()
+            };
+            let ids = ids.with_context(|| format!("parameter ids of {name}"))?;
             let optim = f
                 .bytes_opt(&format!("{name}.optim"), Dtype::U8)?
                 .map(<[u8]>::to_vec);
@@ -144,6 +147,50 @@ mod tests {
         assert_eq!(back.weights, weights);
         std::fs::write(&path, b"not a checkpoint").unwrap();
         assert!(load(&path).is_err());
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    /// Every algorithm's training state, written to a file and read back,
+    /// restores into fresh networks of the same run (SAC's temperature is a
+    /// state without parameter ids).
+    #[test]
+    fn every_algorithm_s_state_reads_back_through_its_file() {
+        let dir = std::env::temp_dir().join(format!("hs-state-algos-{}", std::process::id()));
+        for (preset, algo) in [
+            ("bitflip15", "dqn"),
+            ("reach", "ddpg"),
+            ("reach", "td3"),
+            ("reach", "sac"),
+        ] {
+            let set = [
+                format!("learner.algo={algo}"),
+                "learner.hidden=[8]".to_string(),
+            ];
+            let path = format!(
+                "{}/../../deploy/presets/{preset}.toml",
+                env!("CARGO_MANIFEST_DIR")
+            );
+            let cfg = algos::load(&path, &set).unwrap();
+            let trained = algos::build(&cfg, burn::tensor::Device::flex()).unwrap();
+            let path = dir.join(format!("{algo}.safetensors"));
+            LearnerState {
+                algo: algo.into(),
+                run_id: 1,
+                layout_hash: 2,
+                version: 3,
+                env_steps: 4,
+                updates: 5,
+                norm: vec![0.0; 4],
+                nets: trained.state(),
+            }
+            .save(&path)
+            .unwrap();
+            let back = LearnerState::load(&path).unwrap();
+            let mut fresh = algos::build(&cfg, burn::tensor::Device::flex()).unwrap();
+            fresh
+                .restore(&back.nets, back.updates)
+                .unwrap_or_else(|e| panic!("{algo}: {e:#}"));
+        }
         std::fs::remove_dir_all(dir).unwrap();
     }
 
