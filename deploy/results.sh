@@ -50,6 +50,10 @@ declare -A ROWS=(
     [bitflip30]="--preset bitflip15 --seeds 1,2,3 --set env.bits=30 --set run.total_env_steps=300000 --set run.epoch_env_steps=15000"
     [bitflip50]="--preset bitflip15 --seeds 1,2,3 --set env.bits=50 --set run.total_env_steps=1500000 --set run.epoch_env_steps=50000"
     [bitflip50-4m]="--preset bitflip15 --seeds 1,2,3,4,5 --set env.bits=50 --set run.total_env_steps=4000000 --set run.epoch_env_steps=100000"
+    # The algorithms side by side at the reference's schedule (one worker,
+    # 0.4 updates per env step): TD3 and SAC beside DDPG, 3 seeds each.
+    [push-algos]="--preset push --seeds 1,2,3 --set run.total_env_steps=1000000 --axis learner.algo=td3,sac,ddpg"
+    [pick_and_place-algos]="--preset pick_and_place --seeds 1,2,3 --set run.total_env_steps=2000000 --axis learner.algo=td3,sac,ddpg"
     # Gymnasium-Robotics' MuJoCo Fetch tasks themselves, our presets' schedules
     # (beside the reference in docs/results/fetch-her-baselines): their actors step the env in HINDSIGHT_PYTHON.
     [fetch_reach]="--preset fetch_reach --seeds 1,2,3"
