@@ -47,26 +47,28 @@ pub struct Restarts {
 pub const RESTART_KINDS: [&str; 5] = ["actor", "learner", "replay", "evaluator", "link"];
 
 impl Restarts {
-    /// From a count per kind in `RESTART_KINDS`.
-    pub fn of(count: impl Fn(&str) -> u64) -> Self {
-        Restarts {
-            actor_restarts: count("actor"),
-            learner_restarts: count("learner"),
-            replay_restarts: count("replay"),
-            evaluator_restarts: count("evaluator"),
-            link_restarts: count("link"),
+    /// The counter of one kind in `RESTART_KINDS` (None for any other).
+    fn slot(&mut self, kind: &str) -> Option<&mut u64> {
+        match kind {
+            "actor" => Some(&mut self.actor_restarts),
+            "learner" => Some(&mut self.learner_restarts),
+            "replay" => Some(&mut self.replay_restarts),
+            "evaluator" => Some(&mut self.evaluator_restarts),
+            "link" => Some(&mut self.link_restarts),
+            _ => None,
         }
     }
 
     /// The count of one kind in `RESTART_KINDS` (0 for any other).
     pub fn get(&self, kind: &str) -> u64 {
-        match kind {
-            "actor" => self.actor_restarts,
-            "learner" => self.learner_restarts,
-            "replay" => self.replay_restarts,
-            "evaluator" => self.evaluator_restarts,
-            "link" => self.link_restarts,
-            _ => 0,
+        let mut copy = *self;
+        copy.slot(kind).map_or(0, |n| *n)
+    }
+
+    /// One more restart of `kind`.
+    pub fn count(&mut self, kind: &str) {
+        if let Some(n) = self.slot(kind) {
+            *n += 1;
         }
     }
 

@@ -4,7 +4,7 @@ use protocol::{
     ActorStats, EvalStats, LearnerStats, RejectCounter, ReplayStats, RunConfig, Source, Stats,
     StatsMsg,
 };
-use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
+use std::collections::{HashMap, HashSet, VecDeque};
 use std::time::Instant;
 
 use crate::outputs::{Evaluation, RESTART_KINDS};
@@ -12,12 +12,9 @@ use crate::outputs::{MetricsLine, Outcome, RejectedBy, RemoteFigures, Restarts, 
 use crate::stats::{FINAL_EPOCHS, final_test_success, one_per_epoch, solved_at};
 
 pub struct Line {
-    /// The metrics line, as written (and handed to TensorBoard).
+    /// The metrics line, as written (and handed to TensorBoard and the curve).
     pub metrics: MetricsLine,
     pub progress: String,
-    pub final_: bool,
-    /// (env steps, test success, train success) for the learning curve.
-    pub point: (f64, f64, Option<f64>),
 }
 
 /// Entries kept per process: its newest incarnations; older ones' counters
@@ -50,7 +47,7 @@ pub struct Aggregator {
     last: Mark,
     final_seen: bool,
     /// Restarts per process kind (replay, learner, actor, evaluator).
-    restarts: BTreeMap<&'static str, u64>,
+    restarts: Restarts,
     /// Per live process (source, id): its progress counter, when that last
     /// moved, and when its last message came (for the watchdog).
     progress: HashMap<(u32, u32), (f64, Instant, Instant)>,
@@ -89,7 +86,7 @@ impl Aggregator {
             latest: HashMap::new(),
             last: Mark::default(),
             final_seen: false,
-            restarts: BTreeMap::new(),
+            restarts: Restarts::default(),
             progress: HashMap::new(),
             newest: HashMap::new(),
             started: HashMap::new(),
@@ -171,9 +168,7 @@ impl Aggregator {
         // Files from before every epoch was written once may hold one twice.
         self.evals = one_per_epoch(&evals);
         let Some(last) = lines.last() else { return };
-        for kind in RESTART_KINDS {
-            self.restarts.insert(kind, last.restarts.get(kind));
-        }
+        self.restarts = last.restarts;
         self.before = (
             last.wall_s,
             last.actor_env_steps as f64,
@@ -199,16 +194,7 @@ impl Aggregator {
     }
 
     pub fn count_restart(&mut self, kind: &'static str) {
-        *self.restarts.entry(kind).or_default() += 1;
-    }
-
-    fn restarts_of(&self, kind: &str) -> u64 {
-        self.restarts.get(kind).copied().unwrap_or(0)
-    }
-
-    /// The restart counts so far, for a metrics line or the summary.
-    fn restarts(&self) -> Restarts {
-        Restarts::of(|kind| self.restarts_of(kind))
+        self.restarts.count(kind);
     }
 
     /// How long the learner's update count has stood still, and where (from
@@ -619,16 +605,11 @@ impl Aggregator {
             batch_latency_p50_ms: self.one(|l: &LearnerStats| l.batch_latency_p50_ms),
             batch_latency_p99_ms: self.one(|l: &LearnerStats| l.batch_latency_p99_ms),
             is_final: final_,
-            restarts: self.restarts(),
+            restarts: self.restarts,
             remote: remote.as_ref().map(|(r, _)| *r),
         };
         let progress = progress(&metrics, remote.as_ref().map_or("", |(_, p)| p.as_str()));
-        Line {
-            metrics,
-            progress,
-            final_,
-            point: (e.env_steps as f64, test, train_success),
-        }
+        Line { metrics, progress }
     }
 
     /// Totals over the whole run, from every process's last counters.
@@ -661,7 +642,7 @@ impl Aggregator {
             best_test_success: self.best(),
             solved_at: solved_at(&self.evals),
             final_policy_resent: 0,
-            restarts: self.restarts(),
+            restarts: self.restarts,
         }
     }
 
@@ -687,12 +668,13 @@ impl Aggregator {
                 ),
                 None => "not solved".into(),
             },
-            if self.restarts.is_empty() {
+            if self.restarts.total() == 0 {
                 "none".to_string()
             } else {
-                self.restarts
+                RESTART_KINDS
                     .iter()
-                    .map(|(k, n)| format!("{k} {n}"))
+                    .filter(|k| self.restarts.get(k) > 0)
+                    .map(|k| format!("{k} {}", self.restarts.get(k)))
                     .collect::<Vec<_>>()
                     .join(", ")
             },

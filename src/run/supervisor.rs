@@ -423,7 +423,7 @@ impl<'a> Supervisor<'a> {
                 tracing::warn!("TensorBoard events stop here: {e:#}");
                 self.tensorboard = None;
             }
-            self.curve.push(line.point);
+            self.curve.push(curve::point(&line.metrics));
             if let Err(e) = curve::draw(self.cfg, &self.curve, &self.run_dir.join(CURVE)) {
                 // A missing picture must not end a run.
                 tracing::warn!("cannot draw {CURVE}: {e:#}");
@@ -431,7 +431,7 @@ impl<'a> Supervisor<'a> {
             if !self.quiet {
                 println!("{}", line.progress);
             }
-            if line.final_ && self.learner_done.is_some() {
+            if line.metrics.is_final && self.learner_done.is_some() {
                 outcome = Some(Outcome::Finished);
             }
         }
