@@ -41,6 +41,9 @@ enum Cmd {
     /// Learning curves of several sources on one figure (mean and band
     /// across seeds), with a table of their headline figures beside it.
     Compare(CompareArgs),
+    /// Where a run's time went: CPU seconds and context switches per
+    /// process, and the learner's and the replay's time per activity.
+    Profile(ProfileArgs),
     /// A run while random processes of it are killed with SIGKILL: reports
     /// restarts, rejects, lost episodes and peak memory per process kind.
     Soak(SoakArgs),
@@ -192,6 +195,16 @@ struct CompareArgs {
 }
 
 #[derive(clap::Args)]
+struct ProfileArgs {
+    /// The run's folder.
+    run: PathBuf,
+    /// From this epoch on (its metrics line) instead of the run's start:
+    /// leaves out the start, where replay fills before training.
+    #[arg(long)]
+    from_epoch: Option<u64>,
+}
+
+#[derive(clap::Args)]
 struct SoakArgs {
     /// Minutes of kills.
     #[arg(long, default_value_t = 30.0)]
@@ -320,6 +333,9 @@ pub fn main() -> ExitCode {
         Cmd::Join(a) => outcome(join(a)),
         Cmd::Sweep(a) => outcome(sweep_cmd(a)),
         Cmd::Compare(a) => outcome(compare_cmd(a)),
+        Cmd::Profile(a) => {
+            report(crate::tools::profile::profile(&a.run, a.from_epoch).map(|t| print!("{t}")))
+        }
         Cmd::Soak(a) => outcome(soak_cmd(a)),
         Cmd::BitsFigure(a) => outcome(bits_figure(a)),
         Cmd::Bench(a) => report(bench(a)),

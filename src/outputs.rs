@@ -90,6 +90,135 @@ pub struct RemoteFigures {
     pub remote_unacked_episodes: u64,
 }
 
+/// A struct of figures that add up field by field (a resumed run's go on
+/// from the last line of the launches before).
+macro_rules! summed {
+    ($(#[$meta:meta])* $name:ident { $($(#[$fmeta:meta])* $field:ident: $ty:ty,)* }) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+        #[serde(default)]
+        pub struct $name {
+            $($(#[$fmeta])* pub $field: $ty,)*
+        }
+
+        impl $name {
+            pub fn plus(self, o: Self) -> Self {
+                Self { $($field: self.$field + o.$field),* }
+            }
+
+            /// What was added since `earlier` (never below 0).
+            pub fn since(self, earlier: Self) -> Self {
+                Self { $($field: if self.$field > earlier.$field {
+                    self.$field - earlier.$field
+                } else {
+                    Default::default()
+                }),* }
+            }
+        }
+    };
+}
+
+summed! {
+    /// CPU time and context switches of one kind of process, over every
+    /// process of that kind the launcher started (read from `/proc`, so a
+    /// process that died counts up to its last reading).
+    CpuTime {
+        cpu_s: f64,
+        voluntary_switches: u64,
+        involuntary_switches: u64,
+    }
+}
+
+/// CPU time per kind of process.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ProcessCpu {
+    pub launcher: CpuTime,
+    pub replay: CpuTime,
+    pub learner: CpuTime,
+    pub actors: CpuTime,
+    pub evaluator: CpuTime,
+}
+
+impl ProcessCpu {
+    /// The kinds, named as a table shows them.
+    pub fn kinds(&self) -> [(&'static str, CpuTime); 5] {
+        [
+            ("learner", self.learner),
+            ("actors", self.actors),
+            ("replay", self.replay),
+            ("evaluator", self.evaluator),
+            ("launcher", self.launcher),
+        ]
+    }
+
+    fn map(self, o: Self, f: impl Fn(CpuTime, CpuTime) -> CpuTime) -> Self {
+        ProcessCpu {
+            launcher: f(self.launcher, o.launcher),
+            replay: f(self.replay, o.replay),
+            learner: f(self.learner, o.learner),
+            actors: f(self.actors, o.actors),
+            evaluator: f(self.evaluator, o.evaluator),
+        }
+    }
+}
+
+summed! {
+    /// Wall seconds of the learner's loop per activity (its own timers),
+    /// over its processes; inside updates, the thread-seconds of backward
+    /// passes and Adam steps (networks step side by side, so these two
+    /// add up over the threads).
+    LearnerTime {
+        wait_s: f64,
+        check_s: f64,
+        update_s: f64,
+        backward_thread_s: f64,
+        adam_thread_s: f64,
+        polyak_s: f64,
+        publish_s: f64,
+        checkpoint_s: f64,
+    }
+}
+
+summed! {
+    /// Wall seconds of the replay's loop per activity (its own timers).
+    ReplayTime {
+        receive_s: f64,
+        insert_s: f64,
+        normalizer_s: f64,
+        sample_s: f64,
+        snapshot_s: f64,
+        idle_s: f64,
+    }
+}
+
+/// Where a run's time went so far (`hindsight profile`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Profile {
+    pub cpu: ProcessCpu,
+    pub learner: LearnerTime,
+    pub replay: ReplayTime,
+}
+
+impl Profile {
+    pub fn plus(self, o: Self) -> Self {
+        Profile {
+            cpu: self.cpu.map(o.cpu, CpuTime::plus),
+            learner: self.learner.plus(o.learner),
+            replay: self.replay.plus(o.replay),
+        }
+    }
+
+    pub fn since(self, earlier: Self) -> Self {
+        Profile {
+            cpu: self.cpu.map(earlier.cpu, CpuTime::since),
+            learner: self.learner.since(earlier.learner),
+            replay: self.replay.since(earlier.replay),
+        }
+    }
+}
+
 /// One line of `metrics.jsonl`: an epoch's evaluation and the run's
 /// counters at that moment. Only the evaluation's epoch, env steps and test
 /// success are required (the reference's curves carry little more).
@@ -173,6 +302,10 @@ pub struct MetricsLine {
     pub restarts: Restarts,
     #[serde(flatten, default, skip_serializing_if = "Option::is_none")]
     pub remote: Option<RemoteFigures>,
+    /// Where the run's time went so far; absent from lines of versions
+    /// before it was measured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub profile: Option<Profile>,
 }
 
 impl MetricsLine {
@@ -433,6 +566,42 @@ mod tests {
             lines > 1000 && summaries > 10,
             "{lines} lines, {summaries} summaries"
         );
+    }
+
+    #[test]
+    fn profiles_add_up_across_launches_and_a_difference_never_goes_below_zero() {
+        let a = Profile {
+            cpu: ProcessCpu {
+                learner: CpuTime {
+                    cpu_s: 2.0,
+                    voluntary_switches: 5,
+                    involuntary_switches: 1,
+                },
+                ..ProcessCpu::default()
+            },
+            learner: LearnerTime {
+                update_s: 1.5,
+                ..LearnerTime::default()
+            },
+            replay: ReplayTime {
+                idle_s: 0.25,
+                ..ReplayTime::default()
+            },
+        };
+        let b = a.plus(a);
+        assert_eq!(b.cpu.learner.voluntary_switches, 10);
+        assert_eq!(b.learner.update_s, 3.0);
+        assert_eq!(b.since(a), a);
+        assert_eq!(a.since(b), Profile::default());
+        let line = MetricsLine {
+            test_success: 0.5,
+            profile: Some(b),
+            ..MetricsLine::default()
+        };
+        let text = serde_json::to_string(&line).unwrap();
+        assert_eq!(MetricsLine::parse(&text).unwrap(), line);
+        let old = MetricsLine::parse(r#"{"epoch":1,"env_steps":5,"test_success":0.5}"#).unwrap();
+        assert_eq!(old.profile, None, "a line from before the profile");
     }
 
     #[test]

@@ -8,7 +8,9 @@ use std::collections::{HashMap, HashSet, VecDeque};
 use std::time::Instant;
 
 use crate::outputs::{Evaluation, RESTART_KINDS};
+use crate::outputs::{LearnerTime, Profile, ReplayTime};
 use crate::outputs::{MetricsLine, Outcome, RejectedBy, RemoteFigures, Restarts, Summary};
+use crate::run::cpu::{CpuBook, Kind};
 use crate::stats::{FINAL_EPOCHS, final_test_success, one_per_epoch, solved_at};
 
 pub struct Line {
@@ -70,6 +72,10 @@ pub struct Aggregator {
     /// What earlier launches of a resumed run had counted: wall seconds,
     /// actor env steps, published episodes. Zero for a new run.
     before: (f64, f64, f64),
+    /// The profile earlier launches of a resumed run had reached.
+    profile_before: Profile,
+    /// CPU time of the processes this launcher started (not remote ones).
+    cpu: CpuBook,
     /// The key each process's stats must be tagged with, by (source, id):
     /// a pid is only a claim, the key is not. None: no tags are checked
     /// (a launcher whose processes hold no keys, as in unit tests).
@@ -99,6 +105,8 @@ impl Aggregator {
             rejects: RejectCounter::default(),
             evals: Vec::new(),
             before: (0.0, 0.0, 0.0),
+            profile_before: Profile::default(),
+            cpu: CpuBook::default(),
             stats_keys: None,
         }
     }
@@ -169,6 +177,7 @@ impl Aggregator {
         self.evals = one_per_epoch(&evals);
         let Some(last) = lines.last() else { return };
         self.restarts = last.restarts;
+        self.profile_before = last.profile.unwrap_or_default();
         self.before = (
             last.wall_s,
             last.actor_env_steps as f64,
@@ -311,10 +320,17 @@ impl Aggregator {
         self.all::<S>().map(|s| f(&s)).fold(0.0, f64::max)
     }
 
-    /// The launcher started process (src, id) as `pid`: its stats count.
-    /// Beyond `MAX_INCARNATIONS` of one process, the oldest's last counters
-    /// are folded into the retired sums and its entry goes.
+    /// The launcher started process (src, id) as `pid`: its stats count,
+    /// and its CPU time is read from `/proc`.
     pub fn started(&mut self, src: Source, id: u32, pid: u32) {
+        self.cpu.track(Kind::of(src), pid);
+        self.allow(src, id, pid);
+    }
+
+    /// The stats of (src, id) from `pid` count. Beyond `MAX_INCARNATIONS`
+    /// of one process, the oldest's last counters are folded into the
+    /// retired sums and its entry goes.
+    fn allow(&mut self, src: Source, id: u32, pid: u32) {
         let key = (src as u32, id);
         let pids = self.started.entry(key).or_default();
         pids.push_back(pid);
@@ -407,7 +423,8 @@ impl Aggregator {
             if self.started.contains_key(&(m.source, m.source_id)) {
                 self.count_restart("actor");
             }
-            self.started(src, m.source_id, m.pid);
+            // Its pid is another host's: no CPU time of it here.
+            self.allow(src, m.source_id, m.pid);
         }
         if !self.allowed.contains(&key) {
             // Not a process this launcher started: its numbers do not count,
@@ -607,9 +624,39 @@ impl Aggregator {
             is_final: final_,
             restarts: self.restarts,
             remote: remote.as_ref().map(|(r, _)| *r),
+            profile: Some(self.profile()),
         };
         let progress = progress(&metrics, remote.as_ref().map_or("", |(_, p)| p.as_str()));
         Line { metrics, progress }
+    }
+
+    /// Where the run's time went so far, earlier launches included.
+    fn profile(&mut self) -> Profile {
+        self.cpu.refresh();
+        let l = |f: fn(&LearnerStats) -> f64| self.sum(f);
+        let r = |f: fn(&ReplayStats) -> f64| self.sum(f);
+        let now = Profile {
+            cpu: self.cpu.totals(),
+            learner: LearnerTime {
+                wait_s: l(|s| s.wait_s),
+                check_s: l(|s| s.check_s),
+                update_s: l(|s| s.update_s),
+                backward_thread_s: l(|s| s.backward_thread_s),
+                adam_thread_s: l(|s| s.adam_thread_s),
+                polyak_s: l(|s| s.polyak_s),
+                publish_s: l(|s| s.publish_s),
+                checkpoint_s: l(|s| s.checkpoint_s),
+            },
+            replay: ReplayTime {
+                receive_s: r(|s| s.receive_s),
+                insert_s: r(|s| s.insert_s),
+                normalizer_s: r(|s| s.normalizer_s),
+                sample_s: r(|s| s.sample_s),
+                snapshot_s: r(|s| s.snapshot_s),
+                idle_s: r(|s| s.idle_s),
+            },
+        };
+        self.profile_before.plus(now)
     }
 
     /// Totals over the whole run, from every process's last counters.

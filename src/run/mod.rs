@@ -1,10 +1,12 @@
 //! A run: the launcher starts its processes (`launch`), restarts those
 //! that die (`supervisor`, with the restart policy of `restart`, which an
 //! actor host's `join` shares), aggregates their stats into one metrics
-//! line per epoch (`metrics`, `tensorboard`, `curve`), goes on from an
+//! line per epoch (`metrics`, `tensorboard`, `curve`, with the processes'
+//! CPU time from `cpu`), goes on from an
 //! interrupted run (`resume`), and tears everything down (processes and
 //! shared memory) when the run ends.
 
+pub mod cpu;
 pub mod curve;
 pub mod gymnasium;
 pub mod join;

@@ -4,5 +4,6 @@
 
 pub mod bench;
 pub mod compare;
+pub mod profile;
 pub mod soak;
 pub mod sweep;

@@ -5,11 +5,11 @@
 
 use crate::shared::{
     Head, Mlp, NetState, Norm, Polyak, check_states, fill_inputs, mlp_sizes, restore_target,
-    restore_trained, take, to_flat,
+    restore_trained, step, take, to_flat,
 };
 use crate::{Actions, Algorithm, Slice, UpdateStats};
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamConfig, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use protocol::BatchView;
 use protocol::config::LearnerSection;
@@ -161,8 +161,7 @@ impl Algorithm for Dqn {
         let loss_value = loss.clone().into_scalar::<f32>();
         let skipped = !(loss_value.is_finite() && mean_q.is_finite());
         if !skipped {
-            let grads = GradientsParams::from_grads(loss.backward(), &self.online);
-            self.online = self.optim.step(self.lr, take(&mut self.online), grads);
+            self.online = step(take(&mut self.online), &mut self.optim, loss, self.lr);
             self.updates += 1;
         }
         UpdateStats {

@@ -12,6 +12,8 @@ pub use policy::net::*;
 use protocol::BatchView;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
 
 struct Ids<'a>(&'a mut Vec<u64>);
 
@@ -232,10 +234,28 @@ pub fn q_of(net: &Mlp, x: &Tensor<2>, a: Tensor<2>) -> Tensor<2> {
     net.forward(Tensor::cat(vec![x.clone(), a], 1))
 }
 
+/// Nanoseconds threads spent in backward passes and in Adam steps, summed
+/// over the threads, for the learner's profile: process-wide, since the
+/// networks of one update are stepped side by side on the pool's threads.
+static BACKWARD_NS: AtomicU64 = AtomicU64::new(0);
+static ADAM_NS: AtomicU64 = AtomicU64::new(0);
+
+/// (backward, Adam) thread-seconds of every [`step`] in this process so far.
+pub fn step_thread_seconds() -> (f64, f64) {
+    let s = |a: &AtomicU64| a.load(Ordering::Relaxed) as f64 / 1e9;
+    (s(&BACKWARD_NS), s(&ADAM_NS))
+}
+
 /// One Adam step of `net` down the gradient of `loss`.
 pub fn step(net: Mlp, optim: &mut ModuleOptimizer, loss: Tensor<1>, lr: f64) -> Mlp {
+    let t = Instant::now();
     let grads = GradientsParams::from_grads(loss.backward(), &net);
-    optim.step(lr, net, grads)
+    let backward = t.elapsed();
+    let net = optim.step(lr, net, grads);
+    let ns = |d: std::time::Duration| d.as_nanos() as u64;
+    BACKWARD_NS.fetch_add(ns(backward), Ordering::Relaxed);
+    ADAM_NS.fetch_add(ns(t.elapsed() - backward), Ordering::Relaxed);
+    net
 }
 
 /// A network moved out of its place (an optimiser step takes it by value).

@@ -140,6 +140,16 @@ impl Losses {
     }
 }
 
+/// Wall seconds of the learner's loop per activity (`LearnerStats`).
+#[derive(Default)]
+struct Spent {
+    check: Duration,
+    update: Duration,
+    polyak: Duration,
+    publish: Duration,
+    checkpoint: Duration,
+}
+
 struct Learner<'a> {
     cfg: &'a RunConfig,
     dims: Dims,
@@ -168,6 +178,7 @@ struct Learner<'a> {
     seq: u64,
     last_batch: Instant,
     waited: Duration,
+    spent: Spent,
     latencies: Vec<f64>,
     losses: Losses,
     last_stats: Instant,
@@ -275,6 +286,7 @@ impl<'a> Learner<'a> {
             seq: (protocol::now_ns() ^ (std::process::id() as u64) << 32) >> 1,
             last_batch: Instant::now(),
             waited: Duration::ZERO,
+            spent: Spent::default(),
             latencies: Vec::with_capacity(1024),
             losses: Losses::default(),
             last_stats: Instant::now(),
@@ -358,8 +370,10 @@ impl<'a> Learner<'a> {
     /// Receivers that hold it skip it by its version.
     fn resend_policy(&mut self) -> Result<()> {
         if !self.finished && self.policy_sent.elapsed() >= POLICY_RESEND {
+            let t = Instant::now();
             self.ports.policy.resend()?;
             self.policy_sent = Instant::now();
+            self.spent.publish += t.elapsed();
         }
         Ok(())
     }
@@ -402,13 +416,16 @@ impl<'a> Learner<'a> {
             else {
                 break;
             };
-            if let Some(key) = &protocol::auth::keys().batch
-                && !protocol::auth::is_tagged(
+            let t = Instant::now();
+            let untagged = protocol::auth::keys().batch.as_ref().is_some_and(|key| {
+                !protocol::auth::is_tagged(
                     sample.user_header(),
                     &[protocol::auth::payload_bytes(sample.payload())],
                     key,
                 )
-            {
+            });
+            self.spent.check += t.elapsed();
+            if untagged {
                 // Not from the run's replay, however plausible.
                 self.rejects
                     .record("batch", protocol::Reject::Unauthenticated);
@@ -443,6 +460,7 @@ impl<'a> Learner<'a> {
     /// Checks one batch and, when it passes, trains on it; whether an
     /// update counted (not for a refused batch or a skipped update).
     fn train_on(&mut self, h: &BatchHeader, payload: &[f32]) -> Result<bool> {
+        let t = Instant::now();
         let (run, l) = (&self.cfg.run, &self.cfg.learner);
         let checked = protocol::validate_batch(h, payload, &self.dims, run.run_id, l.batch_size)
             .and_then(|view| {
@@ -458,6 +476,7 @@ impl<'a> Learner<'a> {
             Ok(v) => v,
             Err(r) => {
                 self.rejects.record("batch", r);
+                self.spent.check += t.elapsed();
                 return Ok(false);
             }
         };
@@ -469,7 +488,10 @@ impl<'a> Learner<'a> {
             .push(protocol::now_ns().saturating_sub(h.request_sent_ns) as f64 / 1e6);
         self.norm.copy_from_slice(view.norm);
         self.env_steps = self.env_steps.max(h.env_steps);
+        self.spent.check += t.elapsed();
+        let t = Instant::now();
         let s = self.algo.update(&view);
+        self.spent.update += t.elapsed();
         if s.skipped {
             // No weight moved; the schedule below waits for a real update.
             self.guard.skipped_update(self.algo.as_mut())?;
@@ -488,21 +510,31 @@ impl<'a> Learner<'a> {
         let l = &self.cfg.learner;
         let updates = self.algo.updates();
         if updates.is_multiple_of(l.target_update_every) {
+            let t = Instant::now();
             self.algo.update_target();
+            self.spent.polyak += t.elapsed();
         }
         // Before this update's snapshot, so a restored learner's versions
         // start above every one sent after the state.
         if l.checkpoint_every > 0 && updates.is_multiple_of(l.checkpoint_every) {
+            let t = Instant::now();
             self.save_state()?;
+            self.spent.checkpoint += t.elapsed();
         }
         // Read again: a state that was not finite rolled the count back.
         let updates = self.algo.updates();
-        if updates.is_multiple_of(l.publish_every) && self.guard.policy_ok(self.algo.as_mut())? {
-            self.version += 1;
-            self.send_policy(false)?;
+        if updates.is_multiple_of(l.publish_every) {
+            let t = Instant::now();
+            if self.guard.policy_ok(self.algo.as_mut())? {
+                self.version += 1;
+                self.send_policy(false)?;
+            }
+            self.spent.publish += t.elapsed();
         }
         if self.env_steps >= self.next_kept_policy {
+            let t = Instant::now();
             self.keep_policy()?;
+            self.spent.checkpoint += t.elapsed();
         }
         Ok(())
     }
@@ -590,6 +622,8 @@ impl<'a> Learner<'a> {
         let (loss, actor_loss, mean_q) = self.losses.take();
         let mut sorted = self.latencies.clone();
         sorted.sort_by(|a, b| a.total_cmp(b));
+        let (backward_thread_s, adam_thread_s) = algos::shared::step_thread_seconds();
+        let s = |d: Duration| d.as_secs_f64();
         let stats = LearnerStats {
             updates: self.algo.updates(),
             policy_version: self.version,
@@ -603,6 +637,13 @@ impl<'a> Learner<'a> {
             actor_loss: Signed(actor_loss),
             nonfinite_skipped: self.guard.skipped,
             rollbacks: self.guard.rollbacks,
+            check_s: s(self.spent.check),
+            update_s: s(self.spent.update),
+            polyak_s: s(self.spent.polyak),
+            publish_s: s(self.spent.publish),
+            checkpoint_s: s(self.spent.checkpoint),
+            backward_thread_s,
+            adam_thread_s,
         };
         self.stats_seq += 1;
         let msg = stats.message(self.cfg.run.run_id, 0, self.stats_seq);

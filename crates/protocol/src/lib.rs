@@ -19,7 +19,7 @@ pub use messages::*;
 pub use stats::*;
 
 /// Bumped whenever a message layout or its meaning changes.
-pub const PROTOCOL_VERSION: u32 = 5;
+pub const PROTOCOL_VERSION: u32 = 6;
 
 /// Monotonic nanoseconds, comparable between processes on one host
 /// (CLOCK_MONOTONIC is system-wide), used for latency figures.

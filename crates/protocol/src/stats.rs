@@ -7,7 +7,8 @@
 use crate::PROTOCOL_VERSION;
 use iceoryx2::prelude::ZeroCopySend;
 
-pub const STATS_VALUES: usize = 16;
+/// At most 32: `Default` (which `StatsMsg` derives) exists for arrays up to 32.
+pub const STATS_VALUES: usize = 32;
 
 /// Largest magnitude any stats value may have: counters of a run stay far
 /// below it (budgets are capped at 1e12 env steps), and so do losses.
@@ -249,6 +250,19 @@ stats! {
         /// copy of one already taken (its acknowledgement was lost or
         /// late), or one ahead of a missing one (both are sent again).
         out_of_order_episodes: u64,
+        /// Seconds of the replay's own loop in each of its activities, so
+        /// far in this process (`hindsight profile`): taking episodes from
+        /// the inboxes and checking them, inserting them into the store,
+        /// updating the normaliser, sampling batches (goals relabelled and
+        /// rewards recomputed row by row as they are drawn, then the batch
+        /// tagged and sent), encoding snapshots, and waiting with nothing
+        /// to do.
+        receive_s: f64,
+        insert_s: f64,
+        normalizer_s: f64,
+        sample_s: f64,
+        snapshot_s: f64,
+        idle_s: f64,
     }
 }
 
@@ -270,6 +284,20 @@ stats! {
         /// good state after several in a row or non-finite weights.
         nonfinite_skipped: u64,
         rollbacks: u64,
+        /// Seconds of the learner's own loop in each of its activities so
+        /// far in this process (`hindsight profile`), besides `wait_s`:
+        /// checking batches, updates (forward, backward and Adam), Polyak
+        /// steps, publishing snapshots, writing its state and kept policies.
+        check_s: f64,
+        update_s: f64,
+        polyak_s: f64,
+        publish_s: f64,
+        checkpoint_s: f64,
+        /// Inside updates, seconds the threads spent in backward passes and
+        /// in Adam steps, summed over the threads (networks are stepped
+        /// side by side, so these can exceed `update_s`).
+        backward_thread_s: f64,
+        adam_thread_s: f64,
     }
 }
 

@@ -59,6 +59,17 @@ fn order(newest_taken: Option<u64>, id: u64) -> Order {
     }
 }
 
+/// Wall seconds of the replay's loop per activity (`ReplayStats`).
+#[derive(Default)]
+struct Spent {
+    receive: Duration,
+    insert: Duration,
+    normalizer: Duration,
+    sample: Duration,
+    snapshot: Duration,
+    idle: Duration,
+}
+
 struct Pending {
     req: BatchRequest,
     since: Instant,
@@ -122,6 +133,7 @@ struct Replay<'a> {
     snapshots: Option<Snapshotter>,
     insert_wait: Duration,
     sample_wait: Duration,
+    spent: Spent,
     last_stats: Instant,
     stats_seq: u64,
     /// Last: fields drop in order, and the domain's node must outlive
@@ -143,11 +155,15 @@ pub fn run(cfg: &RunConfig, snapshot_dir: Option<&Path>) -> Result<()> {
         progressed |= replay.serve()?;
         // Also once more on the way out, so that the run's totals are exact.
         replay.publish_stats(!running);
+        let t = Instant::now();
         replay.snapshot(running)?;
+        replay.spent.snapshot += t.elapsed();
         if !progressed && running {
             // Not long: an episode that came over a link may arrive after
             // the wake-up its actor sent for it.
+            let t = Instant::now();
             transport::wait_for(&replay.ports.wake, IDLE_WAIT);
+            replay.spent.idle += t.elapsed();
         }
     }
     tracing::info!(
@@ -194,6 +210,7 @@ impl<'a> Replay<'a> {
             snapshots: None,
             insert_wait: Duration::ZERO,
             sample_wait: Duration::ZERO,
+            spent: Spent::default(),
             last_stats: Instant::now(),
             stats_seq: 0,
         };
@@ -240,7 +257,9 @@ impl<'a> Replay<'a> {
         for _ in 0..n {
             let i = self.next_inbox;
             if self.local[i].is_empty() {
+                let t = Instant::now();
                 took_any |= self.drain_inbox(i);
+                self.spent.receive += t.elapsed();
             }
             let Some((ep, _)) = self.local[i].front() else {
                 self.next_inbox = (i + 1) % n;
@@ -340,12 +359,16 @@ impl<'a> Replay<'a> {
     }
 
     fn insert(&mut self, ep: Episode) {
+        let t = Instant::now();
         self.limiter.inserted(ep.steps);
         self.store.insert(ep);
+        let inserted = Instant::now();
+        self.spent.insert += inserted - t;
         let last = self.store.episodes() - 1;
         let norm = &mut self.norm;
         self.store
             .for_each_relabeled_step(&mut self.rng, last, &self.relabel, |o, g| norm.add(o, g));
+        self.spent.normalizer += inserted.elapsed();
     }
 
     /// Batch requests: a few a poll, and only as many waiting as a learner
@@ -397,7 +420,9 @@ impl<'a> Replay<'a> {
                 break;
             };
             self.sample_wait += p.since.elapsed();
+            let t = Instant::now();
             let sent = self.send_batch(&p.req)?;
+            self.spent.sample += t.elapsed();
             self.limiter.sampled(b);
             self.counters.sampled += b as u64;
             self.counters.served += 1;
@@ -467,6 +492,12 @@ impl<'a> Replay<'a> {
             snapshot_failures: failed,
             restored_transitions: self.restored_transitions,
             out_of_order_episodes: self.out_of_order,
+            receive_s: self.spent.receive.as_secs_f64(),
+            insert_s: self.spent.insert.as_secs_f64(),
+            normalizer_s: self.spent.normalizer.as_secs_f64(),
+            sample_s: self.spent.sample.as_secs_f64(),
+            snapshot_s: self.spent.snapshot.as_secs_f64(),
+            idle_s: self.spent.idle.as_secs_f64(),
         };
         self.stats_seq += 1;
         let msg = stats.message(self.cfg.run.run_id, 0, self.stats_seq);
