@@ -53,12 +53,31 @@ pub struct SweepOptions {
     pub aggregate_only: bool,
 }
 
-/// `key=v1,v2` into its key and values.
+/// `key=v1,v2` into its key and values. A comma inside brackets belongs
+/// to its value: `learner.hidden=[128,128],[256,256]` is two arrays.
 pub fn parse_axis(text: &str) -> Result<(String, Vec<String>)> {
     let Some((key, values)) = text.split_once('=') else {
         bail!("axis {text:?} is not of the form section.key=value1,value2");
     };
-    let values: Vec<String> = values.split(',').map(|v| v.trim().to_string()).collect();
+    let (mut out, mut depth, mut value) = (Vec::new(), 0i32, String::new());
+    for c in values.chars() {
+        match c {
+            '[' => depth += 1,
+            ']' if depth == 0 => bail!("axis {text:?} has unbalanced brackets"),
+            ']' => depth -= 1,
+            ',' if depth == 0 => {
+                out.push(std::mem::take(&mut value).trim().to_string());
+                continue;
+            }
+            _ => {}
+        }
+        value.push(c);
+    }
+    out.push(value.trim().to_string());
+    if depth != 0 {
+        bail!("axis {text:?} has unbalanced brackets");
+    }
+    let values = out;
     if key.trim().is_empty() || values.iter().any(String::is_empty) {
         bail!("axis {text:?} is not of the form section.key=value1,value2");
     }
@@ -931,6 +950,11 @@ mod tests {
         assert_eq!(variants(&[]).len(), 1);
         assert!(parse_axis("replay.strategy").is_err());
         assert!(parse_axis("replay.strategy=future,").is_err());
+        let (key, values) = parse_axis("learner.hidden=[128, 128],[256,256,256]").unwrap();
+        assert_eq!(key, "learner.hidden");
+        assert_eq!(values, ["[128, 128]", "[256,256,256]"]);
+        assert!(parse_axis("learner.hidden=[128,128").is_err());
+        assert!(parse_axis("learner.hidden=1],[2").is_err());
     }
 
     #[test]
