@@ -100,3 +100,69 @@ pub fn run(cfg: &RunConfig, seconds: f64) -> Result<LearnerBench> {
         updates_per_s: n as f64 / s,
     })
 }
+
+/// The bench's line(s): updates/s with the run's shapes and this machine,
+/// the peak's GFLOP/s, and with both for DDPG, the update's share of it.
+pub fn report(
+    cfg: &RunConfig,
+    bench: Option<&LearnerBench>,
+    peak: Option<&crate::peak::Peak>,
+) -> String {
+    let l = &cfg.learner;
+    let mut lines = Vec::new();
+    let mut gflops = None;
+    if let Some(r) = bench {
+        let mut line = format!(
+            "{} {} backend={} batch={} hidden={:?} threads={} kernels={} cpu={:?}: {} updates in {:.1} s = {:.1} updates/s",
+            cfg.env.kind,
+            l.algo,
+            l.backend,
+            l.batch_size,
+            l.hidden,
+            std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into()),
+            gemm_kernels(),
+            cpu_model(),
+            r.updates,
+            r.seconds,
+            r.updates_per_s
+        );
+        if l.algo == "ddpg" {
+            let d = cfg.shape().dims;
+            let hidden = l.hidden.iter().copied();
+            let actor: Vec<usize> = std::iter::once(d.obs + d.goal)
+                .chain(hidden.clone())
+                .chain([d.act])
+                .collect();
+            let critic: Vec<usize> = std::iter::once(d.obs + d.goal + d.act)
+                .chain(hidden)
+                .chain([1])
+                .collect();
+            let flop = 2.0 * crate::peak::ddpg_multiply_adds(&actor, &critic) * l.batch_size as f64;
+            let g = r.updates_per_s * flop / 1e9;
+            line += &format!(
+                " ({:.3} GFLOP of multiply-adds an update: {g:.1} GFLOP/s)",
+                flop / 1e9
+            );
+            gflops = Some(g);
+        }
+        lines.push(line);
+    }
+    if let Some(p) = peak {
+        let mut line = format!(
+            "peak: {} FMA loop on {} threads at once: {:.1} GFLOP/s ({:.1} the slowest thread) on {:?}",
+            p.kernel,
+            p.threads,
+            p.gflops,
+            p.slowest_thread_gflops,
+            cpu_model()
+        );
+        if let Some(g) = gflops {
+            line += &format!(
+                "; the update's products are {:.0} % of it",
+                100.0 * g / p.gflops
+            );
+        }
+        lines.push(line);
+    }
+    lines.join("\n")
+}

@@ -5,6 +5,7 @@
 pub mod bench;
 pub mod checkpoint;
 pub mod guard;
+pub mod peak;
 pub mod service;
 
 pub use algos::{Algorithm, Head, Mlp, PolicyNet, UpdateStats};

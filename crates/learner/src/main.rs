@@ -19,6 +19,11 @@ struct Args {
     /// minibatches of the preset's shapes and print updates/s.
     #[arg(long, value_name = "SECONDS")]
     bench: Option<f64>,
+    /// Instead of joining a run: time SECONDS of a register-only FMA loop
+    /// on `learner.threads` threads at once (the cores' ceiling); with
+    /// `--bench`, also the DDPG update's share of it.
+    #[arg(long, value_name = "SECONDS")]
+    peak: Option<f64>,
 }
 
 fn main() -> std::process::ExitCode {
@@ -26,26 +31,26 @@ fn main() -> std::process::ExitCode {
     let args = Args::parse();
     protocol::config::exit_with(
         "learner",
-        args.common.load().and_then(|cfg| match args.bench {
-            Some(seconds) => {
-                let r = learner::bench::run(&cfg, seconds)?;
-                println!(
-                    "{} {} backend={} batch={} hidden={:?} threads={} kernels={} cpu={:?}: {} updates in {:.1} s = {:.1} updates/s",
-                    cfg.env.kind,
-                    cfg.learner.algo,
-                    cfg.learner.backend,
-                    cfg.learner.batch_size,
-                    cfg.learner.hidden,
-                    std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into()),
-                    learner::bench::gemm_kernels(),
-                    learner::bench::cpu_model(),
-                    r.updates,
-                    r.seconds,
-                    r.updates_per_s
+        args.common.load().and_then(|cfg| {
+            if args.bench.is_none() && args.peak.is_none() {
+                return learner::service::run(
+                    &cfg,
+                    args.checkpoint_dir.as_deref(),
+                    args.env_steps_seen,
                 );
-                Ok(())
             }
-            None => learner::service::run(&cfg, args.checkpoint_dir.as_deref(), args.env_steps_seen),
+            let bench = args
+                .bench
+                .map(|s| learner::bench::run(&cfg, s))
+                .transpose()?;
+            let peak = args
+                .peak
+                .map(|s| learner::peak::measure(cfg.learner.threads.max(1), s));
+            println!(
+                "{}",
+                learner::bench::report(&cfg, bench.as_ref(), peak.as_ref())
+            );
+            Ok(())
         }),
     )
 }
