@@ -353,6 +353,7 @@ impl Aggregator {
     /// Records one message; returns a metrics line when it is an evaluation report.
     pub fn take(&mut self, m: &StatsMsg) -> Option<Line> {
         let src = self.admit(m)?;
+        self.cpu.refresh_now_and_then();
         let key = (m.source, m.source_id, m.pid);
         if self.latest.get(&key).is_some_and(|old| old.seq >= m.seq) {
             return None;

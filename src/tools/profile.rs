@@ -22,6 +22,13 @@ pub fn profile(run: &Path, from: Option<u64>) -> Result<String> {
             path.display()
         );
     };
+    // A run begun by a version before the profile was measured: its
+    // profile counts from the first line that has one.
+    let first_with = with[0];
+    let from = match from {
+        None if first_with.epoch != lines[0].epoch => Some(first_with.epoch),
+        f => f,
+    };
     let (start, wall) = match from {
         None => (None, last.wall_s),
         Some(e) => {
@@ -37,7 +44,11 @@ pub fn profile(run: &Path, from: Option<u64>) -> Result<String> {
     };
     let p = last.profile.unwrap_or_default();
     let p = start.map_or(p, |s| p.since(s.profile.unwrap_or_default()));
-    let steps = last.env_steps - start.map_or(0, |s| s.env_steps);
+    // A restarted learner may resume a little behind its predecessor.
+    let steps = last
+        .env_steps
+        .saturating_sub(start.map_or(0, |s| s.env_steps));
+    let updates = last.updates.saturating_sub(start.map_or(0, |s| s.updates));
     let mut out = String::new();
     let span = match start {
         None => format!("the whole run, to epoch {}", last.epoch),
@@ -48,10 +59,16 @@ pub fn profile(run: &Path, from: Option<u64>) -> Result<String> {
         "Profile of {}: {span}, {} env steps and {} updates in {} s of wall clock.\n",
         run.display(),
         thousands(steps as f64),
-        thousands((last.updates - start.map_or(0, |s| s.updates)) as f64),
+        thousands(updates as f64),
         thousands(wall.round()),
     )?;
     processes(&mut out, &p, wall)?;
+    if last.remote.is_some() {
+        writeln!(
+            out,
+            "Actors on other hosts are not in these rows: their CPU time is their hosts'.\n"
+        )?;
+    }
     learner(&mut out, &p, wall)?;
     replay(&mut out, &p, wall)?;
     Ok(out)
@@ -64,42 +81,30 @@ fn share(s: f64, wall: f64) -> String {
 fn processes(out: &mut String, p: &Profile, wall: f64) -> Result<()> {
     writeln!(
         out,
-        "| process | CPU s | cores busy | idle s | voluntary switches/s | involuntary switches/s |"
+        "| process | CPU s | cores busy | voluntary switches/s | involuntary switches/s |"
     )?;
-    writeln!(out, "|---|---:|---:|---:|---:|---:|")?;
+    writeln!(out, "|---|---:|---:|---:|---:|")?;
     let mut all = crate::outputs::CpuTime::default();
     for (name, t) in p.cpu.kinds() {
         all = all.plus(t);
-        row(out, name, t, wall, name != "actors")?;
+        row(out, name, t, wall)?;
     }
-    row(out, "all", all, wall, false)?;
+    row(out, "all", all, wall)?;
     writeln!(
         out,
-        "\nCores busy: CPU seconds per second of wall clock; idle: wall clock less CPU time, \
-         shown for the kinds that are one process each.\n"
+        "\nCores busy: CPU seconds per second of wall clock (a process of several \
+         threads can pass 1; how long each waited is in its activity table).\n"
     )?;
     Ok(())
 }
 
-fn row(
-    out: &mut String,
-    name: &str,
-    t: crate::outputs::CpuTime,
-    wall: f64,
-    one_process: bool,
-) -> Result<()> {
+fn row(out: &mut String, name: &str, t: crate::outputs::CpuTime, wall: f64) -> Result<()> {
     let w = wall.max(1e-9);
-    let idle = if one_process {
-        thousands((wall - t.cpu_s).max(0.0).round())
-    } else {
-        String::new()
-    };
     writeln!(
         out,
-        "| {name} | {} | {:.2} | {} | {:.0} | {:.0} |",
+        "| {name} | {} | {:.2} | {:.0} | {:.0} |",
         thousands(t.cpu_s.round()),
         t.cpu_s / w,
-        idle,
         t.voluntary_switches as f64 / w,
         t.involuntary_switches as f64 / w,
     )?;
