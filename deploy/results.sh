@@ -54,6 +54,11 @@ declare -A ROWS=(
     # 0.4 updates per env step): TD3 and SAC beside DDPG, 3 seeds each.
     [push-algos]="--preset push --seeds 1,2,3 --set run.total_env_steps=1000000 --axis learner.algo=td3,sac,ddpg"
     [pick_and_place-algos]="--preset pick_and_place --seeds 1,2,3 --set run.total_env_steps=2000000 --axis learner.algo=td3,sac,ddpg"
+    # Candidates for a fast Push preset (issue: wall clock): SAC with two
+    # hidden layers, at the reference's 0.4 updates per env step and at 0.2.
+    [push-fast-sac]="--preset push --seeds 1,2,3 --set learner.algo=sac --set learner.hidden=[256,256] --set run.total_env_steps=300000 --axis replay.samples_per_insert=102.4,51.2"
+    # The same on PickAndPlace (unaided), at 0.2 updates per env step.
+    [pick_and_place-fast-sac]="--preset pick_and_place --seeds 1,2,3 --set learner.algo=sac --set learner.hidden=[256,256] --set replay.samples_per_insert=51.2 --set run.total_env_steps=1500000"
     # Gymnasium-Robotics' MuJoCo Fetch tasks themselves, our presets' schedules
     # (beside the reference in docs/results/fetch-her-baselines): their actors step the env in HINDSIGHT_PYTHON.
     [fetch_reach]="--preset fetch_reach --seeds 1,2,3"
@@ -78,6 +83,7 @@ declare -A NOTES=(
     [bitflip50-4m]="seeds 1, 2 and 3 ran on 2026-12-16 on a 2-core AMD EPYC (family 25, model 1) as this command with --seeds 1,2,3, and were put in runs/results/bitflip50-4m/base/seed-N for the sweep to skip; seeds 4 and 5 ran on 2026-12-23 on the same kind of machine"
     [pick_and_place-3m]="seed 3 is seed 3 of deploy/results.sh pick_and_place resumed with \`hindsight launch --resume RUN --set run.total_env_steps=N\` to 2,000,000 (docs/results/pick_and_place-2m-seed-3) and then 3,000,000 env steps, and put in runs/results/pick_and_place-3m/base/seed-3 for the sweep to skip; its launches.jsonl records the three sittings"
     [push-algos]="learner.algo=td3 seed 1 ran on 2026-12-25 on a 2-core AMD EPYC (family 26, model 2), alone on the machine; the sweep was then stopped, and a rerun of this line goes on with the runs not yet finished"
+    [push-fast-sac]="ran on 2026-12-25 on a 2-core AMD EPYC (family 26, model 2), one run at a time, alone on the machine"
     [pick_and_place-4m]="seeds 3 and 1 are copies of the runs of deploy/results.sh pick_and_place-3m resumed with \`hindsight launch --resume RUN --set run.total_env_steps=4000000\` and put in runs/results/pick_and_place-4m/base/seed-N for the sweep to skip; each run's launches.jsonl records its sittings; seed 2 ran from scratch as this command from 2026-12-24 on a 2-core AMD EPYC (family 25, model 1), over sittings (resumed by the sweep; its launches.jsonl records them)"
 )
 
