@@ -84,6 +84,7 @@ declare -A NOTES=(
     [pick_and_place-3m]="seed 3 is seed 3 of deploy/results.sh pick_and_place resumed with \`hindsight launch --resume RUN --set run.total_env_steps=N\` to 2,000,000 (docs/results/pick_and_place-2m-seed-3) and then 3,000,000 env steps, and put in runs/results/pick_and_place-3m/base/seed-3 for the sweep to skip; its launches.jsonl records the three sittings"
     [push-algos]="learner.algo=td3 seed 1 ran on 2026-12-25 on a 2-core AMD EPYC (family 26, model 2), alone on the machine; the sweep was then stopped, and a rerun of this line goes on with the runs not yet finished"
     [push-fast-sac]="ran on 2026-12-25 on a 2-core AMD EPYC (family 26, model 2), one run at a time, alone on the machine"
+    [pick_and_place-fast-sac]="seed 1 ran on 2026-12-25 on a 2-core AMD EPYC (family 26, model 2), alone on the machine; the sweep was then stopped, and a rerun of this line goes on with the seeds not yet finished"
     [pick_and_place-4m]="seeds 3 and 1 are copies of the runs of deploy/results.sh pick_and_place-3m resumed with \`hindsight launch --resume RUN --set run.total_env_steps=4000000\` and put in runs/results/pick_and_place-4m/base/seed-N for the sweep to skip; each run's launches.jsonl records its sittings; seed 2 ran from scratch as this command from 2026-12-24 on a 2-core AMD EPYC (family 25, model 1), over sittings (resumed by the sweep; its launches.jsonl records them)"
 )
 
