@@ -82,7 +82,7 @@ declare -A NOTES=(
     [slide]="seeds 1 and 2 ran on 2026-12-18 on a 2-core AMD EPYC (family 25, model 1) as this command with --seeds 1,2, and were put in runs/results/slide/base/seed-N for the sweep to skip; seed 3 ran on 2026-12-23 on the same kind of machine"
     [bitflip50-4m]="seeds 1, 2 and 3 ran on 2026-12-16 on a 2-core AMD EPYC (family 25, model 1) as this command with --seeds 1,2,3, and were put in runs/results/bitflip50-4m/base/seed-N for the sweep to skip; seeds 4 and 5 ran on 2026-12-23 on the same kind of machine"
     [pick_and_place-3m]="seed 3 is seed 3 of deploy/results.sh pick_and_place resumed with \`hindsight launch --resume RUN --set run.total_env_steps=N\` to 2,000,000 (docs/results/pick_and_place-2m-seed-3) and then 3,000,000 env steps, and put in runs/results/pick_and_place-3m/base/seed-3 for the sweep to skip; its launches.jsonl records the three sittings"
-    [push-algos]="learner.algo=td3 seed 1 ran on 2026-12-25 on a 2-core AMD EPYC (family 26, model 2), alone on the machine; the sweep was then stopped, and a rerun of this line goes on with the runs not yet finished"
+    [push-algos]="seed 1 of each algorithm ran on 2026-12-25 on a 2-core AMD EPYC (family 26, model 2), alone on the machine, over three sittings (the finished runs copied back into runs/results/push-algos for the sweep to skip); the sweep was then stopped, and a rerun of this line goes on with the runs not yet finished"
     [push-fast-sac]="ran on 2026-12-25 on a 2-core AMD EPYC (family 26, model 2), one run at a time, alone on the machine"
     [pick_and_place-fast-sac]="seed 1 ran on 2026-12-25 on a 2-core AMD EPYC (family 26, model 2), alone on the machine; the sweep was then stopped, and a rerun of this line goes on with the seeds not yet finished"
     [pick_and_place-4m]="seeds 3 and 1 are copies of the runs of deploy/results.sh pick_and_place-3m resumed with \`hindsight launch --resume RUN --set run.total_env_steps=4000000\` and put in runs/results/pick_and_place-4m/base/seed-N for the sweep to skip; each run's launches.jsonl records its sittings; seed 2 ran from scratch as this command from 2026-12-24 on a 2-core AMD EPYC (family 25, model 1), over sittings (resumed by the sweep; its launches.jsonl records them)"
@@ -181,8 +181,12 @@ if [ "${1:-}" = --reaggregate ]; then
 fi
 
 publish() { # name command...
-    local name=$1 src=runs/results/$1 dst=docs/results/$1
+    local name=$1 src=runs/results/$1 dst=docs/results/$1 gif_of
     shift
+    # Which run the GIF shows: as animate_first noted it, else as the
+    # published COMMAND said (a runs/ folder restored from docs/results).
+    gif_of=$(cat "$src/episodes.gif.run" 2>/dev/null ||
+        sed -n 's/^and for the animation, the final policy of \(.*\): .*/\1/p' "$dst/COMMAND" 2>/dev/null || true)
     rm -rf "$dst"
     mkdir -p "$dst"
     # Finished runs only: an interrupted one's files stay in runs/ until
@@ -208,7 +212,7 @@ publish() { # name command...
         fi
     fi
     if [ -f "$dst/episodes.gif" ]; then
-        echo "and for the animation, the final policy of $(cat "$src/episodes.gif.run"): $hs animate --run-dir RUN --episodes 3 --out episodes.gif" >> "$dst/COMMAND"
+        echo "and for the animation, the final policy of $gif_of: $hs animate --run-dir RUN --episodes 3 --out episodes.gif" >> "$dst/COMMAND"
     fi
     echo "published $dst"
 }
