@@ -23,14 +23,7 @@ fn the_push_fast_preset_solves_push_within_its_budget() {
 
     let lines = metrics(&dir.0);
     assert_one_line_per_epoch(&lines);
-    let summary = summary(&dir.0);
-    let solved = summary.solved_at.unwrap_or_else(|| {
-        panic!(
-            "no 5 epochs in a row averaged 0.9 within {BUDGET} steps (best epoch {}): {summary:?}",
-            best_success(&lines)
-        )
-    });
-    assert!(solved.env_steps <= BUDGET + 100, "{solved:?}");
+    assert_solved_within(&dir.0, &lines, BUDGET);
     let f = final_success(&dir.0);
     assert!(f >= 0.9, "final test success {f}");
     assert_eq!(lines.last().unwrap().rejected, 0, "nothing malformed");

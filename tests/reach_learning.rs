@@ -31,14 +31,7 @@ fn ddpg_her_solves_reach_within_10k_steps() {
     assert_one_line_per_epoch(&lines);
     // Solved as every table counts it: a 5-epoch moving mean of test
     // success at or above 0.9, within the budget.
-    let summary = summary(&dir.0);
-    let solved = summary.solved_at.unwrap_or_else(|| {
-        panic!(
-            "no 5 epochs in a row averaged 0.9 within {BUDGET} steps (best epoch {}): {summary:?}",
-            best_success(&lines)
-        )
-    });
-    assert!(solved.env_steps <= BUDGET + 100);
+    assert_solved_within(&dir.0, &lines, BUDGET);
     // And it stays solved: the mean of the last epochs, on fresh test episodes.
     let f = final_success(&dir.0);
     assert!(f >= 0.9, "final test success {f}");

@@ -181,6 +181,25 @@ pub fn best_success(lines: &[MetricsLine]) -> f64 {
     lines.iter().map(|l| l.test_success).fold(0.0, f64::max)
 }
 
+/// Where a run solved its task as every table counts it (the first epoch
+/// whose 5-epoch moving mean of test success is ≥ 0.9), asserted to be
+/// within `budget` env steps (one epoch's rounding allowed).
+pub fn assert_solved_within(
+    run_dir: &Path,
+    lines: &[MetricsLine],
+    budget: u64,
+) -> hindsight::outputs::Evaluation {
+    let summary = summary(run_dir);
+    let solved = summary.solved_at.unwrap_or_else(|| {
+        panic!(
+            "no 5 epochs in a row averaged 0.9 within {budget} steps (best epoch {}): {summary:?}",
+            best_success(lines)
+        )
+    });
+    assert!(solved.env_steps <= budget + 100, "{solved:?}");
+    solved
+}
+
 /// SIGKILLs the run's process `role` and waits for the launcher to start
 /// its successor; returns the successor's pid.
 pub fn kill_and_await_restart(run_dir: &Path, role: &str) -> i32 {
